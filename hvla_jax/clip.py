@@ -4,7 +4,9 @@ A :class:`Clip` holds ``joints [T, 15, 3]`` (metres, z up, joint order of
 :mod:`hvla_jax.skeleton`) as its only array leaf; everything else is static metadata, so a clip
 passes through ``jax.jit``/``tree_map`` unchanged in structure.
 
-The math here is pure ``jax.numpy`` (it also accepts NumPy arrays), free of I/O.
+The math here is free of I/O and array-library generic: JAX arrays (and tracers, under ``jit``)
+go through ``jax.numpy``, NumPy arrays through NumPy — the data pipelines call it per clip on the
+host, where JAX's per-op dispatch would cost more than the arithmetic.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import flax.struct
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -132,7 +135,9 @@ def validate_fps(fps, *, path: str | None = None) -> float:
         raise MotionDataError(f"expected a number, got {fps!r}", path, "fps") from None
     if not math.isfinite(value) or not (MIN_FPS <= value <= MAX_FPS):
         raise MotionDataError(
-            f"absurd frame rate {value!r}; expected {MIN_FPS:g} to {MAX_FPS:g} frames/s", path, "fps"
+            f"absurd frame rate {value!r}; expected {MIN_FPS:g} to {MAX_FPS:g} frames/s",
+            path,
+            "fps",
         )
     return value
 
@@ -169,24 +174,31 @@ def make_clip(
 # Facing direction and canonicalisation
 
 
+def array_module(*xs):
+    """jax.numpy if any argument is a JAX array or tracer, else NumPy."""
+    return jnp if any(isinstance(x, jax.Array) for x in xs) else np
+
+
 def facing_angle(joints):
     """Yaw (radians about +z) of the direction each pose faces. joints [..., 15, 3] -> [...].
 
     The across-body vector (left minus right, of hips and shoulders) points to the subject's
     left; forward is across x up.
     """
-    joints = jnp.asarray(joints)
+    xp = array_module(joints)
+    joints = xp.asarray(joints)
     across = sum(joints[..., l, :] - joints[..., r, :] for l, r in skeleton.FACING_PAIRS)
     # forward = across x z_up = (ay, -ax, 0)
-    return jnp.arctan2(-across[..., 0], across[..., 1])
+    return xp.arctan2(-across[..., 0], across[..., 1])
 
 
 def rotate_z(points, angle):
     """Rotate points [..., 3] by ``angle`` about +z (angle broadcast against points[..., 0])."""
-    points = jnp.asarray(points)
-    c, s = jnp.cos(angle), jnp.sin(angle)
+    xp = array_module(points, angle)
+    points = xp.asarray(points)
+    c, s = xp.cos(angle), xp.sin(angle)
     x, y, z = points[..., 0], points[..., 1], points[..., 2]
-    return jnp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
+    return xp.stack([c * x - s * y, s * x + c * y, z + 0 * c], axis=-1)
 
 
 def canonicalize(joints, *, return_transform: bool = False):
@@ -195,10 +207,11 @@ def canonicalize(joints, *, return_transform: bool = False):
     joints: [T, 15, 3] -> [T, 15, 3]. With ``return_transform``, also the (yaw, offset [3]) that
     was applied: out = rotate_z(joints - offset, -yaw).
     """
-    joints = jnp.asarray(joints, jnp.float32)
+    xp = array_module(joints)
+    joints = xp.asarray(joints, xp.float32)
     yaw = facing_angle(joints[0])
-    offset = joints[0, skeleton.ROOT] * jnp.array([1.0, 1.0, 0.0])
-    out = rotate_z(joints - offset, -yaw)
+    offset = joints[0, skeleton.ROOT] * xp.array([1.0, 1.0, 0.0], xp.float32)
+    out = rotate_z(joints - offset, -yaw).astype(xp.float32)
     if return_transform:
         return out, (yaw, offset)
     return out
@@ -206,18 +219,22 @@ def canonicalize(joints, *, return_transform: bool = False):
 
 def uncanonicalize(joints, yaw, offset):
     """Inverse of :func:`canonicalize` for a given transform."""
-    return rotate_z(jnp.asarray(joints), yaw) + offset
+    return rotate_z(joints, yaw) + offset
 
 
 def canonicalize_clip(clip: Clip) -> Clip:
-    return clip.replace(joints=np.asarray(canonicalize(clip.joints)))
+    return clip.replace(joints=canonicalize(clip.joints))
 
 
 def put_on_ground(joints, floor_height: float | None = None):
-    """Shift vertically so the lowest joint over the clip is at z = 0 (or at floor_height=0 from it)."""
-    joints = jnp.asarray(joints)
+    """Shift vertically so the floor is at z = 0.
+
+    The floor is ``floor_height`` when given, else the lowest joint height over the clip.
+    """
+    xp = array_module(joints)
+    joints = xp.asarray(joints)
     floor = joints[..., 2].min() if floor_height is None else floor_height
-    return joints - jnp.array([0.0, 0.0, 1.0]) * floor
+    return joints - xp.array([0.0, 0.0, 1.0], joints.dtype) * floor
 
 
 # --------------------------------------------------------------------------------------------
@@ -235,13 +252,14 @@ def resample(joints, src_fps: float, dst_fps: float):
     Frame i of the output is at time i / dst_fps; the span (T - 1) / src_fps is kept (the last
     output frame is at or before the last input frame).
     """
-    joints = jnp.asarray(joints)
+    xp = array_module(joints)
+    joints = xp.asarray(joints)
     if src_fps == dst_fps:
         return joints
     t_out = num_resampled_frames(joints.shape[0], src_fps, dst_fps)
-    pos = jnp.arange(t_out) * (src_fps / dst_fps)
-    i0 = jnp.clip(jnp.floor(pos).astype(jnp.int32), 0, joints.shape[0] - 1)
-    i1 = jnp.clip(i0 + 1, 0, joints.shape[0] - 1)
+    pos = xp.arange(t_out) * (src_fps / dst_fps)
+    i0 = xp.clip(xp.floor(pos).astype(xp.int32), 0, joints.shape[0] - 1)
+    i1 = xp.clip(i0 + 1, 0, joints.shape[0] - 1)
     w = (pos - i0).reshape((-1,) + (1,) * (joints.ndim - 1)).astype(joints.dtype)
     return joints[i0] * (1 - w) + joints[i1] * w
 
@@ -250,4 +268,4 @@ def resample_clip(clip: Clip, fps: float) -> Clip:
     """The clip at another frame rate (metadata kept)."""
     if clip.fps == fps:
         return clip
-    return clip.replace(joints=np.asarray(resample(clip.joints, clip.fps, fps)), fps=float(fps))
+    return clip.replace(joints=resample(clip.joints, clip.fps, fps), fps=float(fps))

@@ -1,4 +1,4 @@
-"""The 15-joint skeleton shared by humans and humanoids, its 5 body parts, and maps from other skeletons.
+"""The 15-joint skeleton shared by humans and humanoids, its 5 parts, and maps from other skeletons.
 
 This module is the only place that names joints. Everything else asks it for indices.
 
@@ -137,7 +137,9 @@ class SkeletonMap:
         if self.source_joints is not None:
             absent = [s for s in self.joints.values() if s not in self.source_joints]
             if absent:
-                raise ValueError(f"skeleton map {self.name!r}: {absent} not among its source_joints")
+                raise ValueError(
+                    f"skeleton map {self.name!r}: {absent} not among its source_joints"
+                )
 
     def indices(self) -> np.ndarray:
         """[15] indices into ``source_joints`` (index-based sources)."""
@@ -155,7 +157,8 @@ class SkeletonMap:
         n = len(self.source_joints or ())
         if src.shape[-2] < n:
             raise ValueError(
-                f"skeleton map {self.name!r} expects at least {n} source joints, got {src.shape[-2]}"
+                f"skeleton map {self.name!r} expects at least {n} source joints, "
+                f"got {src.shape[-2]}"
             )
         return src[..., self.indices(), :]
 
@@ -251,7 +254,11 @@ def detect_bvh_map(joint_names: Sequence[str]) -> SkeletonMap:
 
 
 def load_skeleton_map(path: str | os.PathLike) -> SkeletonMap:
-    """Read a JSON map: {"pelvis": "Hips", ...} or {"name":..., "joints": {...}, "source_joints": [...]}."""
+    """Read a JSON map file.
+
+    Either ``{"pelvis": "Hips", ...}`` (all 15 of our joints) or
+    ``{"name": ..., "joints": {...}, "source_joints": [...]}`` for index-based sources.
+    """
     try:
         with open(path) as f:
             obj = json.load(f)

@@ -1,0 +1,122 @@
+"""The ``hvla`` command.
+
+    hvla quickstart --out DIR            the main job on the embedded default data
+    hvla data synth --num-clips N --seed S --out DIR
+    hvla data build --source {humanml3d,amass,bvh,synthetic} --path P --out DIR
+    hvla data check PATH                 validate a file or folder; non-zero exit on a bad one
+    hvla data stats DIR                  print a dataset's statistics
+    hvla show CLIP --out FILE            render a clip (a motion file, or DATASET_DIR:INDEX)
+
+Errors in the user's input are printed as one line naming the file and what was expected,
+with no traceback, and the exit status is non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+from hvla_jax.errors import MotionDataError
+
+EXIT_BAD_INPUT = 2
+
+
+def _add_data_parser(sub) -> None:
+    data = sub.add_parser("data", help="make, build, check and inspect motion datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+
+    synth = dsub.add_parser("synth", help="generate the embedded synthetic motion dataset")
+    synth.add_argument("--num-clips", type=int, default=2000)
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--out", required=True, help="dataset folder to write")
+    synth.add_argument("--fps", type=float, default=20.0)
+    synth.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    synth.add_argument("--summary", action="store_true", help="also write summary.png")
+
+    build = dsub.add_parser("build", help="build a dataset from a local copy of real data")
+    build.add_argument(
+        "--source", required=True, choices=["humanml3d", "amass", "bvh", "synthetic"]
+    )
+    build.add_argument("--path", help="the local copy (folder or file); synthetic: unused")
+    build.add_argument("--out", required=True, help="dataset folder (or TFDS data_dir) to write")
+    build.add_argument("--fps", type=float, default=20.0)
+    build.add_argument(
+        "--joint-map", help="built-in skeleton map name or JSON file (our joint -> yours)"
+    )
+    build.add_argument("--quality", choices=["mocap", "video", "synthetic"], default=None)
+    build.add_argument(
+        "--format",
+        choices=["hvla", "tfds"],
+        default="hvla",
+        help="hvla: the project's dataset folder; tfds: run the TFDS builder (array_record)",
+    )
+    build.add_argument("--num-clips", type=int, default=2000, help="synthetic only")
+    build.add_argument("--seed", type=int, default=0, help="synthetic only")
+    build.add_argument("--strict", action="store_true", help="exit non-zero if any file is bad")
+
+    check = dsub.add_parser("check", help="validate a motion file or folder")
+    check.add_argument("path")
+    check.add_argument("--source", choices=["auto", "humanml3d", "amass", "bvh"], default="auto")
+    check.add_argument("--joint-map", default=None)
+
+    stats = dsub.add_parser("stats", help="print a dataset's statistics")
+    stats.add_argument("path")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hvla", description="Humanoid-VLA in JAX: motion data, models and the G1 controller"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    quick = sub.add_parser("quickstart", help="the main job on the embedded default data")
+    quick.add_argument("--out", default="out/quickstart")
+    quick.add_argument("--num-clips", type=int, default=2000)
+    quick.add_argument("--seed", type=int, default=0)
+    quick.add_argument("--render", type=int, default=4, help="how many clips to render")
+    quick.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+
+    _add_data_parser(sub)
+
+    show = sub.add_parser("show", help="render a clip to GIF/MP4")
+    show.add_argument("clip", help="a .npy/.npz/.bvh file, or DATASET_DIR:INDEX")
+    show.add_argument("--out", required=True, help=".gif or .mp4")
+    show.add_argument("--compare", help="a second clip, drawn side by side")
+    show.add_argument("--fps", type=float, default=20.0)
+    show.add_argument("--joint-map", default=None)
+    show.add_argument("--max-frames", type=int, default=None)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "quickstart":
+            from hvla_jax.commands import quickstart
+
+            return quickstart(args)
+        if args.command == "show":
+            from hvla_jax.commands import show
+
+            return show(args)
+        from hvla_jax import commands
+
+        return getattr(commands, f"data_{args.data_command}")(args)
+    except MotionDataError as e:
+        print(f"hvla: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, NotADirectoryError, IsADirectoryError) as e:
+        print(f"hvla: error: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ValueError as e:
+        print(f"hvla: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("hvla: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""The config pytree: frozen, hashable dataclasses passed explicitly (no globals).
+
+Experiment files in ``experiments/`` build a :class:`Config` in ``get_config()``; the CLI
+overrides fields with ``--set data.fps=30``-style flags via :func:`override`. Later parts
+(tokenizer, lm, vision, robot, control) add their own sections here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from typing import Any
+
+from hvla_jax import features
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """How motion becomes training data.
+
+    fps: target frame rate every clip is resampled to.
+    canonicalize: move the root to the origin facing +x at frame 0 before feature extraction.
+    contact_speed, contact_height: foot-contact thresholds (m/s, m) for the features.
+    min_frames: clips shorter than this are rejected (with a reported error) when building.
+    """
+
+    fps: float = 20.0
+    canonicalize: bool = True
+    contact_speed: float = features.CONTACT_SPEED
+    contact_height: float = features.CONTACT_HEIGHT
+    min_frames: int = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthConfig:
+    """The embedded default dataset: procedural synthetic motion."""
+
+    num_clips: int = 2000
+    seed: int = 0
+    workers: int = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    data: DataConfig = DataConfig()
+    synth: SynthConfig = SynthConfig()
+
+
+def to_dict(cfg) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def to_json(cfg) -> str:
+    return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
+
+
+def from_dict(cls, d: dict[str, Any]):
+    """Rebuild a (nested) config dataclass from a dict; unknown keys are an error."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(
+            f"{cls.__name__}: unknown fields {sorted(unknown)}; expected {sorted(names)}"
+        )
+    kwargs = {}
+    for k, v in d.items():
+        t = hints[k]
+        kwargs[k] = from_dict(t, v) if dataclasses.is_dataclass(t) else v
+    return cls(**kwargs)
+
+
+def override(cfg, assignments: list[str]):
+    """Apply 'a.b=value' strings (values parsed as JSON when they parse, else as text)."""
+    for item in assignments:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE, e.g. data.fps=30")
+        path, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        cfg = _replace_path(cfg, path.split("."), value, path)
+    return cfg
+
+
+def _replace_path(obj, keys: list[str], value, full: str):
+    names = {f.name: f for f in dataclasses.fields(obj)}
+    if keys[0] not in names:
+        raise ValueError(
+            f"--set {full}: no field {keys[0]!r} in {type(obj).__name__} ({sorted(names)})"
+        )
+    current = getattr(obj, keys[0])
+    if len(keys) > 1:
+        if not dataclasses.is_dataclass(current):
+            raise ValueError(f"--set {full}: {keys[0]!r} is not a config section")
+        return dataclasses.replace(obj, **{keys[0]: _replace_path(current, keys[1:], value, full)})
+    if dataclasses.is_dataclass(current):
+        raise ValueError(f"--set {full}: {keys[0]!r} is a section; set one of its fields")
+    expected = type(current)
+    if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, expected):
+        raise ValueError(f"--set {full}: expected {expected.__name__}, got {value!r}")
+    return dataclasses.replace(obj, **{keys[0]: value})
