@@ -28,11 +28,8 @@ def _add_data_parser(sub) -> None:
     dsub = data.add_subparsers(dest="data_command", required=True)
 
     synth = dsub.add_parser("synth", help="generate the embedded synthetic motion dataset")
-    synth.add_argument("--num-clips", type=int, default=2000)
-    synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--out", required=True, help="dataset folder to write")
-    synth.add_argument("--fps", type=float, default=20.0)
-    synth.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    _add_config_args(synth)
     synth.add_argument("--summary", action="store_true", help="also write summary.png")
 
     build = dsub.add_parser("build", help="build a dataset from a local copy of real data")
@@ -65,6 +62,17 @@ def _add_data_parser(sub) -> None:
     stats.add_argument("path")
 
 
+def _add_config_args(p) -> None:
+    """An experiment file plus field overrides; the named flags override both."""
+    p.add_argument("--config", help="experiment file defining get_config() (experiments/*.py)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field, e.g. --set synth.num_clips=500 (repeatable)")  # fmt: skip
+    p.add_argument("--num-clips", type=int, help="= --set synth.num_clips=N")
+    p.add_argument("--seed", type=int, help="= --set synth.seed=S")
+    p.add_argument("--fps", type=float, help="= --set data.fps=F")
+    p.add_argument("--workers", type=int, help="= --set synth.workers=W")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hvla", description="Humanoid-VLA in JAX: motion data, models and the G1 controller"
@@ -73,10 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     quick = sub.add_parser("quickstart", help="the main job on the embedded default data")
     quick.add_argument("--out", default="out/quickstart")
-    quick.add_argument("--num-clips", type=int, default=2000)
-    quick.add_argument("--seed", type=int, default=0)
     quick.add_argument("--render", type=int, default=4, help="how many clips to render")
-    quick.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    _add_config_args(quick)
 
     _add_data_parser(sub)
 

@@ -24,6 +24,19 @@ MOTION_EXTENSIONS = {".npy": "humanml3d", ".npz": "amass", ".bvh": "bvh"}
 # data synth / build
 
 
+def resolve_config(args: argparse.Namespace):
+    """The experiment config of ``--config`` (or the default), then ``--set``, then named flags."""
+    from hvla_jax import config as cfg_lib
+
+    cfg = cfg_lib.load_config_file(args.config) if args.config else cfg_lib.Config()
+    sets = list(args.set)
+    for flag, field in (("num_clips", "synth.num_clips"), ("seed", "synth.seed"),
+                        ("fps", "data.fps"), ("workers", "synth.workers")):  # fmt: skip
+        if getattr(args, flag, None) is not None:
+            sets.append(f"{field}={getattr(args, flag)}")
+    return cfg_lib.override(cfg, sets)
+
+
 def _synthesize(out: str, num_clips: int, seed: int, fps: float, workers: int) -> dict[str, Any]:
     from data_pipelines.synthetic import generate_clips
 
@@ -51,7 +64,8 @@ def _synthesize(out: str, num_clips: int, seed: int, fps: float, workers: int) -
 
 
 def data_synth(args: argparse.Namespace) -> int:
-    _synthesize(args.out, args.num_clips, args.seed, args.fps, args.workers)
+    cfg = resolve_config(args)
+    _synthesize(args.out, cfg.synth.num_clips, cfg.synth.seed, cfg.data.fps, cfg.synth.workers)
     if args.summary:
         _summary_plot(args.out, os.path.join(args.out, "summary.png"))
     return EXIT_OK
@@ -330,8 +344,9 @@ def quickstart(args: argparse.Namespace) -> int:
     from data_pipelines.dataset import MotionDataset
     from hvla_jax import viz
 
+    cfg = resolve_config(args)
     data_dir = os.path.join(args.out, "data")
-    _synthesize(data_dir, args.num_clips, args.seed, 20.0, args.workers)
+    _synthesize(data_dir, cfg.synth.num_clips, cfg.synth.seed, cfg.data.fps, cfg.synth.workers)
     ds = MotionDataset(data_dir)
     print_statistics(dataset_statistics(ds))
     _summary_plot(data_dir, os.path.join(args.out, "summary.png"))

@@ -47,6 +47,24 @@ class Config:
     synth: SynthConfig = SynthConfig()
 
 
+def load_config_file(path: str) -> Config:
+    """Run an experiment file's ``get_config()`` (the big_vision / ml_collections convention)."""
+    import importlib.util
+    import os
+
+    if not os.path.isfile(path):
+        raise ValueError(f"--config {path}: no such file")
+    spec = importlib.util.spec_from_file_location("_hvla_experiment_config", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if not hasattr(module, "get_config"):
+        raise ValueError(f"--config {path}: the file defines no get_config()")
+    cfg = module.get_config()
+    if not isinstance(cfg, Config):
+        raise ValueError(f"--config {path}: get_config() returned {type(cfg).__name__}, not Config")
+    return cfg
+
+
 def to_dict(cfg) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 

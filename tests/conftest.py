@@ -1,0 +1,61 @@
+"""Shared test fixtures: small plausible motion built in the tests, no files from outside."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import numpy as np
+import pytest
+
+# A standing pose facing +x (y is the subject's left), metres, z up, in skeleton order.
+REST_POSE = np.array(
+    [
+        [0.00, 0.00, 0.95],  # pelvis
+        [0.00, 0.09, 0.90],  # left_hip
+        [0.02, 0.10, 0.50],  # left_knee
+        [0.00, 0.10, 0.08],  # left_ankle
+        [0.00, -0.09, 0.90],  # right_hip
+        [0.02, -0.10, 0.50],  # right_knee
+        [0.00, -0.10, 0.08],  # right_ankle
+        [0.00, 0.00, 1.30],  # spine
+        [0.01, 0.00, 1.62],  # head
+        [0.00, 0.18, 1.42],  # left_shoulder
+        [0.00, 0.20, 1.14],  # left_elbow
+        [0.02, 0.21, 0.88],  # left_wrist
+        [0.00, -0.18, 1.42],  # right_shoulder
+        [0.00, -0.20, 1.14],  # right_elbow
+        [0.02, -0.21, 0.88],  # right_wrist
+    ],
+    dtype=np.float32,
+)
+
+
+def turning_walk(num_frames: int = 120, fps: float = 20.0, start_yaw: float = 0.7) -> np.ndarray:
+    """A body that moves along a curve while turning to face its direction of travel, with
+    arm swing and a little bob: [T, 15, 3], starting away from the origin."""
+    t = np.arange(num_frames) / fps
+    yaw = start_yaw + 0.6 * t  # turns left at 0.6 rad/s
+    speed = 1.2
+    # integrate the heading to get a path
+    x = 1.5 + np.cumsum(speed * np.cos(yaw)) / fps
+    y = -2.0 + np.cumsum(speed * np.sin(yaw)) / fps
+    pose = np.repeat(REST_POSE[None], num_frames, 0).copy()
+    swing = 0.25 * np.sin(2 * np.pi * 1.0 * t)
+    pose[:, 11, 0] += swing  # left wrist forward/back
+    pose[:, 14, 0] -= swing
+    pose[:, 3, 0] += 0.3 * np.sin(2 * np.pi * 1.0 * t + np.pi)
+    pose[:, 6, 0] += 0.3 * np.sin(2 * np.pi * 1.0 * t)
+    pose[:, :, 2] += 0.02 * np.sin(4 * np.pi * t)[:, None] * (pose[:, :, 2] > 0.3)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    px, py = pose[..., 0].copy(), pose[..., 1].copy()
+    pose[..., 0] = c * px - s * py + x[:, None]
+    pose[..., 1] = s * px + c * py + y[:, None]
+    return pose.astype(np.float32)
+
+
+@pytest.fixture
+def walk_joints() -> np.ndarray:
+    return turning_walk()

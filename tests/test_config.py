@@ -1,0 +1,29 @@
+import dataclasses
+import json
+
+import pytest
+
+from hvla_jax import config as cfg
+
+
+def test_config_is_frozen_hashable_and_round_trips():
+    c = cfg.Config()
+    hash(c)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.data.fps = 30.0
+    again = cfg.from_dict(cfg.Config, json.loads(cfg.to_json(c)))
+    assert again == c
+
+
+def test_override():
+    c = cfg.override(cfg.Config(), ["data.fps=30", "synth.num_clips=10", "data.canonicalize=false"])
+    assert c.data.fps == 30.0 and isinstance(c.data.fps, float)
+    assert c.synth.num_clips == 10 and c.data.canonicalize is False
+    with pytest.raises(ValueError, match="no field 'fsp'"):
+        cfg.override(c, ["data.fsp=3"])
+    with pytest.raises(ValueError, match="expected int"):
+        cfg.override(c, ["synth.num_clips=many"])
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        cfg.override(c, ["data.fps"])
+    with pytest.raises(ValueError, match="unknown fields"):
+        cfg.from_dict(cfg.DataConfig, {"fps": 20.0, "bogus": 1})
