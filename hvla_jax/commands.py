@@ -99,7 +99,11 @@ def data_build(args: argparse.Namespace) -> int:
     items = source.list_items(args.path)
     if not items:
         raise MotionDataError(f"no {args.source} files found", path=args.path)
-    opts: dict[str, Any] = {"fps": args.fps, "skeleton_map": _joint_map(args.joint_map)}
+    opts: dict[str, Any] = {
+        "fps": args.fps,
+        "skeleton_map": _joint_map(args.joint_map),
+        "root": args.path,  # source ids relative to the local copy
+    }
     if args.quality:
         opts["quality"] = args.quality
     bad: list[dict[str, str]] = []
