@@ -46,11 +46,13 @@ def test_smpl_maps_pick_the_right_indices():
 
 
 def test_bvh_map_detection_prefers_the_highest_spine_and_strips_namespaces():
-    lafan = ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot",
-             "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftShoulder", "LeftArm",
-             "LeftForeArm", "LeftHand", "RightShoulder", "RightArm", "RightForeArm", "RightHand"]  # fmt: skip
+    lafan = (
+        "Hips LeftUpLeg LeftLeg LeftFoot RightUpLeg RightLeg RightFoot Spine Spine1 Spine2 Neck "
+        "Head LeftShoulder LeftArm LeftForeArm LeftHand RightShoulder RightArm RightForeArm "
+        "RightHand"
+    ).split()
     assert S.detect_bvh_map(lafan).name == "lafan1_bvh"
-    cmu = [n for n in lafan if n != "Spine2"] + ["LowerBack", "Neck1"]
+    cmu = [n for n in lafan if n != "Spine2"] + ["LowerBack", "Neck1"]  # no Spine2 in CMU
     assert S.detect_bvh_map(cmu).name == "cmu_bvh"
     mixamo = ["mixamorig:" + n for n in lafan]
     assert S.detect_bvh_map(mixamo).joints["spine"] == "Spine2"
