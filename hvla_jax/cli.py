@@ -6,6 +6,7 @@
     hvla data check PATH                 validate a file or folder; non-zero exit on a bad one
     hvla data stats DIR                  print a dataset's statistics
     hvla show CLIP --out FILE            render a clip (a motion file, or DATASET_DIR:INDEX)
+    hvla tokenizer train|eval|encode|decode   the compositional motion tokenizer
 
 Errors in the user's input are printed as one line naming the file and what was expected,
 with no traceback, and the exit status is non-zero.
@@ -14,7 +15,6 @@ with no traceback, and the exit status is non-zero.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 
@@ -73,6 +73,34 @@ def _add_config_args(p) -> None:
     p.add_argument("--workers", type=int, help="= --set synth.workers=W")
 
 
+def _add_tokenizer_parser(sub) -> None:
+    tok = sub.add_parser("tokenizer", help="train, evaluate and use the motion tokenizer")
+    tsub = tok.add_subparsers(dest="tokenizer_command", required=True)
+    train = tsub.add_parser("train", help="train (or resume) a tokenizer")
+    train.add_argument("--data", required=True, help="dataset folder (hvla data synth/build)")
+    train.add_argument("--workdir", required=True, help="checkpoints, logs; resumes if present")
+    train.add_argument("--config", help="experiment file (experiments/tokenizer_*.py)")
+    train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    train.add_argument("--steps", type=int, help="= --set tokenizer_train.steps=N")
+    train.add_argument("--no-progress", action="store_true")
+    ev = tsub.add_parser("eval", help="reconstruction quality on held-out clips")
+    ev.add_argument("--workdir", required=True)
+    ev.add_argument("--data", required=True)
+    ev.add_argument("--split", default="test")
+    ev.add_argument("--split-key", default="split_random",
+                    help="split_random | split_param | split_phrasing")  # fmt: skip
+    ev.add_argument("--limit", type=int, default=1000, help="at most this many clips")
+    ev.add_argument("--out", help="write the metrics as JSON here")
+    enc = tsub.add_parser("encode", help="a clip to tokens (.npy [T/4, P] int32)")
+    enc.add_argument("--workdir", required=True)
+    enc.add_argument("--clip", required=True, help="a motion file or DATASET_DIR:INDEX")
+    enc.add_argument("--out", required=True, help=".npy")
+    dec = tsub.add_parser("decode", help="tokens to motion (.npz of joints, or .gif/.mp4)")
+    dec.add_argument("--workdir", required=True)
+    dec.add_argument("--tokens", required=True, help=".npy of [T', P] token ids")
+    dec.add_argument("--out", required=True, help=".npz, .gif or .mp4")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hvla", description="Humanoid-VLA in JAX: motion data, models and the G1 controller"
@@ -85,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(quick)
 
     _add_data_parser(sub)
+    _add_tokenizer_parser(sub)
 
     show = sub.add_parser("show", help="render a clip to GIF/MP4")
     show.add_argument("clip", help="a .npy/.npz/.bvh file, or DATASET_DIR:INDEX")
@@ -107,6 +136,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax.commands import show
 
             return show(args)
+        if args.command == "tokenizer":
+            from hvla_jax import tokenizer_commands
+
+            return getattr(tokenizer_commands, args.tokenizer_command)(args)
         from hvla_jax import commands
 
         return getattr(commands, f"data_{args.data_command}")(args)

@@ -38,9 +38,8 @@ def resolve_config(args: argparse.Namespace):
 
 
 def _synthesize(out: str, num_clips: int, seed: int, fps: float, workers: int) -> dict[str, Any]:
-    from data_pipelines.synthetic import generate_clips
-
     from data_pipelines.dataset import write_dataset
+    from data_pipelines.synthetic import generate_clips
 
     if num_clips < 1:
         raise ValueError(f"--num-clips: expected at least 1, got {num_clips}")

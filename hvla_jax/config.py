@@ -42,9 +42,86 @@ class SynthConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class TokenizerConfig:
+    """The motion tokenizer (a VQ-VAE per body part, or one whole-body VQ-VAE as baseline).
+
+    layout: "parts" (5 encoders/codebooks/decoders, the seed's compositional tokenizer) or
+      "whole_body" (one of each over all 93 features; T2M-GPT style).
+    num_codes: codes per codebook (K). For "whole_body" the codebook holds
+      ``num_codes * 5`` codes unless ``whole_body_codes`` is set: the same total code budget.
+    code_dim: dimension of a code vector (D).
+    width: channels of the convolutional encoder/decoder (per part for "parts").
+    down_t: number of stride-2 temporal downsamplings (frames per token = 2 ** down_t).
+    depth, dilation_growth: residual blocks per level and their dilation growth.
+    cross_part: each part's decoder also sees the other parts' latents.
+    """
+
+    layout: str = "parts"
+    num_codes: int = 1024
+    whole_body_codes: int = 0
+    code_dim: int = 128
+    width: int = 256
+    down_t: int = 2
+    depth: int = 3
+    dilation_growth: int = 3
+    cross_part: bool = False
+    ema_decay: float = 0.99
+    # a code whose EMA usage falls below this fraction of the uniform share 1/K is "dead" and
+    # restarted from an encoder output of the current batch
+    dead_threshold: float = 0.03
+    commitment: float = 0.02
+    velocity_weight: float = 0.5
+
+    @property
+    def frames_per_token(self) -> int:
+        return 2**self.down_t
+
+    @property
+    def num_streams(self) -> int:
+        return 5 if self.layout == "parts" else 1
+
+    @property
+    def codebook_size(self) -> int:
+        if self.layout == "parts":
+            return self.num_codes
+        return self.whole_body_codes or self.num_codes * 5
+
+    def validate(self) -> None:
+        if self.layout not in ("parts", "whole_body"):
+            raise ValueError(
+                f"tokenizer.layout: expected 'parts' or 'whole_body', got {self.layout!r}"
+            )
+        for name in ("num_codes", "code_dim", "width", "depth"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"tokenizer.{name}: expected a positive integer")
+        if self.down_t < 0:
+            raise ValueError("tokenizer.down_t: expected >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class TokenizerTrainConfig:
+    """Optimisation of the tokenizer: AdamW with linear warm-up then cosine decay."""
+
+    steps: int = 20000
+    batch_size: int = 128
+    window: int = 64  # frames per training window (a multiple of frames_per_token)
+    learning_rate: float = 2e-4
+    warmup_steps: int = 500
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    seed: int = 0
+    log_every: int = 100
+    eval_every: int = 2000
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     data: DataConfig = DataConfig()
     synth: SynthConfig = SynthConfig()
+    tokenizer: TokenizerConfig = TokenizerConfig()
+    tokenizer_train: TokenizerTrainConfig = TokenizerTrainConfig()
 
 
 def load_config_file(path: str) -> Config:

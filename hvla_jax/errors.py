@@ -20,3 +20,7 @@ class MotionDataError(ValueError):
         if self.path is not None:
             return self
         return MotionDataError(self.reason, path=path, field=self.field)
+
+
+class CheckpointError(MotionDataError):
+    """A checkpoint or work directory that cannot be used as asked (e.g. another config)."""

@@ -1,0 +1,68 @@
+"""Fixed-length windows of normalised features, sampled deterministically from a dataset.
+
+A batch is a function of (seed, step) alone, so a resumed run sees exactly the batches an
+uninterrupted run would have seen.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from data_pipelines.dataset import MotionDataset
+from hvla_jax import features as F
+from hvla_jax.errors import MotionDataError
+
+
+class FeatureWindows:
+    """Normalised feature windows [window, 93] from the clips of one split.
+
+    Clips shorter than ``window`` frames are not sampled (they are counted in ``skipped``).
+    Windows are drawn uniformly over all valid start frames of all clips.
+    """
+
+    def __init__(
+        self,
+        ds: MotionDataset,
+        *,
+        window: int,
+        split: str | None = "train",
+        split_key: str = "split_random",
+        stats: F.FeatureStats | None = None,
+    ):
+        if window < 2:
+            raise ValueError(f"window: expected at least 2 frames, got {window}")
+        self.window = window
+        self.fps = ds.fps
+        self.stats = stats or ds.stats
+        idx = ds.indices(split, split_key)
+        self.features: list[np.ndarray] = []
+        self.skipped = 0
+        for i in idx:
+            joints = ds.joints(i)
+            if joints.shape[0] < window:
+                self.skipped += 1
+                continue
+            f = F.extract_features(joints, ds.fps)
+            self.features.append(((f - self.stats.mean) / self.stats.std).astype(np.float32))
+        if not self.features:
+            raise MotionDataError(
+                f"no clip of split {split_key}={split} has {window} frames or more "
+                f"({len(idx)} clips in the split, {self.skipped} shorter)",
+                path=ds.path,
+            )
+        starts = np.array([f.shape[0] - window + 1 for f in self.features])
+        self._cum = np.cumsum(starts)
+        self.num_windows = int(self._cum[-1])
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+    def batch(self, seed: int, step: int, batch_size: int) -> np.ndarray:
+        """[batch_size, window, 93] float32; the same (seed, step) gives the same batch."""
+        rng = np.random.default_rng([seed, step])
+        flat = rng.integers(0, self.num_windows, size=batch_size)
+        clip = np.searchsorted(self._cum, flat, side="right")
+        start = flat - np.concatenate([[0], self._cum[:-1]])[clip]
+        return np.stack(
+            [self.features[c][s : s + self.window] for c, s in zip(clip, start, strict=True)]
+        )

@@ -1,0 +1,135 @@
+"""Orbax checkpoints with the config saved beside them.
+
+A work directory holds ``config.json`` (the full config the run was started with) and
+``checkpoints/<step>/`` (orbax, the state pytree plus extra JSON). Resuming with a different
+config is refused with the fields that differ, so a checkpoint is never silently reinterpreted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+from hvla_jax.errors import CheckpointError
+
+
+def config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    """Human-readable differences between two nested config dicts."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        name = f"{prefix}{k}"
+        if k not in a or k not in b:
+            out.append(f"{name} (only in {'the checkpoint' if k in a else 'this run'})")
+        elif isinstance(a[k], dict) and isinstance(b[k], dict):
+            out += config_diff(a[k], b[k], name + ".")
+        elif a[k] != b[k]:
+            out.append(f"{name}: checkpoint {a[k]!r}, this run {b[k]!r}")
+    return out
+
+
+def get_path(d: dict[str, Any], dotted: str):
+    for key in dotted.split("."):
+        if not isinstance(d, dict) or key not in d:
+            return None
+        d = d[key]
+    return d
+
+
+class Checkpointer:
+    """Save and restore one training state pytree under ``workdir``.
+
+    must_match: dotted config paths (sections or fields) that must be equal to resume;
+      the rest (e.g. the number of steps, the logging period) may change between runs.
+    """
+
+    def __init__(
+        self,
+        workdir: str,
+        config: dict[str, Any],
+        *,
+        must_match: tuple[str, ...],
+        max_to_keep: int = 3,
+    ):
+        self.workdir = os.path.abspath(workdir)
+        self.config = config
+        self.must_match = must_match
+        os.makedirs(self.workdir, exist_ok=True)
+        self._check_config()
+        self.manager = ocp.CheckpointManager(
+            os.path.join(self.workdir, "checkpoints"),
+            options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+        )
+
+    @property
+    def config_path(self) -> str:
+        return os.path.join(self.workdir, "config.json")
+
+    def _check_config(self) -> None:
+        if not os.path.exists(self.config_path):
+            with open(self.config_path, "w") as f:
+                json.dump(self.config, f, indent=2, sort_keys=True)
+            return
+        saved = load_config_json(self.workdir)
+        diffs = config_diff(
+            {k: get_path(saved, k) for k in self.must_match},
+            {k: get_path(self.config, k) for k in self.must_match},
+        )
+        if diffs:
+            raise CheckpointError(
+                "was made with another config; differs in " + "; ".join(diffs)
+                + " (use a new --workdir, or the same config)",
+                path=self.config_path,
+            )  # fmt: skip
+        # the fields allowed to change (e.g. a longer schedule) are refreshed
+        with open(self.config_path, "w") as f:
+            json.dump(self.config, f, indent=2, sort_keys=True)
+
+    def latest_step(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, step: int, state, extra: dict[str, Any] | None = None) -> None:
+        self.manager.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state),
+                extra=ocp.args.JsonSave(extra or {}),
+            ),
+        )
+
+    def restore(self, abstract_state, step: int | None = None):
+        """(state, extra) of ``step`` (default: the latest). abstract_state: a like-shaped pytree."""
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise CheckpointError("no checkpoint to restore", path=self.workdir)
+        target = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, abstract_state)
+        out = self.manager.restore(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(target), extra=ocp.args.JsonRestore()
+            ),
+        )
+        return out["state"], out["extra"]
+
+    def wait(self) -> None:
+        self.manager.wait_until_finished()
+
+    def close(self) -> None:
+        self.manager.wait_until_finished()
+        self.manager.close()
+
+
+def load_config_json(workdir: str) -> dict[str, Any]:
+    path = os.path.join(workdir, "config.json")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise CheckpointError(
+            "no config.json: not a training work directory", path=workdir
+        ) from None
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"not valid JSON: {e}", path=path) from None

@@ -1,0 +1,176 @@
+"""Clips to tokens and back, and token-level editing.
+
+A :class:`MotionTokenizer` bundles what encoding needs — the config, the encoder/decoder
+parameters, the codebooks and the feature statistics — as one pytree, so it can be passed to
+jitted functions and saved whole.
+
+Tokens of a clip are ``[T', P]`` int32: T' = ceil(T / frames_per_token) token steps, one column
+per stream (P = 5 body parts in token order for the compositional tokenizer, 1 for the
+whole-body baseline). Editing works on the columns: take one part's column from another clip,
+or mask it (``MASK``), then decode.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hvla_jax import features as F
+from hvla_jax import skeleton
+from hvla_jax.config import TokenizerConfig
+from hvla_jax.errors import MotionDataError
+from hvla_jax.tokenizer import quantizer as vq
+from hvla_jax.tokenizer.model import VQAutoencoder
+from hvla_jax.tokenizer.training import from_streams, make_model, to_streams
+
+MASK = -1  # a masked token: decoded from a zero latent
+
+
+@flax.struct.dataclass
+class MotionTokenizer:
+    params: dict
+    codebook: jnp.ndarray  # [P, K, D]
+    mean: jnp.ndarray  # [93]
+    std: jnp.ndarray  # [93]
+    cfg: TokenizerConfig = flax.struct.field(pytree_node=False)
+    fps: float = flax.struct.field(pytree_node=False, default=20.0)
+
+    @property
+    def frames_per_token(self) -> int:
+        return self.cfg.frames_per_token
+
+
+@jax.jit
+def encode_features(tok: MotionTokenizer, x):
+    """Normalised features [B, T, 93] (T a multiple of frames_per_token) -> tokens [B, T', P]."""
+    model = make_model(tok.cfg)
+    z = model.apply({"params": tok.params}, to_streams(x, tok.cfg), method=VQAutoencoder.encode)
+    p, b, t, d = z.shape
+    idx = vq.nearest_codes(z.reshape(p, b * t, d), tok.codebook)
+    return jnp.moveaxis(idx.reshape(p, b, t), 0, -1).astype(jnp.int32)
+
+
+@jax.jit
+def decode_tokens(tok: MotionTokenizer, tokens):
+    """Tokens [B, T', P] (``MASK`` allowed) -> normalised features [B, T' * frames_per_token, 93]."""
+    idx = jnp.moveaxis(tokens, -1, 0)  # [P, B, T']
+    zq = vq.lookup(tok.codebook, jnp.maximum(idx, 0))
+    zq = jnp.where((idx == MASK)[..., None], 0.0, zq)
+    model = make_model(tok.cfg)
+    out = model.apply({"params": tok.params}, zq, method=VQAutoencoder.decode)
+    return from_streams(out, tok.cfg)
+
+
+def _check_features(x, tok: MotionTokenizer):
+    if x.ndim != 3 or x.shape[-1] != F.FEATURE_DIM:
+        raise MotionDataError(
+            f"expected [B, T, {F.FEATURE_DIM}] features, got {list(x.shape)}", field="features"
+        )
+
+
+def pad_to_tokens(x, frames_per_token: int):
+    """Edge-pad time (axis -2) up to a multiple of frames_per_token. [..., T, C] -> [..., T', C]."""
+    t = x.shape[-2]
+    extra = (-t) % frames_per_token
+    if extra == 0:
+        return x
+    pad = [(0, 0)] * (x.ndim - 2) + [(0, extra), (0, 0)]
+    return np.pad(np.asarray(x), pad, mode="edge")
+
+
+def normalize(tok: MotionTokenizer, feats):
+    return (feats - np.asarray(tok.mean)) / np.asarray(tok.std)
+
+
+def encode(tok: MotionTokenizer, joints, *, path: str | None = None) -> np.ndarray:
+    """A clip's joints [T, 15, 3] at ``tok.fps`` -> tokens [ceil(T / frames_per_token), P]."""
+    joints = np.asarray(joints, np.float32)
+    fpt = tok.frames_per_token
+    if joints.ndim != 3 or joints.shape[1:] != (skeleton.NUM_JOINTS, 3):
+        raise MotionDataError(f"expected [T, 15, 3], got {list(joints.shape)}", path, "joints")
+    if joints.shape[0] < max(fpt, 2):
+        raise MotionDataError(
+            f"clip has {joints.shape[0]} frames; the tokenizer needs at least {max(fpt, 2)} "
+            f"(one token covers {fpt} frames)",
+            path,
+            "joints",
+        )
+    x = normalize(tok, F.extract_features(joints, tok.fps))
+    return np.asarray(encode_features(tok, jnp.asarray(pad_to_tokens(x[None], fpt))))[0]
+
+
+def encode_normalized_features(tok: MotionTokenizer, x) -> np.ndarray:
+    """Normalised features [B, T, 93] -> tokens [B, ceil(T / fpt), P] (edge-padded in time)."""
+    x = np.asarray(x, np.float32)
+    _check_features(x, tok)
+    if x.shape[1] < tok.frames_per_token:
+        raise MotionDataError(
+            f"{x.shape[1]} frames is shorter than one token ({tok.frames_per_token} frames)",
+            field="features",
+        )
+    return np.asarray(encode_features(tok, jnp.asarray(pad_to_tokens(x, tok.frames_per_token))))
+
+
+def _check_tokens(tokens, tok: MotionTokenizer) -> np.ndarray:
+    tokens = np.asarray(tokens)
+    p, k = tok.codebook.shape[0], tok.codebook.shape[1]
+    if tokens.ndim != 2 or tokens.shape[1] != p:
+        raise MotionDataError(
+            f"expected [T', {p}] tokens, got {list(tokens.shape)}", field="tokens"
+        )
+    if not np.issubdtype(tokens.dtype, np.integer):
+        raise MotionDataError(f"expected integer tokens, got {tokens.dtype}", field="tokens")
+    bad = (tokens != MASK) & ((tokens < 0) | (tokens >= k))
+    if bad.any():
+        raise MotionDataError(
+            f"token ids must be in [0, {k}) or MASK ({MASK}); got {tokens[bad][:5].tolist()}",
+            field="tokens",
+        )
+    return tokens.astype(np.int32)
+
+
+def decode(tok: MotionTokenizer, tokens, *, num_frames: int | None = None) -> np.ndarray:
+    """Tokens [T', P] -> joints [T' * frames_per_token, 15, 3] (or the first ``num_frames``),
+    in the canonical frame (root at the origin facing +x at frame 0)."""
+    tokens = _check_tokens(tokens, tok)
+    x = decode_tokens(tok, jnp.asarray(tokens[None]))[0]
+    joints = np.asarray(F.recover_joints(x * tok.std + tok.mean, tok.fps))
+    return joints[:num_frames] if num_frames is not None else joints
+
+
+def reconstruct(tok: MotionTokenizer, joints) -> np.ndarray:
+    """encode then decode, cropped to the input length. [T, 15, 3] -> [T, 15, 3]."""
+    return decode(tok, encode(tok, joints), num_frames=np.asarray(joints).shape[0])
+
+
+def _part(tok: MotionTokenizer, part: str | int) -> int:
+    if tok.cfg.layout != "parts":
+        raise ValueError(
+            f"part editing needs the compositional tokenizer (layout 'parts'); this one is "
+            f"{tok.cfg.layout!r}"
+        )
+    return skeleton.part_index(part) if isinstance(part, str) else int(part)
+
+
+def replace_part(tok: MotionTokenizer, tokens, donor, part: str | int) -> np.ndarray:
+    """``tokens`` with one part's column taken from ``donor`` (both [T', 5]).
+
+    The result has the length of ``tokens``; a shorter donor is repeated cyclically, so the
+    legs of a long walk can carry the arms of a short wave.
+    """
+    p = _part(tok, part)
+    tokens = _check_tokens(tokens, tok).copy()
+    donor = _check_tokens(donor, tok)
+    reps = -(-tokens.shape[0] // donor.shape[0])
+    tokens[:, p] = np.tile(donor[:, p], reps)[: tokens.shape[0]]
+    return tokens
+
+
+def mask_part(tok: MotionTokenizer, tokens, part: str | int) -> np.ndarray:
+    """``tokens`` with one part's column set to ``MASK``."""
+    p = _part(tok, part)
+    tokens = _check_tokens(tokens, tok).copy()
+    tokens[:, p] = MASK
+    return tokens

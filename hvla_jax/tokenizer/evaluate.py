@@ -1,0 +1,93 @@
+"""Reconstruction quality of a tokenizer on whole clips (no I/O).
+
+Each clip is canonicalised, turned into normalised features, edge-padded to a length bucket
+(so a few compiled shapes serve every length), encoded, decoded, cropped back and recovered
+to joints; errors are measured against the canonical ground-truth joints — so the global
+MPJPE includes any drift of the integrated root trajectory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import jax.numpy as jnp
+import numpy as np
+
+from hvla_jax import features as F
+from hvla_jax import metrics
+from hvla_jax.clip import canonicalize
+from hvla_jax.tokenizer import api
+from hvla_jax.tokenizer import quantizer as vq
+from hvla_jax.tokenizer.training import stream_names
+
+
+def _bucket(t: int, size: int) -> int:
+    return -(-t // size) * size
+
+
+def reconstruct_batch(tok: api.MotionTokenizer, clips: list[np.ndarray], *, bucket: int = 32):
+    """Reconstruct joint arrays [T_i, 15, 3]; returns (reconstructions, targets, tokens) lists."""
+    bucket = _bucket(bucket, tok.frames_per_token)
+    targets = [canonicalize(np.asarray(j, np.float32)) for j in clips]
+    feats = [np.asarray(api.normalize(tok, F.extract_features(j, tok.fps))) for j in targets]
+    groups: dict[int, list[int]] = {}
+    for i, f in enumerate(feats):
+        if f.shape[0] < tok.frames_per_token:
+            raise ValueError(
+                f"clip {i} has {f.shape[0]} frames, fewer than one token ({tok.frames_per_token})"
+            )
+        groups.setdefault(_bucket(f.shape[0], bucket), []).append(i)
+    recon: list[np.ndarray | None] = [None] * len(clips)
+    tokens: list[np.ndarray | None] = [None] * len(clips)
+    for length, members in groups.items():
+        x = np.stack(
+            [
+                np.pad(feats[i], [(0, length - feats[i].shape[0]), (0, 0)], mode="edge")
+                for i in members
+            ]
+        )
+        idx = api.encode_features(tok, jnp.asarray(x))
+        out = api.decode_tokens(tok, idx)
+        joints = np.asarray(F.recover_joints(out * tok.std + tok.mean, tok.fps))
+        for row, i in enumerate(members):
+            t = feats[i].shape[0]
+            recon[i] = joints[row, :t]
+            tokens[i] = np.asarray(idx[row, : -(-t // tok.frames_per_token)])
+    return recon, targets, tokens
+
+
+def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: int = 32) -> dict:
+    """Mean errors over clips (each clip weighted by its frames) and codebook use.
+
+    Keys: mpjpe_mm (global), mpjpe_root_mm (root-relative), pa_mpjpe_mm, vel_err_mm_s,
+    accel_err_mm_s2, perplexity/<stream>, used_codes/<stream> (fraction of K), clips, frames.
+    """
+    clips = [np.asarray(c) for c in clips]
+    if not clips:
+        raise ValueError("evaluate: no clips")
+    recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket)
+    sums: dict[str, float] = {}
+    frames = 0
+    for r, t in zip(recon, targets, strict=True):
+        n = t.shape[0]
+        frames += n
+        vals = {
+            "mpjpe_mm": metrics.mpjpe(r, t),
+            "mpjpe_root_mm": metrics.mpjpe(r, t, root_relative=True),
+            "pa_mpjpe_mm": metrics.pa_mpjpe(r, t),
+            "vel_err_mm_s": metrics.velocity_error(r, t, tok.fps),
+            "accel_err_mm_s2": metrics.acceleration_error(r, t, tok.fps),
+        }
+        for k, v in vals.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * n
+    out = {k: v / frames for k, v in sums.items()}
+    all_idx = np.concatenate(tokens, axis=0).T  # [P, N]
+    k = int(tok.codebook.shape[1])
+    ppl = np.asarray(vq.perplexity(jnp.asarray(all_idx), k))
+    for i, name in enumerate(stream_names(tok.cfg)):
+        out[f"perplexity/{name}"] = float(ppl[i])
+        out[f"perplexity_fraction/{name}"] = float(ppl[i]) / k
+        out[f"used_codes/{name}"] = len(np.unique(all_idx[i])) / k
+    out["clips"] = len(clips)
+    out["frames"] = frames
+    return out

@@ -1,0 +1,212 @@
+"""The tokenizer's training state, objective and compiled step (pure; no I/O).
+
+Objective (per batch of normalised feature windows x [B, T, 93]):
+
+    L = L_rec + w_vel * L_vel + beta * L_commit
+
+* L_rec: smooth-L1 between reconstructed and input features (the padding of narrower parts is
+  dropped before the loss).
+* L_vel: smooth-L1 on the velocity channels (joint velocities, root velocity and yaw rate),
+  the T2M-GPT velocity term.
+* L_commit: ||z - sg(e)||^2, pulling encoder outputs to their codes.
+* The embedding term ||sg(z) - e||^2 is minimised in closed form by the EMA codebook update
+  (outside the gradient path); its value is logged as ``embedding``.
+
+Gradients reach the encoder through the straight-through estimator. After the optimiser step
+the codebooks get their EMA update and dead codes are restarted, inside the same compiled step.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from hvla_jax import features as F
+from hvla_jax import metrics
+from hvla_jax.config import TokenizerConfig, TokenizerTrainConfig
+from hvla_jax.tokenizer import quantizer as vq
+from hvla_jax.tokenizer.model import VQAutoencoder
+
+# --------------------------------------------------------------------------------------------
+# Stream layout: features [B, T, 93] <-> streams [P, B, T, F]
+
+
+def stream_width(cfg: TokenizerConfig) -> int:
+    return F.MAX_PART_DIM if cfg.layout == "parts" else F.FEATURE_DIM
+
+
+def to_streams(x, cfg: TokenizerConfig):
+    """[B, T, 93] -> [P, B, T, F] (parts padded to 19 wide; whole body: P = 1, F = 93)."""
+    if cfg.layout == "parts":
+        return jnp.moveaxis(F.stack_parts(x), -2, 0)
+    return x[None]
+
+
+def from_streams(s, cfg: TokenizerConfig):
+    """Inverse of :func:`to_streams`: [P, B, T, F] -> [B, T, 93]."""
+    if cfg.layout == "parts":
+        return F.unstack_parts(jnp.moveaxis(s, 0, -2))
+    return s[0]
+
+
+def velocity_mask():
+    """[93] float: 1 on velocity channels (joint velocities, root velocity, yaw rate)."""
+    names = F.FEATURE_NAMES
+    return jnp.asarray(
+        [1.0 if (".vel_" in n or n == "root.yaw_rate") else 0.0 for n in names], jnp.float32
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# State
+
+
+@flax.struct.dataclass
+class TrainState:
+    step: jnp.ndarray
+    params: Any
+    opt_state: Any
+    vq: vq.VQState
+    rng: jnp.ndarray
+
+
+def make_optimizer(tcfg: TokenizerTrainConfig) -> optax.GradientTransformation:
+    """AdamW with linear warm-up to ``learning_rate`` then cosine decay to 1% of it."""
+    schedule = optax.warmup_cosine_decay_schedule(
+        init_value=0.0,
+        peak_value=tcfg.learning_rate,
+        warmup_steps=max(1, tcfg.warmup_steps),
+        decay_steps=max(tcfg.steps, tcfg.warmup_steps + 1),
+        end_value=tcfg.learning_rate * 0.01,
+    )
+    return optax.chain(
+        optax.clip_by_global_norm(tcfg.grad_clip),
+        optax.adamw(schedule, weight_decay=tcfg.weight_decay),
+    )
+
+
+def make_model(cfg: TokenizerConfig) -> VQAutoencoder:
+    cfg.validate()
+    return VQAutoencoder(cfg, stream_width(cfg))
+
+
+def init_state(cfg: TokenizerConfig, tcfg: TokenizerTrainConfig, x_init, rng) -> TrainState:
+    """Parameters from ``rng``; codebooks seeded from the encoder outputs of x_init [B, T, 93]."""
+    model = make_model(cfg)
+    k_params, k_codes, k_state = jax.random.split(rng, 3)
+    streams = to_streams(jnp.asarray(x_init), cfg)
+    params = model.init(k_params, streams)["params"]
+    z = model.apply({"params": params}, streams, method=VQAutoencoder.encode)
+    p, b, t, d = z.shape
+    vq_state = vq.init_vq_state(z.reshape(p, b * t, d), cfg.codebook_size, k_codes)
+    opt_state = make_optimizer(tcfg).init(params)
+    return TrainState(jnp.zeros((), jnp.int32), params, opt_state, vq_state, k_state)
+
+
+# --------------------------------------------------------------------------------------------
+# Forward, loss, step
+
+
+def _smooth_l1(err):
+    a = jnp.abs(err)
+    return jnp.where(a < 1.0, 0.5 * err * err, a - 0.5)
+
+
+def forward(cfg: TokenizerConfig, params, vq_state: vq.VQState, x):
+    """x [B, T, 93] -> (reconstruction [B, T, 93], z [P, B, T', D], idx [P, B, T'], zq)."""
+    model = make_model(cfg)
+    z = model.apply({"params": params}, to_streams(x, cfg), method=VQAutoencoder.encode)
+    p, b, t, d = z.shape
+    zq_st, idx, zq = vq.quantize(z.reshape(p, b * t, d), vq_state.codebook)
+    out = model.apply({"params": params}, zq_st.reshape(p, b, t, d), method=VQAutoencoder.decode)
+    return from_streams(out, cfg), z, idx.reshape(p, b, t), zq.reshape(p, b, t, d)
+
+
+def joints_from_normalized(x, mean, std, fps: float):
+    """Normalised features [..., T, 93] -> joints [..., T, 15, 3] (canonical frame)."""
+    return F.recover_joints(x * std + mean, fps)
+
+
+def loss_fn(params, vq_state, x, cfg: TokenizerConfig):
+    recon, z, idx, zq = forward(cfg, params, vq_state, x)
+    rec = jnp.mean(_smooth_l1(recon - x))  # from_streams drops the padding of narrow parts
+    vmask = velocity_mask()
+    vel = jnp.sum(_smooth_l1(recon - x) * vmask) / (jnp.sum(vmask) * x.shape[0] * x.shape[1])
+    commit = jnp.mean(jnp.square(z - jax.lax.stop_gradient(zq)))
+    loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit
+    aux = {
+        "recon": recon,
+        "z": z,
+        "idx": idx,
+        "losses": {
+            "loss": loss,
+            "reconstruction": rec,
+            "velocity": vel,
+            "commitment": commit,
+            "embedding": commit,  # same value; minimised by the EMA update, not by gradients
+        },
+    }
+    return loss, aux
+
+
+def train_step(
+    state: TrainState,
+    x,
+    *,
+    cfg: TokenizerConfig,
+    tcfg: TokenizerTrainConfig,
+    mean,
+    std,
+    fps: float,
+):
+    """One optimisation step. x [B, T, 93] normalised features -> (new state, metrics)."""
+    optimizer = make_optimizer(tcfg)
+    (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, state.vq, x, cfg)
+    updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    z = aux["z"]
+    p, b, t, d = z.shape
+    zf, idx = z.reshape(p, b * t, d), aux["idx"].reshape(p, b * t)
+    rng, k_restart = jax.random.split(state.rng)
+    k = cfg.codebook_size
+    threshold = cfg.dead_threshold / k
+    new_vq = vq.ema_update(state.vq, zf, idx, decay=cfg.ema_decay)
+    dead = vq.dead_fraction(new_vq, threshold)
+    new_vq = vq.restart_dead_codes(new_vq, zf, k_restart, threshold=threshold)
+    m = dict(aux["losses"])
+    m["grad_norm"] = optax.global_norm(grads)
+    ppl = vq.perplexity(idx, k)
+    for i, name in enumerate(stream_names(cfg)):
+        m[f"perplexity/{name}"] = ppl[i]
+        m[f"dead_codes/{name}"] = dead[i]
+    m["perplexity/mean_fraction"] = jnp.mean(ppl) / k
+    pred = joints_from_normalized(aux["recon"], mean, std, fps)
+    target = joints_from_normalized(x, mean, std, fps)
+    m["mpjpe_mm"] = metrics.mpjpe(pred, target)
+    new_state = TrainState(state.step + 1, params, opt_state, new_vq, rng)
+    return new_state, m
+
+
+def stream_names(cfg: TokenizerConfig) -> tuple[str, ...]:
+    from hvla_jax import skeleton
+
+    return skeleton.PART_NAMES if cfg.layout == "parts" else ("whole_body",)
+
+
+def make_train_step(cfg: TokenizerConfig, tcfg: TokenizerTrainConfig, stats, fps: float):
+    """The jitted step, donating its state: (state, x) -> (state, metrics)."""
+    step = functools.partial(
+        train_step,
+        cfg=cfg,
+        tcfg=tcfg,
+        mean=jnp.asarray(np.asarray(stats.mean)),
+        std=jnp.asarray(np.asarray(stats.std)),
+        fps=fps,
+    )
+    return jax.jit(step, donate_argnums=0)

@@ -1,0 +1,95 @@
+"""What ``hvla tokenizer train|eval|encode|decode`` do (parsing lives in :mod:`hvla_jax.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from hvla_jax.errors import MotionDataError
+
+
+def _config(args: argparse.Namespace):
+    from hvla_jax import config as cfg_lib
+
+    cfg = cfg_lib.load_config_file(args.config) if args.config else cfg_lib.Config()
+    sets = list(args.set)
+    if args.steps is not None:
+        sets.append(f"tokenizer_train.steps={args.steps}")
+    return cfg_lib.override(cfg, sets)
+
+
+def train(args: argparse.Namespace) -> int:
+    from hvla_jax.tokenizer.runner import summarize
+    from hvla_jax.tokenizer.runner import train as run
+
+    cfg = _config(args)
+    _, last_eval = run(cfg, args.data, args.workdir, progress=not args.no_progress)
+    if last_eval:
+        print("held-out reconstruction:\n" + summarize(last_eval))
+    print(f"checkpoints in {args.workdir}")
+    return 0
+
+
+def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
+    from data_pipelines.dataset import MotionDataset
+    from hvla_jax.tokenizer.evaluate import evaluate
+    from hvla_jax.tokenizer.runner import eval_clips, load_tokenizer, summarize
+
+    tok = load_tokenizer(args.workdir)
+    ds = MotionDataset(args.data)
+    if abs(ds.fps - tok.fps) > 1e-6:
+        raise MotionDataError(f"dataset is at {ds.fps} fps, the tokenizer at {tok.fps}",
+                              path=args.data)  # fmt: skip
+    clips = eval_clips(ds, args.split, args.split_key, args.limit)
+    if not clips:
+        raise MotionDataError(f"no clips in split {args.split_key}={args.split}", path=args.data)
+    result = evaluate(tok, clips)
+    result.update({"split": args.split, "split_key": args.split_key, "data": args.data})
+    print(summarize(result))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def encode(args: argparse.Namespace) -> int:
+    from hvla_jax.commands import load_clip
+    from hvla_jax.tokenizer import api
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    tok = load_tokenizer(args.workdir)
+    clip = load_clip(args.clip, fps=tok.fps)
+    tokens = api.encode(tok, clip.joints, path=args.clip)
+    np.save(args.out, tokens)
+    print(f"wrote {args.out}: {tokens.shape[0]} token steps x {tokens.shape[1]} streams")
+    return 0
+
+
+def decode(args: argparse.Namespace) -> int:
+    from hvla_jax.tokenizer import api
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    tok = load_tokenizer(args.workdir)
+    try:
+        tokens = np.load(args.tokens)
+    except (OSError, ValueError) as e:
+        raise MotionDataError(f"not a valid .npy of token ids: {e}", path=args.tokens) from None
+    try:
+        joints = api.decode(tok, tokens)
+    except MotionDataError as e:
+        raise e.with_path(args.tokens) from None
+    ext = os.path.splitext(args.out)[1].lower()
+    if ext == ".npz":
+        np.savez(args.out, joints=joints, fps=np.float64(tok.fps))
+    elif ext in (".gif", ".mp4"):
+        from hvla_jax import viz
+
+        viz.render_clip([joints], args.out, fps=tok.fps, titles=[os.path.basename(args.tokens)])
+    else:
+        raise ValueError(f"--out {args.out}: expected .npz, .gif or .mp4")
+    print(f"wrote {args.out}: {joints.shape[0]} frames")
+    return 0

@@ -1,0 +1,268 @@
+"""The compositional motion tokenizer: quantiser, model, training, resumption, API, errors."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from data_pipelines.dataset import write_dataset
+from hvla_jax import config as C
+from hvla_jax import features as F
+from hvla_jax import skeleton as S
+from hvla_jax.clip import make_clip
+from hvla_jax.errors import CheckpointError, MotionDataError
+from hvla_jax.tokenizer import api, runner
+from hvla_jax.tokenizer import quantizer as vq
+from hvla_jax.tokenizer import training as T
+from tests.conftest import turning_walk
+
+TINY = C.TokenizerConfig(num_codes=32, code_dim=16, width=32, depth=1)
+TINY_TRAIN = C.TokenizerTrainConfig(
+    steps=60, batch_size=8, window=32, learning_rate=2e-3, warmup_steps=5,
+    log_every=30, eval_every=60, checkpoint_every=20,
+)  # fmt: skip
+
+
+def tiny_config(**train_overrides) -> C.Config:
+    return C.Config(
+        tokenizer=TINY, tokenizer_train=dataclasses.replace(TINY_TRAIN, **train_overrides)
+    )
+
+
+def _waving_walk(i):
+    j = turning_walk(60 + 8 * (i % 5), start_yaw=0.3 * i)
+    t = np.arange(j.shape[0]) / 20.0
+    j[:, S.LEFT_HAND, 2] += 0.3 * (i % 3) * np.sin(2 * np.pi * (0.5 + 0.2 * i) * t)
+    return j
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("tokds") / "ds"
+    clips = [
+        make_clip(_waving_walk(i), 20.0, meta={"split_random": "test" if i % 5 == 0 else "train"})
+        for i in range(25)
+    ]
+    write_dataset(clips, path, source="test", fps=20.0, progress=False)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory):
+    workdir = str(tmp_path_factory.mktemp("tokrun"))
+    state, ev = runner.train(tiny_config(), dataset, workdir, progress=False, tensorboard=False)
+    return workdir, state, ev
+
+
+# ---------------------------------------------------------------------------- quantiser
+
+
+def test_nearest_codes_match_brute_force():
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(3, 50, 4)).astype(np.float32)
+    cb = rng.normal(size=(3, 7, 4)).astype(np.float32)
+    idx = np.asarray(vq.nearest_codes(jnp.asarray(z), jnp.asarray(cb)))
+    ref = np.linalg.norm(z[:, :, None] - cb[:, None], axis=-1).argmin(-1)
+    np.testing.assert_array_equal(idx, ref)
+    zst, idx2, zq = vq.quantize(jnp.asarray(z), jnp.asarray(cb))
+    np.testing.assert_allclose(zst, np.take_along_axis(cb, ref[..., None], 1), atol=1e-6)
+    # straight-through: d(sum z_st)/dz = 1
+    g = jax.grad(lambda z: vq.quantize(z, jnp.asarray(cb))[0].sum())(jnp.asarray(z))
+    np.testing.assert_allclose(g, 1.0)
+
+
+def test_ema_update_moves_codes_to_the_mean_of_their_assignments():
+    cb = jnp.array([[[0.0, 0.0], [10.0, 10.0]]])
+    state = vq.VQState(cb, jnp.ones((1, 2)), cb, jnp.full((1, 2), 0.5))
+    z = jnp.array([[[1.0, 0.0], [3.0, 0.0], [9.0, 11.0]]])
+    idx = vq.nearest_codes(z, cb)
+    new = vq.ema_update(state, z, idx, decay=0.0, eps=0.0)
+    np.testing.assert_allclose(new.codebook[0], [[2.0, 0.0], [9.0, 11.0]], atol=1e-5)
+    np.testing.assert_allclose(new.usage[0], [2 / 3, 1 / 3], atol=1e-6)
+
+
+def test_dead_codes_restart_from_encoder_outputs_and_live_ones_stay():
+    cb = jnp.arange(8.0).reshape(1, 4, 2)
+    usage = jnp.array([[0.5, 0.0, 0.5, 0.0]])
+    state = vq.VQState(cb, jnp.ones((1, 4)), cb, usage)
+    z = jnp.full((1, 6, 2), 100.0) + jnp.arange(6.0)[None, :, None]
+    new = vq.restart_dead_codes(state, z, jax.random.PRNGKey(0), threshold=0.1)
+    np.testing.assert_array_equal(new.codebook[0, [0, 2]], cb[0, [0, 2]])
+    assert (new.codebook[0, [1, 3]] >= 100).all()  # taken from z
+    assert float(vq.dead_fraction(state, 0.1)[0]) == 0.5
+    assert float(vq.dead_fraction(new, 0.1)[0]) == 0.0
+
+
+def test_perplexity():
+    assert float(vq.perplexity(jnp.arange(8)[None], 8)[0]) == pytest.approx(8.0)
+    assert float(vq.perplexity(jnp.zeros((1, 8), jnp.int32), 8)[0]) == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------------------- model
+
+
+def test_stream_shapes_and_stacked_parameters():
+    x = jnp.zeros((2, 16, 93))
+    st = T.init_state(TINY, TINY_TRAIN, np.random.default_rng(0).normal(size=(2, 16, 93)),
+                      jax.random.PRNGKey(0))  # fmt: skip
+    assert st.vq.codebook.shape == (5, 32, 16)
+    # one encoder per part: every parameter leaf is stacked over the 5 parts
+    assert all(leaf.shape[0] == 5 for leaf in jax.tree_util.tree_leaves(st.params))
+    recon, z, idx, _ = T.forward(TINY, st.params, st.vq, x)
+    assert recon.shape == (2, 16, 93) and z.shape == (5, 2, 4, 16) and idx.shape == (5, 2, 4)
+    # the codebooks are not parameters: the optimiser never touches them
+    assert not any("codebook" in str(p) for p, _ in jax.tree_util.tree_leaves_with_path(st.params))
+
+
+def test_whole_body_baseline_has_one_codebook_of_the_same_budget():
+    wb = dataclasses.replace(TINY, layout="whole_body")
+    st = T.init_state(wb, TINY_TRAIN, np.random.default_rng(0).normal(size=(4, 16, 93)),
+                      jax.random.PRNGKey(0))  # fmt: skip
+    assert st.vq.codebook.shape == (1, 5 * 32, 16)
+    recon, z, _, _ = T.forward(wb, st.params, st.vq, jnp.zeros((1, 16, 93)))
+    assert recon.shape == (1, 16, 93) and z.shape == (1, 1, 4, 16)
+
+
+@pytest.mark.parametrize("cross", [False, True])
+def test_cross_part_option_lets_a_decoder_see_other_parts(cross):
+    cfg = dataclasses.replace(TINY, cross_part=cross)
+    model = T.make_model(cfg)
+    zq = jax.random.normal(jax.random.PRNGKey(1), (5, 1, 4, 16))
+    params = model.init(jax.random.PRNGKey(0), jnp.zeros((5, 1, 16, 19)))["params"]
+    out = model.apply({"params": params}, zq, method=type(model).decode)
+    zq2 = zq.at[3].add(1.0)  # change the left arm's latent only
+    out2 = model.apply({"params": params}, zq2, method=type(model).decode)
+    changed = np.abs(np.asarray(out2 - out)).max(axis=(1, 2, 3))
+    assert changed[3] > 0
+    if cross:
+        assert changed[0] > 0  # the left leg's decoder saw the arm
+    else:
+        assert (changed[[0, 1, 2, 4]] == 0).all()
+
+
+# ---------------------------------------------------------------------------- training
+
+
+def test_training_reduces_the_loss_and_reports_every_metric(trained):
+    workdir, state, ev = trained
+    assert int(state.step) == 60
+    for key in ("mpjpe_mm", "pa_mpjpe_mm", "accel_err_mm_s2", "perplexity/left_arm"):
+        assert key in ev
+    import json
+
+    saved = json.loads(open(f"{workdir}/config.json").read())
+    assert saved["tokenizer"]["num_codes"] == 32
+
+
+def test_loss_goes_down_on_tiny_data(dataset, tmp_path):
+    from data_pipelines.dataset import MotionDataset
+    from data_pipelines.windows import FeatureWindows
+
+    ds = MotionDataset(dataset)
+    w = FeatureWindows(ds, window=32)
+    st = T.init_state(TINY, TINY_TRAIN, w.batch(0, 10**6, 8), jax.random.PRNGKey(0))
+    step = T.make_train_step(TINY, TINY_TRAIN, ds.stats, ds.fps)
+    losses = []
+    for i in range(60):
+        st, m = step(st, jnp.asarray(w.batch(0, i, 8)))
+        losses.append(float(m["loss"]))
+    assert np.mean(losses[-10:]) < 0.6 * np.mean(losses[:5])
+
+
+def test_a_killed_run_resumes_to_the_same_state(dataset, tmp_path):
+    cfg = tiny_config(steps=8, checkpoint_every=3, eval_every=1000, log_every=1000)
+    straight, _ = runner.train(cfg, dataset, str(tmp_path / "a"), progress=False, tensorboard=False)
+    runner.train(cfg, dataset, str(tmp_path / "b"), progress=False, stop_at=5, tensorboard=False)
+    # "killed" after step 5: the latest checkpoint is step 3; resuming redoes 4..8
+    resumed, _ = runner.train(cfg, dataset, str(tmp_path / "b"), progress=False, tensorboard=False)
+    assert int(resumed.step) == 8
+    for a, b in zip(jax.tree_util.tree_leaves(straight), jax.tree_util.tree_leaves(resumed),
+                    strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_resuming_with_another_config_is_refused(dataset, trained):
+    workdir, _, _ = trained
+    other = C.Config(tokenizer=dataclasses.replace(TINY, num_codes=64), tokenizer_train=TINY_TRAIN)
+    with pytest.raises(CheckpointError, match=r"tokenizer\.num_codes: checkpoint 32, this run 64"):
+        runner.train(other, dataset, workdir, progress=False)
+    with pytest.raises(CheckpointError, match="another config"):
+        runner.load_tokenizer(workdir, expect=other)
+
+
+# ---------------------------------------------------------------------------- API
+
+
+def test_encode_decode_shapes_and_quality(trained):
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    joints = _waving_walk(3)[:61]  # not a multiple of 4 frames
+    tokens = api.encode(tok, joints)
+    assert tokens.shape == (16, 5) and tokens.dtype == np.int32
+    assert ((tokens >= 0) & (tokens < 32)).all()
+    out = api.decode(tok, tokens)
+    assert out.shape == (64, 15, 3)
+    rec = api.reconstruct(tok, joints)
+    assert rec.shape == joints.shape
+    # a tiny model after 60 steps: far from perfect, but far better than the mean pose
+    from hvla_jax.clip import canonicalize
+    from hvla_jax.metrics import mpjpe
+
+    assert float(mpjpe(rec, canonicalize(joints))) < 150.0
+
+
+def _part_joints(part):
+    return list(S.PART_JOINTS[S.part_index(part)])
+
+
+@pytest.mark.parametrize("edit", ["replace", "mask"])
+def test_editing_one_part_changes_it_and_leaves_the_others(trained, edit):
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    walk = api.encode(tok, _waving_walk(0))
+    wave = api.encode(tok, _waving_walk(7))
+    n = min(len(walk), len(wave))
+    assert (walk[:n, 3] != wave[:n, 3]).any()
+    if edit == "replace":
+        edited = api.replace_part(tok, walk, wave, "left_arm")
+        np.testing.assert_array_equal(edited[:, 3], np.resize(wave[:, 3], walk.shape[0]))
+    else:
+        edited = api.mask_part(tok, walk, "left_arm")
+        assert (edited[:, 3] == api.MASK).all()
+    np.testing.assert_array_equal(np.delete(edited, 3, axis=1), np.delete(walk, 3, axis=1))
+    a, b = api.decode(tok, walk), api.decode(tok, edited)
+    arm = _part_joints("left_arm")
+    others = [j for j in range(15) if j not in arm]
+    np.testing.assert_allclose(a[:, others], b[:, others], atol=1e-6)
+    assert np.abs(a[:, arm] - b[:, arm]).max() > 0.01  # > 1 cm somewhere
+
+
+def test_whole_body_tokenizer_refuses_part_edits():
+    tok = api.MotionTokenizer(
+        params={}, codebook=jnp.zeros((1, 4, 2)), mean=jnp.zeros(93), std=jnp.ones(93),
+        cfg=dataclasses.replace(TINY, layout="whole_body"),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="compositional tokenizer"):
+        api.mask_part(tok, np.zeros((3, 1), np.int32), "left_arm")
+
+
+def test_bad_inputs_are_named(trained):
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    with pytest.raises(MotionDataError, match="clip has 3 frames; the tokenizer needs at least 4"):
+        api.encode(tok, _waving_walk(0)[:3])
+    with pytest.raises(MotionDataError, match=r"expected \[B, T, 93\] features, got \[1, 8, 80\]"):
+        api.encode_normalized_features(tok, np.zeros((1, 8, 80)))
+    with pytest.raises(MotionDataError, match=r"expected \[T', 5\] tokens"):
+        api.decode(tok, np.zeros((4, 3), np.int32))
+    with pytest.raises(MotionDataError, match=r"token ids must be in \[0, 32\)"):
+        api.decode(tok, np.full((4, 5), 99, np.int32))
+    with pytest.raises(ValueError, match="unknown body part 'tail'"):
+        api.mask_part(tok, np.zeros((4, 5), np.int32), "tail")
+
+
+def test_window_must_hold_whole_tokens(dataset, tmp_path):
+    with pytest.raises(ValueError, match="multiple of frames per token"):
+        runner.train(tiny_config(window=30), dataset, str(tmp_path), progress=False)
