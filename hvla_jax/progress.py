@@ -28,10 +28,13 @@ def make_progress_fn(
     """(progress_fn, close). Writes TensorBoard event files under ``logdir`` when given."""
     writer = None
     if logdir is not None:
-        from tensorboardX import SummaryWriter
-
-        os.makedirs(logdir, exist_ok=True)
-        writer = SummaryWriter(logdir)
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError:  # logging to the console still works
+            print_fn("tensorboardX is not installed: no TensorBoard logs (pip install tensorboardx)")
+        else:
+            os.makedirs(logdir, exist_ok=True)
+            writer = SummaryWriter(logdir)
 
     def progress_fn(step: int, metrics: Mapping[str, float]) -> None:
         host = {k: float(np.asarray(v)) for k, v in metrics.items()}

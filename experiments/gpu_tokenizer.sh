@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The tokenizer's GPU runs (data, speed benchmark, training of both layouts, held-out eval),
+# as sent to the device machine. Usage: bash experiments/gpu_tokenizer.sh STEPS [LAYOUTS]
+# Results land in $OUT (or experiments/results/gpu when $OUT is unset).
+set -euo pipefail
+steps=${1:-2000}
+layouts=${2:-parts}
+out=${OUT:-experiments/results/gpu}
+mkdir -p "$out"
+if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
+  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
+  export PYTHONPATH=/tmp/site
+fi
+export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
+python3 -c "import jax, flax, optax, orbax.checkpoint as o; print('jax', jax.__version__, 'flax', flax.__version__, 'optax', optax.__version__, jax.devices())"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
+python3 experiments/bench_tokenizer.py --data /tmp/synth --config experiments/tokenizer_default.py \
+  --out "$out/bench_tokenizer.json"
+for layout in ${layouts//,/ }; do
+  cfg=experiments/tokenizer_default.py
+  [ "$layout" = whole_body ] && cfg=experiments/tokenizer_whole_body.py
+  python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
+    --no-progress --set tokenizer_train.steps="$steps" --set tokenizer_train.eval_every="$steps" \
+    --set tokenizer_train.log_every=500 --set tokenizer_train.warmup_steps=$((steps / 40))
+  for split in split_random split_param; do
+    python3 -m hvla_jax.cli tokenizer eval --workdir "/tmp/tok_$layout" --data /tmp/synth \
+      --split test --split-key "$split" --limit 1000 --out "$out/eval_${layout}_${split}.json"
+  done
+done

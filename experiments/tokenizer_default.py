@@ -1,0 +1,21 @@
+"""The compositional tokenizer: five body-part VQ-VAEs, K = 1024 codes each, 4 frames a token.
+
+    hvla data synth --num-clips 20000 --out data/synth
+    hvla tokenizer train --config experiments/tokenizer_default.py --data data/synth \
+        --workdir runs/tokenizer
+"""
+
+from hvla_jax.config import Config, DataConfig, TokenizerConfig, TokenizerTrainConfig
+
+
+def get_config() -> Config:
+    return Config(
+        data=DataConfig(fps=20.0),
+        tokenizer=TokenizerConfig(
+            layout="parts", num_codes=1024, code_dim=64, width=192, down_t=2, depth=3
+        ),
+        tokenizer_train=TokenizerTrainConfig(
+            steps=20000, batch_size=256, window=64, learning_rate=2e-4, warmup_steps=500,
+            log_every=200, eval_every=5000, checkpoint_every=1000,
+        ),
+    )  # fmt: skip
