@@ -70,7 +70,7 @@ def write_dataset(
         if abs(clip.fps - fps) > 1e-6:
             raise ValueError(f"{clip.source_id}: clip at {clip.fps} fps in a {fps} fps dataset")
         joints = np.asarray(clip.joints, np.float32)
-        meta = clip.meta_dict
+        meta = clip.meta_dict  # plain JSON types
         arrays.append(joints)
         index.append(
             {
@@ -80,7 +80,7 @@ def write_dataset(
                 "fps": float(clip.fps),
                 "captions": list(clip.captions),
                 "quality": clip.quality,
-                "meta": _thaw(meta),
+                "meta": meta,
             }
         )
         offset += joints.shape[0]
@@ -138,17 +138,6 @@ def write_dataset(
     with open(os.path.join(out_dir, "report.json"), "w") as f:
         json.dump(rep, f, indent=2)
     return info
-
-
-def _thaw(v):
-    """make_meta's tuples of pairs back to JSON dicts/lists."""
-    if isinstance(v, dict):
-        return {k: _thaw(x) for k, x in v.items()}
-    if isinstance(v, tuple):
-        if v and all(isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], str) for x in v):
-            return {k: _thaw(x) for k, x in v}
-        return [_thaw(x) for x in v]
-    return v
 
 
 class MotionDataset:
@@ -280,7 +269,8 @@ def read_items_lenient(
         yield from clips
 
 
-def print_report(report: dict[str, Any], file=sys.stdout) -> None:
+def print_report(report: dict[str, Any], file=None) -> None:
+    file = sys.stdout if file is None else file  # looked up per call: stdout may be replaced
     bad = report.get("bad", [])
     print(
         f"read {report.get('items', '?')} items: {report.get('items', 0) - len(bad)} good, "

@@ -81,15 +81,6 @@ def motion_features() -> tfds.features.FeaturesDict:
     )
 
 
-def _thaw(v: Any) -> Any:
-    """make_meta's tuples of pairs back to JSON dicts/lists."""
-    if isinstance(v, tuple):
-        if v and all(isinstance(x, tuple) and len(x) == 2 and isinstance(x[0], str) for x in v):
-            return {k: _thaw(x) for k, x in v}
-        return [_thaw(x) for x in v]
-    return v
-
-
 def _json(v: Any) -> Any:
     """NumPy values in meta (from generators that skip make_meta's conversion) as JSON."""
     if isinstance(v, np.ndarray | np.generic):
@@ -105,7 +96,7 @@ def clip_to_example(clip: Clip) -> dict[str, Any]:
         "captions": list(clip.captions),
         "source_id": clip.source_id,
         "quality": clip.quality,
-        "meta": json.dumps({k: _thaw(v) for k, v in clip.meta}, sort_keys=True, default=_json),
+        "meta": json.dumps(clip.meta_dict, sort_keys=True, default=_json),
     }
 
 

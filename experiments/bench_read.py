@@ -151,7 +151,11 @@ def time_build(source: str, root: str, out: str) -> dict[str, float]:
     )
     info = write_dataset(clips, out, source=source, fps=20.0, progress=False)
     seconds = time.perf_counter() - t0
-    return {"clips": info["num_clips"], "seconds": seconds, "clips_per_s": info["num_clips"] / seconds}
+    return {
+        "clips": info["num_clips"],
+        "seconds": seconds,
+        "clips_per_s": info["num_clips"] / seconds,
+    }
 
 
 def time_dataset(path: str, rng) -> dict[str, float]:

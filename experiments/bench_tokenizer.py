@@ -13,7 +13,6 @@ whole-body) are timed unless ``--layouts`` says otherwise.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import json
 import os
@@ -112,7 +111,10 @@ def bench_layout(cfg: cfg_lib.Config, ds: MotionDataset, windows, args) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
-    p.add_argument("--config", default=None)
+    p.add_argument("--config", default="experiments/tokenizer_default.py",
+                   help="the compositional tokenizer's experiment file")  # fmt: skip
+    p.add_argument("--baseline-config", default="experiments/tokenizer_whole_body.py",
+                   help="the whole-body baseline's experiment file")  # fmt: skip
     p.add_argument("--set", action="append", default=[])
     p.add_argument("--layouts", default="parts,whole_body")
     p.add_argument("--steps", type=int, default=20, help="steps per timed block")
@@ -120,13 +122,18 @@ def main() -> None:
     p.add_argument("--encode-batches", type=int, default=8)
     p.add_argument("--out", default="experiments/results/bench_tokenizer.json")
     args = p.parse_args()
-    cfg = cfg_lib.load_config_file(args.config) if args.config else cfg_lib.Config()
-    cfg = cfg_lib.override(cfg, args.set)
+    files = {"parts": args.config, "whole_body": args.baseline_config}
+    cfgs = {k: cfg_lib.override(cfg_lib.load_config_file(v), args.set) for k, v in files.items()}
+    cfg = cfgs["parts"]
     ds = MotionDataset(args.data)
     windows = FeatureWindows(ds, window=cfg.tokenizer_train.window)
     rows = []
     for layout in args.layouts.split(","):
-        c = dataclasses.replace(cfg, tokenizer=dataclasses.replace(cfg.tokenizer, layout=layout))
+        c = cfgs[layout]
+        if c.tokenizer.layout != layout:
+            raise ValueError(
+                f"{files[layout]}: tokenizer.layout is {c.tokenizer.layout!r}, not {layout!r}"
+            )
         rows.append(bench_layout(c, ds, windows, args))
     dev = jax.devices()[0]
     print(f"device: {dev.device_kind} ({dev.platform}); jax {jax.__version__}")
@@ -145,7 +152,7 @@ def main() -> None:
         "jax": jax.__version__,
         "date": datetime.date.today().isoformat(),
         "host": platform.platform(),
-        "config": cfg_lib.to_dict(cfg),
+        "configs": {k: cfg_lib.to_dict(v) for k, v in cfgs.items()},
     }
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:

@@ -7,6 +7,10 @@ steps=${1:-2000}
 layouts=${2:-parts}
 out=${OUT:-experiments/results/gpu}
 mkdir -p "$out"
+exec > >(tee "$out/log.txt") 2>&1  # the log comes back even if the call runs out of time
+export PYTHONUNBUFFERED=1
+SECONDS=0
+stamp() { echo "[$SECONDS s] $*"; }
 if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
   export PYTHONPATH=/tmp/site
@@ -14,17 +18,22 @@ fi
 export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
 python3 -c "import jax, flax, optax, orbax.checkpoint as o; print('jax', jax.__version__, 'flax', flax.__version__, 'optax', optax.__version__, jax.devices())"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
-python3 experiments/bench_tokenizer.py --data /tmp/synth --config experiments/tokenizer_default.py \
-  --out "$out/bench_tokenizer.json"
+stamp synth
+[ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
+  --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
 for layout in ${layouts//,/ }; do
+  stamp "train $layout"
   cfg=experiments/tokenizer_default.py
   [ "$layout" = whole_body ] && cfg=experiments/tokenizer_whole_body.py
-  python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
+  python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok${steps}_$layout" \
     --no-progress --set tokenizer_train.steps="$steps" --set tokenizer_train.eval_every="$steps" \
     --set tokenizer_train.log_every=500 --set tokenizer_train.warmup_steps=$((steps / 40))
   for split in split_random split_param; do
-    python3 -m hvla_jax.cli tokenizer eval --workdir "/tmp/tok_$layout" --data /tmp/synth \
+    stamp "eval $layout $split"
+    python3 -m hvla_jax.cli tokenizer eval --workdir "/tmp/tok${steps}_$layout" --data /tmp/synth \
       --split test --split-key "$split" --limit 1000 --out "$out/eval_${layout}_${split}.json"
   done
 done
+stamp bench
+python3 experiments/bench_tokenizer.py --data /tmp/synth --out "$out/bench_tokenizer.json"
+stamp done

@@ -1,6 +1,6 @@
 """A tiny CPU configuration of the default data, for tests and smoke runs.
 
-    hvla quickstart --config experiments/synth_ci_tiny.py --out /tmp/tiny
+hvla quickstart --config experiments/synth_ci_tiny.py --out /tmp/tiny
 """
 
 from hvla_jax.config import Config, DataConfig, SynthConfig

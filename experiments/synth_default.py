@@ -1,7 +1,7 @@
 """The embedded default dataset: procedural synthetic motion, 2,000 clips at 20 fps.
 
-    hvla quickstart --config experiments/synth_default.py --out out/quickstart
-    hvla quickstart --config experiments/synth_default.py --set synth.num_clips=10000
+hvla quickstart --config experiments/synth_default.py --out out/quickstart
+hvla quickstart --config experiments/synth_default.py --set synth.num_clips=10000
 """
 
 from hvla_jax.config import Config, DataConfig, SynthConfig

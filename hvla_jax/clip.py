@@ -19,6 +19,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax.core import FrozenDict
 
 from hvla_jax import skeleton
 from hvla_jax.errors import MotionDataError
@@ -39,8 +40,9 @@ class Clip:
     captions: zero or more text descriptions (empty: unlabeled motion).
     source_id: where the clip came from (file and segment, or generator id).
     quality: "mocap" (high quality) | "video" | "synthetic" (low quality), as the paper's stages.
-    meta: extra JSON-serialisable facts, as sorted (key, value) pairs (e.g. the synthetic
-      family and its parameters, split assignments).
+    meta: extra JSON-serialisable facts (e.g. the synthetic family and its parameters, split
+      assignments), frozen so the clip stays hashable: dicts as FrozenDict, lists as tuples.
+      ``meta_dict`` gives them back as plain dicts and lists.
     """
 
     joints: Any
@@ -48,7 +50,7 @@ class Clip:
     captions: tuple[str, ...] = flax.struct.field(pytree_node=False, default=())
     source_id: str = flax.struct.field(pytree_node=False, default="")
     quality: str = flax.struct.field(pytree_node=False, default="mocap")
-    meta: tuple[tuple[str, Any], ...] = flax.struct.field(pytree_node=False, default=())
+    meta: FrozenDict = flax.struct.field(pytree_node=False, default=FrozenDict())
 
     @property
     def num_frames(self) -> int:
@@ -65,22 +67,33 @@ class Clip:
 
     @property
     def meta_dict(self) -> dict[str, Any]:
-        return dict(self.meta)
+        return thaw_meta(self.meta)
 
 
-def make_meta(d: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
-    """Hashable meta from a dict (nested dicts/lists become tuples of pairs/tuples)."""
+def _freeze(v):
+    if isinstance(v, Mapping):
+        return FrozenDict({str(k): _freeze(x) for k, x in v.items()})
+    if isinstance(v, (list, tuple)):
+        return tuple(_freeze(x) for x in v)
+    if isinstance(v, np.ndarray):
+        return tuple(_freeze(x) for x in v.tolist())
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
 
-    def freeze(v):
-        if isinstance(v, Mapping):
-            return tuple(sorted((str(k), freeze(x)) for k, x in v.items()))
-        if isinstance(v, (list, tuple)):
-            return tuple(freeze(x) for x in v)
-        if isinstance(v, np.generic):
-            return v.item()
-        return v
 
-    return tuple(sorted((str(k), freeze(v)) for k, v in (d or {}).items()))
+def make_meta(d: Mapping[str, Any] | None) -> FrozenDict:
+    """Hashable meta from a dict: nested dicts become FrozenDicts, lists tuples."""
+    return _freeze(dict(d or {}))
+
+
+def thaw_meta(v):
+    """The inverse of :func:`make_meta`: plain dicts and lists (JSON types)."""
+    if isinstance(v, Mapping):
+        return {k: thaw_meta(x) for k, x in v.items()}
+    if isinstance(v, tuple):
+        return [thaw_meta(x) for x in v]
+    return v
 
 
 def validate_joints(joints, fps, *, min_frames: int = 2, path: str | None = None) -> np.ndarray:

@@ -31,7 +31,9 @@ def make_progress_fn(
         try:
             from tensorboardX import SummaryWriter
         except ImportError:  # logging to the console still works
-            print_fn("tensorboardX is not installed: no TensorBoard logs (pip install tensorboardx)")
+            print_fn(
+                "tensorboardX is not installed: no TensorBoard logs (pip install tensorboardx)"
+            )
         else:
             os.makedirs(logdir, exist_ok=True)
             writer = SummaryWriter(logdir)

@@ -75,7 +75,7 @@ def test_humanml3d_sub_spans_make_cropped_clips(tmp_path):
     ours = y_up_to_ours(joints[:, skeleton.SMPL22.indices()])
     np.testing.assert_allclose(crop.joints, ours[20:50], atol=1e-6)
     np.testing.assert_allclose(tail.joints, ours[60:], atol=1e-6)
-    assert crop.meta_dict["frames"] == (20, 50) and all(c.quality == "video" for c in clips)
+    assert crop.meta_dict["frames"] == [20, 50] and all(c.quality == "video" for c in clips)
 
 
 def test_humanml3d_only_sub_spans_gives_no_full_clip(tmp_path):

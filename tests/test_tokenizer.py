@@ -9,7 +9,6 @@ import pytest
 
 from data_pipelines.dataset import write_dataset
 from hvla_jax import config as C
-from hvla_jax import features as F
 from hvla_jax import skeleton as S
 from hvla_jax.clip import make_clip
 from hvla_jax.errors import CheckpointError, MotionDataError

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -68,18 +69,21 @@ def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: i
     recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket)
     sums: dict[str, float] = {}
     frames = 0
-    for r, t in zip(recon, targets, strict=True):
-        n = t.shape[0]
-        frames += n
-        vals = {
-            "mpjpe_mm": metrics.mpjpe(r, t),
-            "mpjpe_root_mm": metrics.mpjpe(r, t, root_relative=True),
-            "pa_mpjpe_mm": metrics.pa_mpjpe(r, t),
-            "vel_err_mm_s": metrics.velocity_error(r, t, tok.fps),
-            "accel_err_mm_s2": metrics.acceleration_error(r, t, tok.fps),
-        }
-        for k, v in vals.items():
-            sums[k] = sums.get(k, 0.0) + float(v) * n
+    # Per-clip metrics are many small ops: on an accelerator each would be a launch and a sync,
+    # so they run on the host CPU.
+    with jax.default_device(jax.devices("cpu")[0]):
+        for r, t in zip(recon, targets, strict=True):
+            n = t.shape[0]
+            frames += n
+            vals = {
+                "mpjpe_mm": metrics.mpjpe(r, t),
+                "mpjpe_root_mm": metrics.mpjpe(r, t, root_relative=True),
+                "pa_mpjpe_mm": metrics.pa_mpjpe(r, t),
+                "vel_err_mm_s": metrics.velocity_error(r, t, tok.fps),
+                "accel_err_mm_s2": metrics.acceleration_error(r, t, tok.fps),
+            }
+            for k, v in vals.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * n
     out = {k: v / frames for k, v in sums.items()}
     all_idx = np.concatenate(tokens, axis=0).T  # [P, N]
     k = int(tok.codebook.shape[1])
