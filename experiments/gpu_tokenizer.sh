@@ -31,7 +31,7 @@ for layout in ${layouts//,/ }; do
   for split in split_random split_param; do
     stamp "eval $layout $split"
     python3 -m hvla_jax.cli tokenizer eval --workdir "/tmp/tok${steps}_$layout" --data /tmp/synth \
-      --split test --split-key "$split" --limit 1000 --out "$out/eval_${layout}_${split}.json"
+      --split test --split-key "$split" --limit 500 --out "$out/eval_${layout}_${split}.json"
   done
 done
 stamp bench
