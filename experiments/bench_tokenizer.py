@@ -117,6 +117,7 @@ def main() -> None:
                    help="the whole-body baseline's experiment file")  # fmt: skip
     p.add_argument("--set", action="append", default=[])
     p.add_argument("--layouts", default="parts,whole_body")
+    p.add_argument("--impls", default="vmap,einsum", help="tokenizer.stream_impl values to time")
     p.add_argument("--steps", type=int, default=20, help="steps per timed block")
     p.add_argument("--blocks", type=int, default=5)
     p.add_argument("--encode-batches", type=int, default=8)
@@ -134,14 +135,16 @@ def main() -> None:
             raise ValueError(
                 f"{files[layout]}: tokenizer.layout is {c.tokenizer.layout!r}, not {layout!r}"
             )
-        rows.append(bench_layout(c, ds, windows, args))
+        for impl in args.impls.split(","):
+            ci = cfg_lib.override(c, [f"tokenizer.stream_impl={impl}"])
+            rows.append({"stream_impl": impl, **bench_layout(ci, ds, windows, args)})
     dev = jax.devices()[0]
     print(f"device: {dev.device_kind} ({dev.platform}); jax {jax.__version__}")
-    print(f"{'layout':<11}{'params':>10}{'step ms':>9}{'train fr/s':>12}{'TFLOP/s':>9}"
+    print(f"{'layout':<11}{'impl':<7}{'params':>10}{'step ms':>9}{'train fr/s':>12}{'TFLOP/s':>9}"
           f"{'host ms':>9}{'enc+dec fr/s':>14}{'compile s':>11}")  # fmt: skip
     for r in rows:
         tf = r["train_tflops_per_s"]
-        print(f"{r['layout']:<11}{r['params']:>10}{r['step_ms']:>9.2f}"
+        print(f"{r['layout']:<11}{r['stream_impl']:<7}{r['params']:>10}{r['step_ms']:>9.2f}"
               f"{r['train_frames_per_s']:>12.3g}{(tf or float('nan')):>9.2f}"
               f"{r['host_batch_ms']:>9.2f}{r['encode_decode_frames_per_s']:>14.3g}"
               f"{r['compile_s']:>11.1f}")  # fmt: skip

@@ -54,6 +54,8 @@ class TokenizerConfig:
     down_t: number of stride-2 temporal downsamplings (frames per token = 2 ** down_t).
     depth, dilation_growth: residual blocks per level and their dilation growth.
     cross_part: each part's decoder also sees the other parts' latents.
+    stream_impl: how the P stream networks are batched: "vmap" (nn.vmap of nn.Conv) or
+      "einsum" (batched matmuls over kernel taps); the same network, different kernels.
     """
 
     layout: str = "parts"
@@ -65,6 +67,7 @@ class TokenizerConfig:
     depth: int = 3
     dilation_growth: int = 3
     cross_part: bool = False
+    stream_impl: str = "vmap"
     ema_decay: float = 0.99
     # a code whose EMA usage falls below this fraction of the uniform share 1/K is "dead" and
     # restarted from an encoder output of the current batch

@@ -115,6 +115,53 @@ def test_stream_shapes_and_stacked_parameters():
     assert not any("codebook" in str(p) for p, _ in jax.tree_util.tree_leaves_with_path(st.params))
 
 
+def test_both_stream_implementations_are_the_same_network():
+    """Copying the einsum weights into the vmap layout gives the same outputs."""
+    x = jax.random.normal(jax.random.PRNGKey(2), (5, 2, 16, 19))
+    models = {i: T.make_model(dataclasses.replace(TINY, stream_impl=i)) for i in ("vmap", "einsum")}
+    pe = models["einsum"].init(jax.random.PRNGKey(0), x)["params"]
+    pv = models["vmap"].init(jax.random.PRNGKey(0), x)["params"]
+    ve = jax.tree_util.tree_leaves(pe)
+    vv = jax.tree_util.tree_leaves(pv)
+    assert sum(a.size for a in ve) == sum(a.size for a in vv)
+    # nn.Conv kernels are [P, k, c, d] too: same shapes, leaf for leaf in definition order
+    flat_e = [
+        a for _, a in sorted(jax.tree_util.tree_leaves_with_path(pe), key=lambda kv: _order(kv[0]))
+    ]
+    flat_v = [
+        a for _, a in sorted(jax.tree_util.tree_leaves_with_path(pv), key=lambda kv: _order(kv[0]))
+    ]
+    assert [a.shape for a in flat_e] == [a.shape for a in flat_v]
+    treedef = jax.tree_util.tree_structure(pv)
+    order_v = sorted(
+        range(len(vv)), key=lambda i: _order(jax.tree_util.tree_leaves_with_path(pv)[i][0])
+    )
+    leaves = [None] * len(vv)
+    for src, dst in zip(flat_e, order_v, strict=True):
+        leaves[dst] = src
+    pv2 = jax.tree_util.tree_unflatten(treedef, leaves)
+    ye = models["einsum"].apply({"params": pe}, x)
+    yv = models["vmap"].apply({"params": pv2}, x)
+    np.testing.assert_allclose(np.asarray(ye), np.asarray(yv), atol=1e-4)
+
+
+def _order(path):
+    """Sort key: module path by definition order (Conv_0 < Conv_1 ...; ResStack_0 ...)."""
+    import re
+
+    keys = []
+    for k in path:
+        name = getattr(k, "key", str(k))
+        name = (
+            name.replace("StreamConv", "Conv")
+            .replace("_ResBlock", "ResBlock")
+            .replace("_ResStack", "ResStack")
+        )
+        m = re.match(r"(.*)_(\d+)$", name)
+        keys.append((m.group(1), int(m.group(2))) if m else (name, -1))
+    return keys
+
+
 def test_whole_body_baseline_has_one_codebook_of_the_same_budget():
     wb = dataclasses.replace(TINY, layout="whole_body")
     st = T.init_state(wb, TINY_TRAIN, np.random.default_rng(0).normal(size=(4, 16, 93)),
@@ -124,15 +171,16 @@ def test_whole_body_baseline_has_one_codebook_of_the_same_budget():
     assert recon.shape == (1, 16, 93) and z.shape == (1, 1, 4, 16)
 
 
+@pytest.mark.parametrize("impl", ["vmap", "einsum"])
 @pytest.mark.parametrize("cross", [False, True])
-def test_cross_part_option_lets_a_decoder_see_other_parts(cross):
-    cfg = dataclasses.replace(TINY, cross_part=cross)
+def test_cross_part_option_lets_a_decoder_see_other_parts(cross, impl):
+    cfg = dataclasses.replace(TINY, cross_part=cross, stream_impl=impl)
     model = T.make_model(cfg)
     zq = jax.random.normal(jax.random.PRNGKey(1), (5, 1, 4, 16))
     params = model.init(jax.random.PRNGKey(0), jnp.zeros((5, 1, 16, 19)))["params"]
-    out = model.apply({"params": params}, zq, method=type(model).decode)
+    out = model.apply({"params": params}, zq, method="decode")
     zq2 = zq.at[3].add(1.0)  # change the left arm's latent only
-    out2 = model.apply({"params": params}, zq2, method=type(model).decode)
+    out2 = model.apply({"params": params}, zq2, method="decode")
     changed = np.abs(np.asarray(out2 - out)).max(axis=(1, 2, 3))
     assert changed[3] > 0
     if cross:

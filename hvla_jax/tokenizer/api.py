@@ -22,7 +22,6 @@ from hvla_jax import skeleton
 from hvla_jax.config import TokenizerConfig
 from hvla_jax.errors import MotionDataError
 from hvla_jax.tokenizer import quantizer as vq
-from hvla_jax.tokenizer.model import VQAutoencoder
 from hvla_jax.tokenizer.training import from_streams, make_model, to_streams
 
 MASK = -1  # a masked token: decoded from a zero latent
@@ -46,7 +45,7 @@ class MotionTokenizer:
 def encode_features(tok: MotionTokenizer, x):
     """Normalised features [B, T, 93] (T a multiple of frames_per_token) -> tokens [B, T', P]."""
     model = make_model(tok.cfg)
-    z = model.apply({"params": tok.params}, to_streams(x, tok.cfg), method=VQAutoencoder.encode)
+    z = model.apply({"params": tok.params}, to_streams(x, tok.cfg), method="encode")
     p, b, t, d = z.shape
     idx = vq.nearest_codes(z.reshape(p, b * t, d), tok.codebook)
     return jnp.moveaxis(idx.reshape(p, b, t), 0, -1).astype(jnp.int32)
@@ -59,7 +58,7 @@ def decode_tokens(tok: MotionTokenizer, tokens):
     zq = vq.lookup(tok.codebook, jnp.maximum(idx, 0))
     zq = jnp.where((idx == MASK)[..., None], 0.0, zq)
     model = make_model(tok.cfg)
-    out = model.apply({"params": tok.params}, zq, method=VQAutoencoder.decode)
+    out = model.apply({"params": tok.params}, zq, method="decode")
     return from_streams(out, tok.cfg)
 
 

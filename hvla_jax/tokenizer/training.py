@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import flax.linen as nn
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -91,7 +92,7 @@ def make_optimizer(tcfg: TokenizerTrainConfig) -> optax.GradientTransformation:
     )
 
 
-def make_model(cfg: TokenizerConfig) -> VQAutoencoder:
+def make_model(cfg: TokenizerConfig) -> nn.Module:
     cfg.validate()
     return VQAutoencoder(cfg, stream_width(cfg))
 
@@ -102,7 +103,7 @@ def init_state(cfg: TokenizerConfig, tcfg: TokenizerTrainConfig, x_init, rng) ->
     k_params, k_codes, k_state = jax.random.split(rng, 3)
     streams = to_streams(jnp.asarray(x_init), cfg)
     params = model.init(k_params, streams)["params"]
-    z = model.apply({"params": params}, streams, method=VQAutoencoder.encode)
+    z = model.apply({"params": params}, streams, method="encode")
     p, b, t, d = z.shape
     vq_state = vq.init_vq_state(z.reshape(p, b * t, d), cfg.codebook_size, k_codes)
     opt_state = make_optimizer(tcfg).init(params)
@@ -121,10 +122,10 @@ def _smooth_l1(err):
 def forward(cfg: TokenizerConfig, params, vq_state: vq.VQState, x):
     """x [B, T, 93] -> (reconstruction [B, T, 93], z [P, B, T', D], idx [P, B, T'], zq)."""
     model = make_model(cfg)
-    z = model.apply({"params": params}, to_streams(x, cfg), method=VQAutoencoder.encode)
+    z = model.apply({"params": params}, to_streams(x, cfg), method="encode")
     p, b, t, d = z.shape
     zq_st, idx, zq = vq.quantize(z.reshape(p, b * t, d), vq_state.codebook)
-    out = model.apply({"params": params}, zq_st.reshape(p, b, t, d), method=VQAutoencoder.decode)
+    out = model.apply({"params": params}, zq_st.reshape(p, b, t, d), method="decode")
     return from_streams(out, cfg), z, idx.reshape(p, b, t), zq.reshape(p, b, t, d)
 
 
