@@ -21,6 +21,9 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
+stamp bench
+python3 experiments/bench_tokenizer.py --data /tmp/synth --steps 10 --blocks 3 \
+  --out "$out/bench_tokenizer.json"
 for layout in ${layouts//,/ }; do
   stamp "train $layout"
   cfg=experiments/tokenizer_default.py
@@ -34,6 +37,4 @@ for layout in ${layouts//,/ }; do
       --split test --split-key "$split" --limit 500 --out "$out/eval_${layout}_${split}.json"
   done
 done
-stamp bench
-python3 experiments/bench_tokenizer.py --data /tmp/synth --out "$out/bench_tokenizer.json"
 stamp done
