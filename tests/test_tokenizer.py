@@ -269,21 +269,41 @@ def test_editing_one_part_changes_it_and_leaves_the_others(trained, edit):
     workdir, _, _ = trained
     tok = runner.load_tokenizer(workdir)
     walk = api.encode(tok, _waving_walk(0))
-    wave = api.encode(tok, _waving_walk(7))
-    n = min(len(walk), len(wave))
-    assert (walk[:n, 3] != wave[:n, 3]).any()
+    arm = S.part_index("left_arm")
     if edit == "replace":
-        edited = api.replace_part(tok, walk, wave, "left_arm")
-        np.testing.assert_array_equal(edited[:, 3], np.resize(wave[:, 3], walk.shape[0]))
+        # a donor whose left-arm codes are the codebook entries farthest from the walk's
+        cb = np.asarray(tok.codebook[arm])
+        far = np.linalg.norm(cb[:, None] - cb[None], axis=-1).argmax(-1)
+        donor = api.encode(tok, _waving_walk(7))[:5]
+        donor[:, arm] = far[walk[: len(donor), arm]]
+        edited = api.replace_part(tok, walk, donor, "left_arm")
+        np.testing.assert_array_equal(edited[:, arm], np.resize(donor[:, arm], walk.shape[0]))
     else:
         edited = api.mask_part(tok, walk, "left_arm")
-        assert (edited[:, 3] == api.MASK).all()
-    np.testing.assert_array_equal(np.delete(edited, 3, axis=1), np.delete(walk, 3, axis=1))
+        assert (edited[:, arm] == api.MASK).all()
+    np.testing.assert_array_equal(np.delete(edited, arm, axis=1), np.delete(walk, arm, axis=1))
     a, b = api.decode(tok, walk), api.decode(tok, edited)
-    arm = _part_joints("left_arm")
-    others = [j for j in range(15) if j not in arm]
+    arm_joints = _part_joints("left_arm")
+    others = [j for j in range(15) if j not in arm_joints]
     np.testing.assert_allclose(a[:, others], b[:, others], atol=1e-6)
-    assert np.abs(a[:, arm] - b[:, arm]).max() > 0.01  # > 1 cm somewhere
+    assert np.abs(a[:, arm_joints] - b[:, arm_joints]).max() > 0.01  # > 1 cm somewhere
+
+
+def test_batched_metrics_equal_per_clip_frame_weighted_means(trained):
+    from hvla_jax import metrics
+    from hvla_jax.tokenizer.evaluate import evaluate, reconstruct_batch
+
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    clips = [_waving_walk(1)[:45], _waving_walk(2)]
+    ev = evaluate(tok, clips)
+    recon, targets, _ = reconstruct_batch(tok, clips)
+    n = [t.shape[0] for t in targets]
+    ref = sum(float(metrics.mpjpe(r, t)) * k for r, t, k in zip(recon, targets, n, strict=True))
+    assert ev["mpjpe_mm"] == pytest.approx(ref / sum(n), rel=1e-4)
+    pa = sum(float(metrics.pa_mpjpe(r, t)) * k for r, t, k in zip(recon, targets, n, strict=True))
+    assert ev["pa_mpjpe_mm"] == pytest.approx(pa / sum(n), rel=1e-4)
+    assert ev["frames"] == sum(n) and ev["clips"] == 2
 
 
 def test_whole_body_tokenizer_refuses_part_edits():

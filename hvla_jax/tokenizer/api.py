@@ -97,7 +97,7 @@ def encode(tok: MotionTokenizer, joints, *, path: str | None = None) -> np.ndarr
             "joints",
         )
     x = normalize(tok, F.extract_features(joints, tok.fps))
-    return np.asarray(encode_features(tok, jnp.asarray(pad_to_tokens(x[None], fpt))))[0]
+    return np.array(encode_features(tok, jnp.asarray(pad_to_tokens(x[None], fpt))))[0]  # writable
 
 
 def encode_normalized_features(tok: MotionTokenizer, x) -> np.ndarray:

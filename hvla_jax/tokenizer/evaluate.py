@@ -8,6 +8,7 @@ MPJPE includes any drift of the integrated root trajectory.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 
 import jax
@@ -57,8 +58,20 @@ def reconstruct_batch(tok: api.MotionTokenizer, clips: list[np.ndarray], *, buck
     return recon, targets, tokens
 
 
+@functools.partial(jax.jit, static_argnums=3)
+def _metrics(pred, target, mask, fps: float) -> dict:
+    """Frame-weighted means over a padded batch [N, T, 15, 3] with mask [N, T]."""
+    return {
+        "mpjpe_mm": metrics.mpjpe(pred, target, mask=mask),
+        "mpjpe_root_mm": metrics.mpjpe(pred, target, root_relative=True, mask=mask),
+        "pa_mpjpe_mm": metrics.pa_mpjpe(pred, target, mask=mask),
+        "vel_err_mm_s": metrics.velocity_error(pred, target, fps, mask=mask),
+        "accel_err_mm_s2": metrics.acceleration_error(pred, target, fps, mask=mask),
+    }
+
+
 def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: int = 32) -> dict:
-    """Mean errors over clips (each clip weighted by its frames) and codebook use.
+    """Mean errors over all frames of the clips, and codebook use.
 
     Keys: mpjpe_mm (global), mpjpe_root_mm (root-relative), pa_mpjpe_mm, vel_err_mm_s,
     accel_err_mm_s2, perplexity/<stream>, used_codes/<stream> (fraction of K), clips, frames.
@@ -67,24 +80,18 @@ def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: i
     if not clips:
         raise ValueError("evaluate: no clips")
     recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket)
-    sums: dict[str, float] = {}
-    frames = 0
-    # Per-clip metrics are many small ops: on an accelerator each would be a launch and a sync,
-    # so they run on the host CPU.
-    with jax.default_device(jax.devices("cpu")[0]):
-        for r, t in zip(recon, targets, strict=True):
-            n = t.shape[0]
-            frames += n
-            vals = {
-                "mpjpe_mm": metrics.mpjpe(r, t),
-                "mpjpe_root_mm": metrics.mpjpe(r, t, root_relative=True),
-                "pa_mpjpe_mm": metrics.pa_mpjpe(r, t),
-                "vel_err_mm_s": metrics.velocity_error(r, t, tok.fps),
-                "accel_err_mm_s2": metrics.acceleration_error(r, t, tok.fps),
-            }
-            for k, v in vals.items():
-                sums[k] = sums.get(k, 0.0) + float(v) * n
-    out = {k: v / frames for k, v in sums.items()}
+    # One padded batch with a frame mask: each metric is one compiled call, not one per clip
+    # length (eager ops on arrays of a new shape each compile anew).
+    t_max = max(t.shape[0] for t in targets)
+
+    def padded(arrays):
+        return np.stack([np.pad(a, [(0, t_max - a.shape[0]), (0, 0), (0, 0)], mode="edge")
+                         for a in arrays])  # fmt: skip
+
+    pred, target = padded(recon), padded(targets)
+    mask = np.arange(t_max)[None, :] < np.array([t.shape[0] for t in targets])[:, None]
+    out = {k: float(v) for k, v in _metrics(pred, target, mask, tok.fps).items()}
+    frames = int(mask.sum())
     all_idx = np.concatenate(tokens, axis=0).T  # [P, N]
     k = int(tok.codebook.shape[1])
     ppl = np.asarray(vq.perplexity(jnp.asarray(all_idx), k))
