@@ -5,8 +5,9 @@
 
 Times the jitted train step (compile excluded; median of several timed blocks, each ended
 by a device sync), the host-side batch sampling on its own, and encode+decode of a large
-batch of windows. FLOPs come from XLA's own cost analysis of the compiled step, so the
-achieved TFLOP/s can be set against the device's peak. Both layouts (5-part and
+batch of windows. FLOPs are counted from the traced program (matrix products and
+convolutions, :mod:`hvla_jax.flops`), so the achieved TFLOP/s can be set against the device's
+peak. Both layouts (5-part and
 whole-body) are timed unless ``--layouts`` says otherwise.
 """
 
@@ -26,19 +27,10 @@ import numpy as np
 from data_pipelines.dataset import MotionDataset
 from data_pipelines.windows import FeatureWindows
 from hvla_jax import config as cfg_lib
+from hvla_jax.flops import count_flops
 from hvla_jax.tokenizer import api
 from hvla_jax.tokenizer.runner import INIT_BATCH, to_tokenizer
 from hvla_jax.tokenizer.training import init_state, make_train_step
-
-
-def _flops(compiled) -> float | None:
-    try:
-        ca = compiled.cost_analysis()
-        if isinstance(ca, list):
-            ca = ca[0]
-        return float(ca.get("flops", 0.0)) or None
-    except Exception:  # cost analysis is best-effort across backends
-        return None
 
 
 def _timed(fn, blocks: int, per_block: int) -> list[float]:
@@ -59,8 +51,7 @@ def bench_layout(cfg: cfg_lib.Config, ds: MotionDataset, windows, args) -> dict:
     state = init_state(tk, tcfg, x0, jax.random.PRNGKey(0))
     step = make_train_step(tk, tcfg, ds.stats, ds.fps)
     batches = [jnp.asarray(windows.batch(0, i, b)) for i in range(4)]
-    compiled = step.lower(state, batches[0]).compile()
-    flops = _flops(compiled)
+    flops = count_flops(step, state, batches[0])
     t0 = time.perf_counter()
     state, m = step(state, batches[0])
     jax.block_until_ready(m)
@@ -81,10 +72,10 @@ def bench_layout(cfg: cfg_lib.Config, ds: MotionDataset, windows, args) -> dict:
 
     tok = to_tokenizer(holder["state"], tk, ds.stats, ds.fps)
     xe = jnp.asarray(np.concatenate([windows.batch(1, i, b) for i in range(args.encode_batches)]))
-    enc = api.encode_features.lower(tok, xe).compile()
+    enc, dec = api.encode_features, api.decode_tokens
     idx = enc(tok, xe)
-    dec = api.decode_tokens.lower(tok, idx).compile()
-    ed_flops = (_flops(enc) or 0.0) + (_flops(dec) or 0.0)
+    ed_flops = count_flops(enc, tok, xe) + count_flops(dec, tok, idx)
+    jax.block_until_ready(dec(tok, idx))
     ed = _timed(lambda: dec(tok, enc(tok, xe)), args.blocks, 5)
     ed_s = float(np.median(ed))
     frames_ed = xe.shape[0] * xe.shape[1]
@@ -98,12 +89,12 @@ def bench_layout(cfg: cfg_lib.Config, ds: MotionDataset, windows, args) -> dict:
         "step_ms": step_s * 1e3,
         "train_frames_per_s": b * w / step_s,
         "host_batch_ms": host_s * 1e3,
-        "train_step_gflop": flops / 1e9 if flops else None,
-        "train_tflops_per_s": flops / step_s / 1e12 if flops else None,
+        "train_step_gflop": flops / 1e9,
+        "train_tflops_per_s": flops / step_s / 1e12,
         "encode_decode_frames": frames_ed,
         "encode_decode_ms": ed_s * 1e3,
         "encode_decode_frames_per_s": frames_ed / ed_s,
-        "encode_decode_tflops_per_s": ed_flops / ed_s / 1e12 if ed_flops else None,
+        "encode_decode_tflops_per_s": ed_flops / ed_s / 1e12,
     }
     return row
 

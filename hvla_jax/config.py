@@ -74,6 +74,10 @@ class TokenizerConfig:
     dead_threshold: float = 0.03
     commitment: float = 0.02
     velocity_weight: float = 0.5
+    # weight of the mean joint-position error (metres) of the reconstruction, with the root
+    # trajectory integrated as the decoder's user sees it: it penalises drift, which errors
+    # in velocity channels alone let accumulate
+    position_weight: float = 0.0
 
     @property
     def frames_per_token(self) -> int:

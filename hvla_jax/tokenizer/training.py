@@ -2,13 +2,15 @@
 
 Objective (per batch of normalised feature windows x [B, T, 93]):
 
-    L = L_rec + w_vel * L_vel + beta * L_commit
+    L = L_rec + w_vel * L_vel + beta * L_commit + w_pos * L_pos
 
 * L_rec: smooth-L1 between reconstructed and input features (the padding of narrower parts is
   dropped before the loss).
 * L_vel: smooth-L1 on the velocity channels (joint velocities, root velocity and yaw rate),
   the T2M-GPT velocity term.
 * L_commit: ||z - sg(e)||^2, pulling encoder outputs to their codes.
+* L_pos (weight ``position_weight``, 0 by default): the mean joint-position error in metres of
+  the reconstruction with its root trajectory integrated, which penalises drift.
 * The embedding term ||sg(z) - e||^2 is minimised in closed form by the EMA codebook update
   (outside the gradient path); its value is logged as ``embedding``.
 
@@ -29,7 +31,6 @@ import numpy as np
 import optax
 
 from hvla_jax import features as F
-from hvla_jax import metrics
 from hvla_jax.config import TokenizerConfig, TokenizerTrainConfig
 from hvla_jax.tokenizer import quantizer as vq
 from hvla_jax.tokenizer.model import VQAutoencoder
@@ -134,15 +135,19 @@ def joints_from_normalized(x, mean, std, fps: float):
     return F.recover_joints(x * std + mean, fps)
 
 
-def loss_fn(params, vq_state, x, cfg: TokenizerConfig):
+def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     recon, z, idx, zq = forward(cfg, params, vq_state, x)
     rec = jnp.mean(_smooth_l1(recon - x))  # from_streams drops the padding of narrow parts
     vmask = velocity_mask()
     vel = jnp.sum(_smooth_l1(recon - x) * vmask) / (jnp.sum(vmask) * x.shape[0] * x.shape[1])
     commit = jnp.mean(jnp.square(z - jax.lax.stop_gradient(zq)))
-    loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit
+    pred = joints_from_normalized(recon, mean, std, fps)
+    target = joints_from_normalized(x, mean, std, fps)
+    pos = jnp.mean(jnp.linalg.norm(pred - target, axis=-1))  # metres
+    loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit + cfg.position_weight * pos
     aux = {
         "recon": recon,
+        "mpjpe_mm": pos * 1000.0,
         "z": z,
         "idx": idx,
         "losses": {
@@ -150,6 +155,7 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig):
             "reconstruction": rec,
             "velocity": vel,
             "commitment": commit,
+            "position": pos,
             "embedding": commit,  # same value; minimised by the EMA update, not by gradients
         },
     }
@@ -168,7 +174,9 @@ def train_step(
 ):
     """One optimisation step. x [B, T, 93] normalised features -> (new state, metrics)."""
     optimizer = make_optimizer(tcfg)
-    (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, state.vq, x, cfg)
+    (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state.params, state.vq, x, cfg, mean, std, fps
+    )
     updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
     z = aux["z"]
@@ -187,9 +195,7 @@ def train_step(
         m[f"perplexity/{name}"] = ppl[i]
         m[f"dead_codes/{name}"] = dead[i]
     m["perplexity/mean_fraction"] = jnp.mean(ppl) / k
-    pred = joints_from_normalized(aux["recon"], mean, std, fps)
-    target = joints_from_normalized(x, mean, std, fps)
-    m["mpjpe_mm"] = metrics.mpjpe(pred, target)
+    m["mpjpe_mm"] = aux["mpjpe_mm"]
     new_state = TrainState(state.step + 1, params, opt_state, new_vq, rng)
     return new_state, m
 
