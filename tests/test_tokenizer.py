@@ -333,3 +333,44 @@ def test_bad_inputs_are_named(trained):
 def test_window_must_hold_whole_tokens(dataset, tmp_path):
     with pytest.raises(ValueError, match="multiple of frames per token"):
         runner.train(tiny_config(window=30), dataset, str(tmp_path), progress=False)
+
+
+def test_a_run_killed_with_sigkill_resumes_to_the_state_of_an_uninterrupted_run(dataset, tmp_path):
+    """The real thing: `hvla tokenizer train` in a subprocess, SIGKILLed after its first
+    checkpoint, then run again to the end; the final state equals an uninterrupted run's."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sets = ["--set", "tokenizer_train.steps=40", "--set", "tokenizer_train.checkpoint_every=4",
+            "--set", "tokenizer_train.eval_every=1000", "--set", "tokenizer_train.log_every=1000"]  # fmt: skip
+    cfg = os.path.join(os.path.dirname(__file__), "..", "experiments", "tokenizer_ci_tiny.py")
+
+    def cmd(workdir):
+        return [sys.executable, "-m", "hvla_jax.cli", "tokenizer", "train", "--config", cfg,
+                "--data", dataset, "--workdir", str(workdir), "--no-progress", *sets]  # fmt: skip
+
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(cmd(killed), env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    ckpts = killed / "checkpoints"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        done = [p for p in ckpts.glob("*") if p.name.isdigit()] if ckpts.exists() else []
+        if done:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = sorted(int(p.name) for p in ckpts.glob("*") if p.name.isdigit())
+    assert first and first[-1] < 40
+    subprocess.run(cmd(killed), env=env, check=True, capture_output=True)
+    subprocess.run(cmd(tmp_path / "straight"), env=env, check=True, capture_output=True)
+    a = runner.load_tokenizer(str(killed))
+    b = runner.load_tokenizer(str(tmp_path / "straight"))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
