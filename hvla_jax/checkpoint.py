@@ -106,12 +106,19 @@ class Checkpointer:
         if step is None:
             raise CheckpointError("no checkpoint to restore", path=self.workdir)
         target = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, abstract_state)
-        out = self.manager.restore(
-            step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(target), extra=ocp.args.JsonRestore()
-            ),
-        )
+        try:
+            out = self.manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(target), extra=ocp.args.JsonRestore()
+                ),
+            )
+        except (ValueError, KeyError, TypeError) as e:  # a tree of other names or shapes
+            raise CheckpointError(
+                f"checkpoint {step} does not fit this code's state (another model version or "
+                f"config?): {str(e).splitlines()[0][:300]}",
+                path=self.workdir,
+            ) from None
         return out["state"], out["extra"]
 
     def wait(self) -> None:

@@ -115,51 +115,21 @@ def test_stream_shapes_and_stacked_parameters():
     assert not any("codebook" in str(p) for p, _ in jax.tree_util.tree_leaves_with_path(st.params))
 
 
-def test_both_stream_implementations_are_the_same_network():
-    """Copying the einsum weights into the vmap layout gives the same outputs."""
+@pytest.mark.parametrize("cross", [False, True])
+def test_both_stream_implementations_are_the_same_network(cross):
+    """One parameter tree, one function: the einsum weights drive the vmap network exactly."""
     x = jax.random.normal(jax.random.PRNGKey(2), (5, 2, 16, 19))
-    models = {i: T.make_model(dataclasses.replace(TINY, stream_impl=i)) for i in ("vmap", "einsum")}
+    models = {
+        i: T.make_model(dataclasses.replace(TINY, stream_impl=i, cross_part=cross))
+        for i in ("vmap", "einsum")
+    }
     pe = models["einsum"].init(jax.random.PRNGKey(0), x)["params"]
     pv = models["vmap"].init(jax.random.PRNGKey(0), x)["params"]
-    ve = jax.tree_util.tree_leaves(pe)
-    vv = jax.tree_util.tree_leaves(pv)
-    assert sum(a.size for a in ve) == sum(a.size for a in vv)
-    # nn.Conv kernels are [P, k, c, d] too: same shapes, leaf for leaf in definition order
-    flat_e = [
-        a for _, a in sorted(jax.tree_util.tree_leaves_with_path(pe), key=lambda kv: _order(kv[0]))
-    ]
-    flat_v = [
-        a for _, a in sorted(jax.tree_util.tree_leaves_with_path(pv), key=lambda kv: _order(kv[0]))
-    ]
-    assert [a.shape for a in flat_e] == [a.shape for a in flat_v]
-    treedef = jax.tree_util.tree_structure(pv)
-    order_v = sorted(
-        range(len(vv)), key=lambda i: _order(jax.tree_util.tree_leaves_with_path(pv)[i][0])
-    )
-    leaves = [None] * len(vv)
-    for src, dst in zip(flat_e, order_v, strict=True):
-        leaves[dst] = src
-    pv2 = jax.tree_util.tree_unflatten(treedef, leaves)
+    shapes = lambda p: jax.tree_util.tree_map(lambda a: a.shape, p)
+    assert shapes(pe) == shapes(pv)
     ye = models["einsum"].apply({"params": pe}, x)
-    yv = models["vmap"].apply({"params": pv2}, x)
+    yv = models["vmap"].apply({"params": pe}, x)
     np.testing.assert_allclose(np.asarray(ye), np.asarray(yv), atol=1e-4)
-
-
-def _order(path):
-    """Sort key: module path by definition order (Conv_0 < Conv_1 ...; ResStack_0 ...)."""
-    import re
-
-    keys = []
-    for k in path:
-        name = getattr(k, "key", str(k))
-        name = (
-            name.replace("StreamConv", "Conv")
-            .replace("_ResBlock", "ResBlock")
-            .replace("_ResStack", "ResStack")
-        )
-        m = re.match(r"(.*)_(\d+)$", name)
-        keys.append((m.group(1), int(m.group(2))) if m else (name, -1))
-    return keys
 
 
 def test_whole_body_baseline_has_one_codebook_of_the_same_budget():
@@ -216,6 +186,21 @@ def test_loss_goes_down_on_tiny_data(dataset, tmp_path):
         st, m = step(st, jnp.asarray(w.batch(0, i, 8)))
         losses.append(float(m["loss"]))
     assert np.mean(losses[-10:]) < 0.6 * np.mean(losses[:5])
+
+
+def test_position_loss_has_finite_gradients_where_reconstruction_is_exact():
+    target = jnp.asarray(np.random.default_rng(0).normal(size=(2, 8, 15, 3)), jnp.float32)
+    pred = target.at[:, 0].add(0.01)  # frame 0 off by 1 cm per axis, the rest exact
+    g = jax.grad(T.position_error)(pred, target)
+    assert np.isfinite(np.asarray(g)).all()
+    assert float(T.position_error(pred, target)) == pytest.approx(0.01 * 3**0.5 / 8, rel=1e-3)
+    cfg = dataclasses.replace(TINY, position_weight=1.0)
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 16, 93)), jnp.float32)
+    st = T.init_state(cfg, TINY_TRAIN, x, jax.random.PRNGKey(0))
+    grads = jax.grad(lambda p: T.loss_fn(p, st.vq, x, cfg, jnp.zeros(93), jnp.ones(93), 20.0)[0])(
+        st.params
+    )
+    assert all(np.isfinite(np.asarray(a)).all() for a in jax.tree_util.tree_leaves(grads))
 
 
 def test_a_killed_run_resumes_to_the_same_state(dataset, tmp_path):

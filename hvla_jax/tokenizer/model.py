@@ -3,21 +3,24 @@
 Every stream (a body part, or the whole body for the baseline) has its own 1-D temporal
 convolutional encoder and decoder, in the T2M-GPT shape: a stride-2 convolution plus dilated
 residual blocks per downsampling level; the decoder mirrors it with nearest-neighbour
-upsampling. The P streams' weights are stacked ``[P, ...]``, in one of two implementations
-(``TokenizerConfig.stream_impl``), the same network either way:
+upsampling. The P streams' weights are stacked ``[P, ...]``. The network is written once, over
+a convolution it is given; ``TokenizerConfig.stream_impl`` picks how the P streams run:
 
-* ``"vmap"``: one Flax ``nn.Conv`` network ``nn.vmap``-ed over the stream axis (XLA lowers the
-  convolutions to grouped convolutions);
-* ``"einsum"``: every layer is one batched matrix product over the stream axis,
-  ``einsum('pbtkc,pkcd->pbtd')`` over the kernel taps.
+* ``"vmap"``: Flax's ``nn.Conv`` on one stream, the whole network ``nn.vmap``-ed over the
+  stream axis (XLA lowers the convolutions to grouped convolutions);
+* ``"einsum"``: :class:`StreamConv`, every layer one batched matrix product over the stream
+  axis, ``einsum('pbtkc,pkcd->pbtd')`` over the kernel taps.
 
-``experiments/bench_tokenizer.py`` times both; they train alike.
+Both give the same parameter tree (kernels ``[P, k, C_in, C_out]``, biases ``[P, C_out]``) and
+the same function; ``experiments/bench_tokenizer.py`` times them.
 
 Shapes: inputs ``x [P, B, T, F]`` (stream features padded to a common width F), latents
 ``z [P, B, T / 2**down_t, D]``, outputs ``[P, B, T, F]``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import flax.linen as nn
 import jax.numpy as jnp
@@ -58,83 +61,86 @@ class StreamConv(nn.Module):
         return jnp.einsum("pbtkc,pkcd->pbtd", taps, w) + b[:, None, None, :]
 
 
-class StreamDense(nn.Module):
-    """P independent dense layers. x [P, B, T, C] -> [P, B, T, features]."""
+def single_stream_conv(features, kernel, stride=1, dilation=1, padding="SAME", name=None):
+    """Flax's nn.Conv on one stream [B, T, C], with StreamConv's arguments."""
+    pad = padding if isinstance(padding, str) else (tuple(padding),)
+    return nn.Conv(features, (kernel,), strides=(stride,), kernel_dilation=(dilation,),
+                   padding=pad, name=name)  # fmt: skip
 
-    features: int
 
-    @nn.compact
-    def __call__(self, x):
-        p, c = x.shape[0], x.shape[-1]
-        init = nn.initializers.lecun_normal(in_axis=1, out_axis=2, batch_axis=(0,))
-        w = self.param("kernel", init, (p, c, self.features))
-        b = self.param("bias", nn.initializers.zeros, (p, self.features))
-        return jnp.einsum("pbtc,pcd->pbtd", x, w) + b[:, None, None, :]
+Conv = Callable[..., nn.Module]
 
 
 class ResBlock(nn.Module):
     width: int
     dilation: int
+    conv: Conv
 
     @nn.compact
     def __call__(self, x):
-        h = nn.relu(x)
-        h = StreamConv(self.width, 3, dilation=self.dilation)(h)
-        h = nn.relu(h)
-        h = StreamConv(self.width, 1)(h)
-        return x + h
+        h = self.conv(self.width, 3, dilation=self.dilation, name="dilated")(nn.relu(x))
+        return x + self.conv(self.width, 1, name="project")(nn.relu(h))
 
 
 class ResStack(nn.Module):
     width: int
     depth: int
     growth: int
+    conv: Conv
     reverse: bool = False
 
     @nn.compact
     def __call__(self, x):
         dilations = [self.growth**i for i in range(self.depth)]
-        for d in reversed(dilations) if self.reverse else dilations:
-            x = ResBlock(self.width, d)(x)
+        for i, d in enumerate(reversed(dilations) if self.reverse else dilations):
+            x = ResBlock(self.width, d, self.conv, name=f"block_{i}")(x)
         return x
 
 
 class StreamEncoder(nn.Module):
-    """[P, B, T, F] -> [P, B, T / 2**down_t, D]."""
+    """[..., T, F] -> [..., T / 2**down_t, D] (time is axis -2)."""
 
     cfg: TokenizerConfig
+    conv: Conv
 
     @nn.compact
     def __call__(self, x):
-        c = self.cfg
-        h = nn.relu(StreamConv(c.width, 3)(x))
-        for _ in range(c.down_t):
-            h = StreamConv(c.width, 4, stride=2, padding=(1, 1))(h)
-            h = ResStack(c.width, c.depth, c.dilation_growth)(h)
-        return StreamConv(c.code_dim, 3)(h)
+        c, conv = self.cfg, self.conv
+        h = nn.relu(conv(c.width, 3, name="conv_in")(x))
+        for i in range(c.down_t):
+            h = conv(c.width, 4, stride=2, padding=(1, 1), name=f"down_{i}")(h)
+            h = ResStack(c.width, c.depth, c.dilation_growth, conv, name=f"res_{i}")(h)
+        return conv(c.code_dim, 3, name="conv_out")(h)
 
 
 class StreamDecoder(nn.Module):
-    """[P, B, T', D] (+ context [P, B, T', C]) -> [P, B, T' * 2**down_t, out_dim]."""
+    """[..., T', D] (+ context [..., T', C]) -> [..., T' * 2**down_t, out_dim]."""
 
     cfg: TokenizerConfig
     out_dim: int
+    conv: Conv
 
     @nn.compact
     def __call__(self, z, context=None):
-        c = self.cfg
+        c, conv = self.cfg, self.conv
         if context is not None:
-            z = jnp.concatenate([z, StreamDense(c.code_dim)(context)], axis=-1)
-        h = nn.relu(StreamConv(c.width, 3)(z))
-        for _ in range(c.down_t):
-            h = ResStack(c.width, c.depth, c.dilation_growth, reverse=True)(h)
-            h = jnp.repeat(h, 2, axis=2)  # nearest-neighbour upsampling in time
-            h = StreamConv(c.width, 3)(h)
-        h = nn.relu(StreamConv(c.width, 3)(h))
-        return StreamConv(self.out_dim, 3)(h)
+            z = jnp.concatenate([z, conv(c.code_dim, 1, name="context")(context)], axis=-1)
+        h = nn.relu(conv(c.width, 3, name="conv_in")(z))
+        for i in range(c.down_t):
+            h = ResStack(c.width, c.depth, c.dilation_growth, conv, reverse=True,
+                         name=f"res_{i}")(h)  # fmt: skip
+            h = jnp.repeat(h, 2, axis=-2)  # nearest-neighbour upsampling in time
+            h = conv(c.width, 3, name=f"up_{i}")(h)
+        h = nn.relu(conv(c.width, 3, name="conv_mid")(h))
+        return conv(self.out_dim, 3, name="conv_out")(h)
 
 
-class _EinsumAutoencoder(nn.Module):
+def _over_streams(module_cls, in_axes=0):
+    return nn.vmap(module_cls, variable_axes={"params": 0}, split_rngs={"params": True},
+                   in_axes=in_axes, out_axes=0)  # fmt: skip
+
+
+class VQAutoencoder(nn.Module):
     """P stream encoders and decoders (the codebooks live outside, in a VQState).
 
     ``encode(x [P, B, T, F]) -> z [P, B, T', D]``; ``decode(zq [P, B, T', D]) -> [P, B, T, F]``.
@@ -145,8 +151,18 @@ class _EinsumAutoencoder(nn.Module):
     feature_width: int
 
     def setup(self):
-        self.encoder = StreamEncoder(self.cfg)
-        self.decoder = StreamDecoder(self.cfg, self.feature_width)
+        c = self.cfg
+        if c.stream_impl == "einsum":
+            self.encoder = StreamEncoder(c, StreamConv)
+            self.decoder = StreamDecoder(c, self.feature_width, StreamConv)
+        elif c.stream_impl == "vmap":
+            self.encoder = _over_streams(StreamEncoder)(c, single_stream_conv)
+            dec = _over_streams(StreamDecoder, in_axes=(0, 0) if c.cross_part else 0)
+            self.decoder = dec(c, self.feature_width, single_stream_conv)
+        else:
+            raise ValueError(
+                f"tokenizer.stream_impl: expected 'einsum' or 'vmap', got {c.stream_impl!r}"
+            )
 
     def encode(self, x):
         return self.encoder(x)
@@ -160,127 +176,3 @@ class _EinsumAutoencoder(nn.Module):
 
     def __call__(self, x):
         return self.decode(self.encode(x))
-
-
-# ---- the nn.vmap implementation
-
-
-class _ResBlock(nn.Module):
-    width: int
-    dilation: int
-
-    @nn.compact
-    def __call__(self, x):
-        h = nn.relu(x)
-        h = nn.Conv(self.width, (3,), kernel_dilation=(self.dilation,), padding="SAME")(h)
-        h = nn.relu(h)
-        h = nn.Conv(self.width, (1,))(h)
-        return x + h
-
-
-class _ResStack(nn.Module):
-    width: int
-    depth: int
-    growth: int
-    reverse: bool = False
-
-    @nn.compact
-    def __call__(self, x):
-        dilations = [self.growth**i for i in range(self.depth)]
-        for d in reversed(dilations) if self.reverse else dilations:
-            x = _ResBlock(self.width, d)(x)
-        return x
-
-
-class _ConvEncoder(nn.Module):
-    """[B, T, F] -> [B, T / 2**down_t, D]."""
-
-    cfg: TokenizerConfig
-
-    @nn.compact
-    def __call__(self, x):
-        c = self.cfg
-        h = nn.relu(nn.Conv(c.width, (3,))(x))
-        for _ in range(c.down_t):
-            h = nn.Conv(c.width, (4,), strides=(2,), padding=((1, 1),))(h)
-            h = _ResStack(c.width, c.depth, c.dilation_growth)(h)
-        return nn.Conv(c.code_dim, (3,))(h)
-
-
-class _ConvDecoder(nn.Module):
-    """[B, T', D] (+ context [B, T', C]) -> [B, T' * 2**down_t, out_dim]."""
-
-    cfg: TokenizerConfig
-    out_dim: int
-
-    @nn.compact
-    def __call__(self, z, context=None):
-        c = self.cfg
-        if context is not None:
-            z = jnp.concatenate([z, nn.Dense(c.code_dim)(context)], axis=-1)
-        h = nn.relu(nn.Conv(c.width, (3,))(z))
-        for _ in range(c.down_t):
-            h = _ResStack(c.width, c.depth, c.dilation_growth, reverse=True)(h)
-            h = jnp.repeat(h, 2, axis=1)  # nearest-neighbour upsampling in time
-            h = nn.Conv(c.width, (3,))(h)
-        h = nn.relu(nn.Conv(c.width, (3,))(h))
-        return nn.Conv(self.out_dim, (3,))(h)
-
-
-def _stacked(module_cls):
-    """Stack P independent copies of a module along axis 0 of params and inputs."""
-    return nn.vmap(
-        module_cls,
-        variable_axes={"params": 0},
-        split_rngs={"params": True},
-        in_axes=0,
-        out_axes=0,
-    )
-
-
-class _VmapAutoencoder(nn.Module):
-    """P stream encoders and decoders (the codebooks live outside, in a VQState).
-
-    ``encode(x [P, B, T, F]) -> z [P, B, T', D]``; ``decode(zq [P, B, T', D]) -> [P, B, T, F]``.
-    """
-
-    cfg: TokenizerConfig
-    feature_width: int
-
-    def setup(self):
-        self.encoder = _stacked(_ConvEncoder)(self.cfg)
-        if self.cfg.cross_part:
-            dec = nn.vmap(
-                _ConvDecoder,
-                variable_axes={"params": 0},
-                split_rngs={"params": True},
-                in_axes=(0, None),
-                out_axes=0,
-            )
-        else:
-            dec = _stacked(_ConvDecoder)
-        self.decoder = dec(self.cfg, self.feature_width)
-
-    def encode(self, x):
-        return self.encoder(x)
-
-    def decode(self, zq):
-        if self.cfg.cross_part:
-            p, b, t, d = zq.shape
-            context = jnp.transpose(zq, (1, 2, 0, 3)).reshape(b, t, p * d)
-            return self.decoder(zq, context)
-        return self.decoder(zq)
-
-    def __call__(self, x):
-        return self.decode(self.encode(x))
-
-
-def VQAutoencoder(cfg: TokenizerConfig, feature_width: int) -> nn.Module:  # noqa: N802
-    """P stream encoders and decoders (the codebooks live outside, in a VQState), in the
-    implementation ``cfg.stream_impl`` names. ``.encode(x)``, ``.decode(zq)`` as above."""
-    impls = {"einsum": _EinsumAutoencoder, "vmap": _VmapAutoencoder}
-    if cfg.stream_impl not in impls:
-        raise ValueError(
-            f"tokenizer.stream_impl: expected one of {sorted(impls)}, got {cfg.stream_impl!r}"
-        )
-    return impls[cfg.stream_impl](cfg, feature_width)

@@ -135,6 +135,16 @@ def joints_from_normalized(x, mean, std, fps: float):
     return F.recover_joints(x * std + mean, fps)
 
 
+def position_error(pred, target):
+    """Mean joint distance in metres, with a gradient everywhere.
+
+    sqrt(|d|^2 + eps) instead of |d|: the plain norm has a 0/0 gradient where a joint is
+    reconstructed exactly (the root at frame 0 of a window can be), and one NaN gradient
+    turns the whole step into NaN.
+    """
+    return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(pred - target), axis=-1) + 1e-12))
+
+
 def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     recon, z, idx, zq = forward(cfg, params, vq_state, x)
     rec = jnp.mean(_smooth_l1(recon - x))  # from_streams drops the padding of narrow parts
@@ -143,7 +153,7 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     commit = jnp.mean(jnp.square(z - jax.lax.stop_gradient(zq)))
     pred = joints_from_normalized(recon, mean, std, fps)
     target = joints_from_normalized(x, mean, std, fps)
-    pos = jnp.mean(jnp.linalg.norm(pred - target, axis=-1))  # metres
+    pos = position_error(pred, target)
     loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit + cfg.position_weight * pos
     aux = {
         "recon": recon,
