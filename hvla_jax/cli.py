@@ -91,6 +91,13 @@ def _add_tokenizer_parser(sub) -> None:
                     help="split_random | split_param | split_phrasing")  # fmt: skip
     ev.add_argument("--limit", type=int, default=1000, help="at most this many clips")
     ev.add_argument("--out", help="write the metrics as JSON here")
+    ev.add_argument(
+        "--render",
+        type=int,
+        default=0,
+        help="also write this many GIFs: each clip beside its reconstruction",
+    )
+    ev.add_argument("--render-dir", default="tokenizer_eval", help="where the GIFs go")  # fmt: skip
     enc = tsub.add_parser("encode", help="a clip to tokens (.npy [T/4, P] int32)")
     enc.add_argument("--workdir", required=True)
     enc.add_argument("--clip", required=True, help="a motion file or DATASET_DIR:INDEX")

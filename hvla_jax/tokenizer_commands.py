@@ -49,11 +49,25 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     result = evaluate(tok, clips)
     result.update({"split": args.split, "split_key": args.split_key, "data": args.data})
     print(summarize(result))
+    if args.render:
+        _render_reconstructions(tok, clips[: args.render], args.render_dir)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)
         print(f"wrote {args.out}")
     return 0
+
+
+def _render_reconstructions(tok, clips, out_dir: str) -> None:
+    from hvla_jax import viz
+    from hvla_jax.tokenizer.evaluate import reconstruct_batch
+
+    os.makedirs(out_dir, exist_ok=True)
+    recon, targets, _ = reconstruct_batch(tok, clips)
+    for i, (r, t) in enumerate(zip(recon, targets, strict=True)):
+        path = os.path.join(out_dir, f"reconstruction_{i:03d}.gif")
+        viz.render_clip([t, r], path, fps=tok.fps, titles=["original", "tokenized and decoded"])
+        print(f"wrote {path}")
 
 
 def encode(args: argparse.Namespace) -> int:
