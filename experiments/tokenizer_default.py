@@ -12,7 +12,10 @@ def get_config() -> Config:
     return Config(
         data=DataConfig(fps=20.0),
         tokenizer=TokenizerConfig(
-            layout="parts", num_codes=1024, code_dim=64, width=192, down_t=2, depth=3
+            layout="parts", num_codes=1024, code_dim=64, width=192, down_t=2, depth=3,
+            # the drift-penalising position term: 16% lower global MPJPE in the CPU-scale
+            # comparison of RESULTS.md
+            position_weight=1.0,
         ),
         tokenizer_train=TokenizerTrainConfig(
             steps=20000, batch_size=256, window=64, learning_rate=2e-4, warmup_steps=500,
