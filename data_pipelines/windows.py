@@ -6,6 +6,10 @@ uninterrupted run would have seen.
 
 from __future__ import annotations
 
+import queue
+import threading
+from collections.abc import Iterator
+
 import numpy as np
 
 from data_pipelines.dataset import MotionDataset
@@ -66,3 +70,40 @@ class FeatureWindows:
         return np.stack(
             [self.features[c][s : s + self.window] for c, s in zip(clip, start, strict=True)]
         )
+
+
+def prefetch_batches(
+    windows: FeatureWindows, seed: int, steps: range, batch_size: int, *, depth: int = 2
+) -> Iterator[np.ndarray]:
+    """The batches of ``steps`` in order, sampled ``depth`` ahead on a background thread, so
+    host sampling overlaps the device step. Deterministic: batch i is windows.batch(seed, i).
+    Stops its thread when the consumer stops early (break, exception, garbage collection)."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce():
+        try:
+            for step in steps:
+                item = windows.batch(seed, step, batch_size)
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+        except BaseException as e:  # surfaced in the consumer
+            q.put(e)
+
+    thread = threading.Thread(target=produce, daemon=True, name="batch-prefetch")
+    thread.start()
+    try:
+        for _ in steps:
+            item = q.get()
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=5)

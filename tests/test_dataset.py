@@ -87,3 +87,20 @@ def test_report_json_lists_bad_files(tmp_path):
     write_dataset(_clips(2), tmp_path, source="t", fps=20.0, report=report, progress=False)
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rep["bad"][0]["path"] == "x.bvh" and rep["clips_written"] == 2
+
+
+def test_prefetched_batches_equal_direct_sampling_and_stop_early(tmp_path):
+    from data_pipelines.windows import FeatureWindows, prefetch_batches
+
+    write_dataset(_clips(6), tmp_path / "ds", source="t", fps=20.0, progress=False)
+    w = FeatureWindows(MotionDataset(tmp_path / "ds"), window=16)
+    got = list(prefetch_batches(w, 3, range(5, 12), 4))
+    assert len(got) == 7
+    for step, b in zip(range(5, 12), got, strict=True):
+        np.testing.assert_array_equal(b, w.batch(3, step, 4))
+    gen = prefetch_batches(w, 3, range(1000), 4)
+    next(gen)
+    gen.close()  # the producer thread must not hang around
+    import threading
+
+    assert not any(t.name == "batch-prefetch" and t.is_alive() for t in threading.enumerate())

@@ -21,7 +21,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from data_pipelines.dataset import MotionDataset
-from data_pipelines.windows import FeatureWindows
+from data_pipelines.windows import FeatureWindows, prefetch_batches
 from hvla_jax import config as cfg_lib
 from hvla_jax import features as F
 from hvla_jax.checkpoint import Checkpointer, config_diff, load_config_json
@@ -127,11 +127,13 @@ def train(
     start = int(state.step)
     last_eval = None
     t_last, s_last = time.perf_counter(), start
+    batches = None
     bar = tqdm(total=tcfg.steps, initial=start, desc="tokenizer", unit="step", disable=not progress)
     try:
-        for step in range(start, tcfg.steps):
-            batch = jnp.asarray(windows.batch(tcfg.seed, step, tcfg.batch_size))
-            state, m = step_fn(state, batch)
+        steps = range(start, tcfg.steps)
+        batches = prefetch_batches(windows, tcfg.seed, steps, tcfg.batch_size)
+        for step, host_batch in zip(steps, batches, strict=True):
+            state, m = step_fn(state, jnp.asarray(host_batch))
             done = step + 1
             bar.update(1)
             if done % tcfg.log_every == 0 or done == tcfg.steps:
@@ -157,6 +159,8 @@ def train(
                 json.dump({"step": int(state.step), "split": list(eval_split), **last_eval}, f,
                           indent=2)  # fmt: skip
     finally:
+        if batches is not None:
+            batches.close()  # stops the prefetch thread
         bar.close()
         ckpt.close()
         close_log()
