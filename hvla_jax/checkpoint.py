@@ -17,15 +17,26 @@ import orbax.checkpoint as ocp
 from hvla_jax.errors import CheckpointError
 
 
-def config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
-    """Human-readable differences between two nested config dicts."""
+def config_diff(
+    a: dict[str, Any], b: dict[str, Any], prefix: str = "", defaults: dict | None = None
+) -> list[str]:
+    """Human-readable differences between two nested config dicts (a: the checkpoint's).
+
+    defaults: the config's default values; a field the checkpoint predates (absent from a)
+    whose value in b is its default is not a difference, so adding a config field does not
+    orphan older checkpoints.
+    """
     out = []
     for k in sorted(set(a) | set(b)):
         name = f"{prefix}{k}"
+        sub = defaults.get(k) if isinstance(defaults, dict) else None
+        if k not in a and k in b and isinstance(defaults, dict) and k in defaults:
+            if b[k] == defaults[k]:
+                continue
         if k not in a or k not in b:
             out.append(f"{name} (only in {'the checkpoint' if k in a else 'this run'})")
         elif isinstance(a[k], dict) and isinstance(b[k], dict):
-            out += config_diff(a[k], b[k], name + ".")
+            out += config_diff(a[k], b[k], name + ".", sub)
         elif a[k] != b[k]:
             out.append(f"{name}: checkpoint {a[k]!r}, this run {b[k]!r}")
     return out
@@ -53,10 +64,12 @@ class Checkpointer:
         *,
         must_match: tuple[str, ...],
         max_to_keep: int = 3,
+        defaults: dict[str, Any] | None = None,
     ):
         self.workdir = os.path.abspath(workdir)
         self.config = config
         self.must_match = must_match
+        self.defaults = defaults
         os.makedirs(self.workdir, exist_ok=True)
         self._check_config()
         self.manager = ocp.CheckpointManager(
@@ -77,6 +90,9 @@ class Checkpointer:
         diffs = config_diff(
             {k: get_path(saved, k) for k in self.must_match},
             {k: get_path(self.config, k) for k in self.must_match},
+            defaults=(
+                {k: get_path(self.defaults, k) for k in self.must_match} if self.defaults else None
+            ),
         )
         if diffs:
             raise CheckpointError(

@@ -27,3 +27,20 @@ def test_override():
         cfg.override(c, ["data.fps"])
     with pytest.raises(ValueError, match="unknown fields"):
         cfg.from_dict(cfg.DataConfig, {"fps": 20.0, "bogus": 1})
+
+
+def test_a_field_added_since_a_checkpoint_is_no_difference_at_its_default():
+    from hvla_jax.checkpoint import config_diff
+
+    defaults = {"tokenizer": {"num_codes": 1024, "position_weight": 0.0}}
+    old = {"tokenizer": {"num_codes": 32}}  # written before position_weight existed
+    assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 0.0}},
+                       defaults=defaults) == []  # fmt: skip
+    assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 1.0}},
+                       defaults=defaults) == ["tokenizer.position_weight (only in this run)"]  # fmt: skip
+    assert config_diff(old, {"tokenizer": {"num_codes": 64, "position_weight": 0.0}},
+                       defaults=defaults) == ["tokenizer.num_codes: checkpoint 32, this run 64"]  # fmt: skip
+    # without defaults every missing field counts
+    assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 0.0}}) == [
+        "tokenizer.position_weight (only in this run)"
+    ]

@@ -102,7 +102,11 @@ def train(
         raise MotionDataError(f"dataset is at {ds.fps} fps, config data.fps is {cfg.data.fps}",
                               path=data_dir)  # fmt: skip
     ckpt = Checkpointer(
-        workdir, cfg_lib.to_dict(cfg), must_match=MUST_MATCH, max_to_keep=tcfg.keep_checkpoints
+        workdir,
+        cfg_lib.to_dict(cfg),
+        must_match=MUST_MATCH,
+        max_to_keep=tcfg.keep_checkpoints,
+        defaults=cfg_lib.to_dict(cfg_lib.Config()),
     )
     stats = ds.stats
     if os.path.exists(os.path.join(workdir, "stats.npz")):
