@@ -110,7 +110,7 @@ def data_build(args: argparse.Namespace) -> int:
     report = {"source": args.source, "path": os.path.abspath(args.path), "items": len(items)}
     report["bad"] = bad
     try:
-        write_dataset(
+        info = write_dataset(
             clips,
             args.out,
             source=args.source,
@@ -123,7 +123,7 @@ def data_build(args: argparse.Namespace) -> int:
         raise MotionDataError(
             f"none of the {len(items)} items could be read", path=args.path
         ) from None
-    report["clips_written"] = sum(1 for _ in open(os.path.join(args.out, "clips.jsonl")))
+    report["clips_written"] = info["num_clips"]
     print_report(report)
     print(f"wrote {args.out}")
     return EXIT_BAD_FILE if (args.strict and bad) else EXIT_OK

@@ -162,7 +162,7 @@ def test_cross_part_option_lets_a_decoder_see_other_parts(cross, impl):
 # ---------------------------------------------------------------------------- training
 
 
-def test_training_reduces_the_loss_and_reports_every_metric(trained):
+def test_training_runs_to_its_last_step_and_reports_every_metric(trained):
     workdir, state, ev = trained
     assert int(state.step) == 60
     for key in ("mpjpe_mm", "pa_mpjpe_mm", "accel_err_mm_s2", "perplexity/left_arm"):

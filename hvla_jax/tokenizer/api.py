@@ -62,7 +62,7 @@ def decode_tokens(tok: MotionTokenizer, tokens):
     return from_streams(out, tok.cfg)
 
 
-def _check_features(x, tok: MotionTokenizer):
+def _check_features(x):
     if x.ndim != 3 or x.shape[-1] != F.FEATURE_DIM:
         raise MotionDataError(
             f"expected [B, T, {F.FEATURE_DIM}] features, got {list(x.shape)}", field="features"
@@ -103,7 +103,7 @@ def encode(tok: MotionTokenizer, joints, *, path: str | None = None) -> np.ndarr
 def encode_normalized_features(tok: MotionTokenizer, x) -> np.ndarray:
     """Normalised features [B, T, 93] -> tokens [B, ceil(T / fpt), P] (edge-padded in time)."""
     x = np.asarray(x, np.float32)
-    _check_features(x, tok)
+    _check_features(x)
     if x.shape[1] < tok.frames_per_token:
         raise MotionDataError(
             f"{x.shape[1]} frames is shorter than one token ({tok.frames_per_token} frames)",
