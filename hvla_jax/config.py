@@ -124,11 +124,66 @@ class TokenizerTrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class LMConfig:
+    """The decoder-only language-motion transformer (Llama architecture).
+
+    RMSNorm, rotary positions, SwiGLU feed-forward, grouped-query attention; the defaults are
+    SmolLM2-135M's shape, so its checkpoint loads into a model built from this config.
+
+    vocab_size: rows of the token embedding (text vocabulary + motion/tag tokens).
+    d_model, n_layers, n_heads, n_kv_heads, d_ff: the transformer's shape (head_dim =
+      d_model // n_heads unless ``head_dim`` is set).
+    rope_theta: base of the rotary frequencies.
+    norm_eps: RMSNorm epsilon.
+    tie_embeddings: the output projection is the transposed token embedding.
+    max_len: longest sequence (the KV cache length when decoding).
+    attention_impl: ``jax.nn.dot_product_attention`` implementation: "xla" or "cudnn"
+      (cuDNN needs float16/bfloat16 on a GPU).
+    dtype: activation/compute dtype ("float32" or "bfloat16"); param_dtype: stored weights.
+    """
+
+    vocab_size: int = 49152
+    d_model: int = 576
+    n_layers: int = 30
+    n_heads: int = 9
+    n_kv_heads: int = 3
+    d_ff: int = 1536
+    head_dim: int = 0
+    rope_theta: float = 100000.0
+    norm_eps: float = 1e-5
+    tie_embeddings: bool = True
+    max_len: int = 2048
+    attention_impl: str = "xla"
+    dtype: str = "float32"
+    param_dtype: str = "float32"
+
+    @property
+    def dim_per_head(self) -> int:
+        return self.head_dim or self.d_model // self.n_heads
+
+    def validate(self) -> None:
+        if self.attention_impl not in ("xla", "cudnn"):
+            raise ValueError(
+                f"lm.attention_impl: expected 'xla' or 'cudnn', got {self.attention_impl!r}"
+            )
+        for name in ("dtype", "param_dtype"):
+            if getattr(self, name) not in ("float32", "bfloat16", "float16"):
+                raise ValueError(f"lm.{name}: expected float32, bfloat16 or float16")
+        if self.n_heads % self.n_kv_heads:
+            raise ValueError(
+                f"lm.n_heads ({self.n_heads}) must be a multiple of lm.n_kv_heads ({self.n_kv_heads})"
+            )
+        if not self.head_dim and self.d_model % self.n_heads:
+            raise ValueError(f"lm.d_model ({self.d_model}) is not divisible by lm.n_heads")
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     data: DataConfig = DataConfig()
     synth: SynthConfig = SynthConfig()
     tokenizer: TokenizerConfig = TokenizerConfig()
     tokenizer_train: TokenizerTrainConfig = TokenizerTrainConfig()
+    lm: LMConfig = LMConfig()
 
 
 def load_config_file(path: str) -> Config:
