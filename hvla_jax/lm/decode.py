@@ -1,0 +1,183 @@
+"""Autoregressive decoding with an explicit fixed-length KV cache (MaxText / Flax Gemma shape).
+
+The cache is a plain pytree, one entry per layer stacked on a leading L axis (the layers are
+scanned)::
+
+    {'k': [L, B, S, K, H], 'v': [L, B, S, K, H], 'end_index': [L, B] int32}
+
+Slot j of row b holds position j of that row's sequence; ``end_index[:, b]`` is the first free
+slot. Rows may have prompts of different lengths: prompts are right-padded, :func:`prefill`
+writes all T slots and then sets ``end_index`` to each row's true length, so the first decoded
+token overwrites the first pad slot, and the cached-attention mask (slot <= position) never
+lets a query see a pad.
+
+:func:`generate` is one jitted program: a prefill, then a ``lax.while_loop`` of single-token
+steps that stops when every row has emitted an EOS id or ``max_new_tokens`` were produced.
+``logits_fn(logits, StepState) -> logits`` runs before every sampling step: the hook for
+constrained decoding (e.g. letting position k of a motion frame emit only part k's codes).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from hvla_jax.config import LMConfig
+from hvla_jax.lm.model import Cache, Transformer
+
+
+def init_cache(cfg: LMConfig, batch: int, max_len: int | None = None, dtype: Any = None) -> Cache:
+    """An empty cache of ``max_len`` (default ``cfg.max_len``) slots per row, in cfg.dtype."""
+    s = max_len or cfg.max_len
+    shape = (cfg.n_layers, batch, s, cfg.n_kv_heads, cfg.dim_per_head)
+    dt = jnp.dtype(dtype or cfg.dtype)
+    return {
+        "k": jnp.zeros(shape, dt),
+        "v": jnp.zeros(shape, dt),
+        "end_index": jnp.zeros((cfg.n_layers, batch), jnp.int32),
+    }
+
+
+def prefill(
+    params: Any, cfg: LMConfig, tokens: jax.Array, lengths: jax.Array, cache: Cache
+) -> tuple[jax.Array, Cache]:
+    """Run the prompts into an empty cache.
+
+    tokens [B, T] right-padded prompts; lengths [B] int32 (1 <= length <= T).
+    Returns (logits of each row's last prompt token [B, V] float32, cache with end_index = lengths).
+    """
+    logits, cache = Transformer(cfg).apply({"params": params}, tokens, cache=cache, prefill=True)
+    lengths = lengths.astype(jnp.int32)
+    last = jnp.take_along_axis(logits, (lengths - 1)[:, None, None], axis=1)[:, 0]
+    cache = dict(cache, end_index=jnp.broadcast_to(lengths, cache["end_index"].shape))
+    return last, cache
+
+
+def decode_step(
+    params: Any, cfg: LMConfig, tokens: jax.Array, cache: Cache
+) -> tuple[jax.Array, Cache]:
+    """One token per row at position ``end_index``. tokens [B] -> (logits [B, V], cache)."""
+    logits, cache = Transformer(cfg).apply({"params": params}, tokens[:, None], cache=cache)
+    return logits[:, 0], cache
+
+
+@struct.dataclass
+class StepState:
+    """What ``logits_fn`` sees before sampling the token of generation step ``step``.
+
+    step: [] int32, index of the token about to be sampled (0 = first new token).
+    positions: [B] int32, the sequence position that token will take.
+    last_token: [B] int32, the previous token (the last prompt token at step 0).
+    tokens: [B, max_new_tokens] int32, tokens generated so far (pad_id beyond ``step``).
+    done: [B] bool, rows that already emitted an EOS id.
+    """
+
+    step: jax.Array
+    positions: jax.Array
+    last_token: jax.Array
+    tokens: jax.Array
+    done: jax.Array
+
+
+@struct.dataclass
+class GenerateOutput:
+    """tokens [B, max_new_tokens] (pad_id after a row's EOS); num_tokens [B] (EOS included);
+    done [B] (row emitted an EOS id)."""
+
+    tokens: jax.Array
+    num_tokens: jax.Array
+    done: jax.Array
+
+
+def sample_logits(
+    logits: jax.Array, rng: jax.Array, temperature: float = 0.0, top_k: int = 0
+) -> jax.Array:
+    """Greedy (temperature 0) or temperature sampling among the top_k (0 = all). [B, V] -> [B]."""
+    if temperature == 0.0:
+        return jnp.argmax(logits, axis=-1).astype(jnp.int32)
+    logits = logits / temperature
+    if top_k:
+        kth = jax.lax.top_k(logits, top_k)[0][..., -1:]
+        logits = jnp.where(logits < kth, -jnp.inf, logits)
+    return jax.random.categorical(rng, logits, axis=-1).astype(jnp.int32)
+
+
+LogitsFn = Callable[[jax.Array, StepState], jax.Array]
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "cfg",
+        "max_new_tokens",
+        "eos_ids",
+        "temperature",
+        "top_k",
+        "logits_fn",
+        "cache_len",
+        "pad_id",
+    ),
+)
+def generate(
+    params: Any,
+    cfg: LMConfig,
+    prompt: jax.Array,
+    lengths: jax.Array,
+    rng: jax.Array,
+    *,
+    max_new_tokens: int,
+    eos_ids: Sequence[int] = (),
+    temperature: float = 0.0,
+    top_k: int = 0,
+    logits_fn: LogitsFn | None = None,
+    cache_len: int | None = None,
+    pad_id: int = 0,
+) -> GenerateOutput:
+    """Continue each prompt by up to ``max_new_tokens`` tokens.
+
+    prompt [B, T] int32 right-padded; lengths [B] int32; rng: a PRNG key (unused when greedy).
+    eos_ids: a tuple of ids that end a row (hashable: a jit static argument).
+    cache_len: KV slots per row (default T + max_new_tokens).
+    logits_fn: optional ``(logits [B, V], StepState) -> logits [B, V]``, e.g. adding -inf to
+      disallowed tokens; a static argument, so pass the same function object to reuse the
+      compilation.
+    """
+    b, t = prompt.shape
+    s = cache_len or t + max_new_tokens
+    if s < t + max_new_tokens:
+        raise ValueError(f"cache_len {s} < prompt length {t} + max_new_tokens {max_new_tokens}")
+    lengths = lengths.astype(jnp.int32)
+    logits, cache = prefill(params, cfg, prompt, lengths, init_cache(cfg, b, s))
+    eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
+    last = jnp.take_along_axis(prompt, (lengths - 1)[:, None], axis=1)[:, 0].astype(jnp.int32)
+
+    def cond(carry):
+        step, _, _, _, _, done, _ = carry
+        return (step < max_new_tokens) & ~jnp.all(done)
+
+    def body(carry):
+        step, logits, cache, last, tokens, done, rng = carry
+        rng, key = jax.random.split(rng)
+        if logits_fn is not None:
+            state = StepState(step, cache["end_index"][0], last, tokens, done)
+            logits = logits_fn(logits, state)
+        tok = jnp.where(done, pad_id, sample_logits(logits, key, temperature, top_k))
+        tokens = tokens.at[:, step].set(tok)
+        done = done | jnp.any(tok[:, None] == eos[None, :], axis=-1)
+        # One step past the last sampled token is wasted work, but keeps the loop body uniform.
+        logits, cache = decode_step(params, cfg, tok, cache)
+        return step + 1, logits, cache, tok, tokens, done, rng
+
+    tokens = jnp.full((b, max_new_tokens), pad_id, jnp.int32)
+    done = jnp.zeros((b,), bool)
+    carry = (jnp.int32(0), logits, cache, last, tokens, done, rng)
+    _, _, _, _, tokens, done, _ = jax.lax.while_loop(cond, body, carry)
+    is_eos = jnp.any(tokens[..., None] == eos, axis=-1)
+    first_eos = jnp.argmax(is_eos, axis=-1)
+    num = jnp.where(done, first_eos + 1, max_new_tokens).astype(jnp.int32)
+    return GenerateOutput(tokens=tokens, num_tokens=num, done=done)
