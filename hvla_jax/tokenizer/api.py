@@ -173,3 +173,36 @@ def mask_part(tok: MotionTokenizer, tokens, part: str | int) -> np.ndarray:
     tokens = _check_tokens(tokens, tok).copy()
     tokens[:, p] = MASK
     return tokens
+
+
+def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.ndarray]:
+    """Encode many clips (joints [T_i, 15, 3] at ``tok.fps``, canonical frame) in length
+    buckets, one jitted call per bucket: -> tokens [ceil(T_i / fpt), P] each.
+
+    The same tokens as :func:`encode` clip by clip, up to the edge padding (inside a bucket a
+    clip is edge-padded past its end; the convolutions' receptive field makes the last token
+    see the padding either way).
+    """
+    fpt = tok.frames_per_token
+    bucket = max(fpt, -(-bucket // fpt) * fpt)
+    feats = []
+    for i, j in enumerate(clips):
+        j = np.asarray(j, np.float32)
+        if j.ndim != 3 or j.shape[1:] != (skeleton.NUM_JOINTS, 3) or j.shape[0] < max(fpt, 2):
+            raise MotionDataError(
+                f"clip {i}: expected [T >= {max(fpt, 2)}, 15, 3] joints, got {list(j.shape)}",
+                field="joints",
+            )
+        feats.append(np.asarray(normalize(tok, F.extract_features(j, tok.fps)), np.float32))
+    groups: dict[int, list[int]] = {}
+    for i, f in enumerate(feats):
+        groups.setdefault(-(-f.shape[0] // bucket) * bucket, []).append(i)
+    out: list[np.ndarray | None] = [None] * len(feats)
+    for length, members in groups.items():
+        x = np.stack(
+            [np.pad(feats[i], [(0, length - len(feats[i])), (0, 0)], mode="edge") for i in members]
+        )
+        idx = np.asarray(encode_features(tok, jnp.asarray(x)))
+        for row, i in enumerate(members):
+            out[i] = idx[row, : -(-len(feats[i]) // fpt)].copy()
+    return out

@@ -1,0 +1,302 @@
+"""Instruction data for the language-motion model: tokenised clips, then packed Q/A batches.
+
+Building (``hvla lm data``) encodes every clip of a dataset folder with a trained motion
+tokenizer once, and writes a *token dataset* folder::
+
+    tokens.npy          [sum T', P] int16   motion codes of all clips, concatenated
+    tracks.npy          [sum T', 3, 3] f32  root / left-hand / right-hand trajectories
+    clips.jsonl         one row per clip: offset, steps, num_frames, fps, captions, quality,
+                        source_id, meta (the dataset's splits)
+    text_tokenizer.json the text tokenizer, trained on the task phrasings and the captions
+                        of the training split (byte fallback covers any other text)
+    info.json           format version, tokenizer workdir, data folder, num_codes, fpt
+
+Training reads it through :class:`PackedBatches`: for step s the batch is a function of
+(seed, s) alone, so a resumed run sees the batches an uninterrupted one would. Each row packs
+several examples (``segment_ids`` keep them apart in attention; positions restart per
+example); the loss mask covers answer tokens only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from data_pipelines.dataset import MotionDataset, clip_split
+from hvla_jax import tasks
+from hvla_jax.clip import canonicalize
+from hvla_jax.errors import MotionDataError
+from hvla_jax.text_tokenizer import TextTokenizer
+from hvla_jax.vocab import Vocabulary, for_text_tokenizer
+
+FORMAT_VERSION = 1
+FILES = ("info.json", "clips.jsonl", "tokens.npy", "tracks.npy", "text_tokenizer.json")
+
+
+def build_token_dataset(
+    data_dir: str,
+    tokenizer_workdir: str,
+    out_dir: str,
+    *,
+    split_key: str = "split_random",
+    max_text_pieces: int = 4000,
+    batch_clips: int = 256,
+    progress: bool = True,
+) -> dict:
+    """Encode every clip of ``data_dir`` with the tokenizer of ``tokenizer_workdir``."""
+    from hvla_jax.tokenizer import api
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    ds = MotionDataset(data_dir)
+    tok = load_tokenizer(tokenizer_workdir)
+    if tok.cfg.layout != "parts":
+        raise ValueError(
+            f"{tokenizer_workdir}: the language-motion vocabulary needs the compositional "
+            f"('parts') tokenizer, this one is {tok.cfg.layout!r}"
+        )
+    if abs(ds.fps - tok.fps) > 1e-6:
+        raise MotionDataError(f"dataset fps {ds.fps} != tokenizer fps {tok.fps}", path=data_dir)
+    fpt = tok.frames_per_token
+    os.makedirs(out_dir, exist_ok=True)
+    rows, all_tokens, all_tracks, skipped = [], [], [], []
+    offset = 0
+    order = list(range(len(ds)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(order), desc="tokenising clips", unit="clip")
+    for start in range(0, len(order), batch_clips):
+        chunk = order[start : start + batch_clips]
+        joints, keep = [], []
+        for i in chunk:
+            j = ds.joints(i)
+            if j.shape[0] < max(fpt, 2):
+                skipped.append(
+                    {"clip": i, "source_id": ds.index[i]["source_id"], "frames": int(j.shape[0])}
+                )
+                continue
+            joints.append(canonicalize(j))
+            keep.append(i)
+        toks = api.encode_many(tok, joints)
+        for i, j, t in zip(keep, joints, toks):
+            tr = tasks.compute_tracks(j, fpt)
+            row = ds.index[i]
+            rows.append(
+                {
+                    "offset": offset,
+                    "steps": int(t.shape[0]),
+                    "num_frames": int(j.shape[0]),
+                    "fps": float(row["fps"]),
+                    "captions": list(row["captions"]),
+                    "quality": row["quality"],
+                    "source_id": row["source_id"],
+                    "meta": row["meta"],
+                }
+            )
+            all_tokens.append(t.astype(np.int16))
+            all_tracks.append(np.moveaxis(tr, 0, 1))  # [T', 3, 3]
+            offset += t.shape[0]
+        if bar is not None:
+            bar.update(len(chunk))
+    if bar is not None:
+        bar.close()
+    p = tok.codebook.shape[0]
+    tokens = np.concatenate(all_tokens) if all_tokens else np.zeros((0, p), np.int16)
+    tracks = np.concatenate(all_tracks) if all_tracks else np.zeros((0, 3, 3), np.float32)
+    train_captions = [
+        c for r in rows if clip_split(r["meta"], split_key) == "train" for c in r["captions"]
+    ]
+    text = TextTokenizer.train(tasks.corpus_texts(train_captions), max_pieces=max_text_pieces)
+    info = {
+        "format_version": FORMAT_VERSION,
+        "data_dir": os.path.abspath(data_dir),
+        "tokenizer_workdir": os.path.abspath(tokenizer_workdir),
+        "num_codes": int(tok.codebook.shape[1]),
+        "num_parts": int(p),
+        "frames_per_token": fpt,
+        "fps": float(tok.fps),
+        "num_clips": len(rows),
+        "num_steps": int(tokens.shape[0]),
+        "text_split_key": split_key,
+        "skipped": skipped,
+    }
+    np.save(os.path.join(out_dir, "tokens.npy"), tokens)
+    np.save(os.path.join(out_dir, "tracks.npy"), tracks.astype(np.float32))
+    with open(os.path.join(out_dir, "clips.jsonl"), "w") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+    with open(os.path.join(out_dir, "text_tokenizer.json"), "w") as f:
+        f.write(text.to_json())
+    with open(os.path.join(out_dir, "info.json"), "w") as f:
+        json.dump(info, f, indent=2)
+    return info
+
+
+class TokenDataset:
+    """A token dataset folder written by :func:`build_token_dataset`."""
+
+    def __init__(self, path: str):
+        self.path = str(path)
+        if not os.path.isdir(self.path):
+            raise MotionDataError("not a token dataset folder (does not exist)", path=self.path)
+        for name in FILES:
+            if not os.path.exists(os.path.join(self.path, name)):
+                raise MotionDataError(
+                    f"missing {name}; a token dataset holds {', '.join(FILES)} (make one with `hvla lm data`)",
+                    path=self.path,
+                )
+        with open(os.path.join(self.path, "info.json")) as f:
+            self.info = json.load(f)
+        if self.info.get("format_version") != FORMAT_VERSION:
+            raise MotionDataError(
+                f"format_version {self.info.get('format_version')!r}, expected {FORMAT_VERSION}",
+                path=os.path.join(self.path, "info.json"),
+            )
+        with open(os.path.join(self.path, "clips.jsonl")) as f:
+            self.index = [json.loads(line) for line in f if line.strip()]
+        self.tokens = np.load(os.path.join(self.path, "tokens.npy"), mmap_mode="r")
+        self.tracks = np.load(os.path.join(self.path, "tracks.npy"), mmap_mode="r")
+        n = self.index[-1]["offset"] + self.index[-1]["steps"] if self.index else 0
+        for name, arr in (("tokens.npy", self.tokens), ("tracks.npy", self.tracks)):
+            if arr.shape[0] != n:
+                raise MotionDataError(
+                    f"holds {arr.shape[0]} token steps but clips.jsonl indexes {n}",
+                    path=os.path.join(self.path, name),
+                )
+        path = os.path.join(self.path, "text_tokenizer.json")
+        with open(path) as f:
+            self.text = TextTokenizer.from_json(f.read(), path=path)
+        self.frames_per_token = int(self.info["frames_per_token"])
+        self.num_codes = int(self.info["num_codes"])
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def vocabulary(self, text=None) -> Vocabulary:
+        """The unified vocabulary over this dataset's text tokenizer (or another one)."""
+        return for_text_tokenizer(
+            text or self.text, num_codes=self.num_codes, num_parts=int(self.info["num_parts"])
+        )
+
+    def clip(self, i: int) -> tasks.TaskClip:
+        r = self.index[i]
+        a, b = r["offset"], r["offset"] + r["steps"]
+        return tasks.TaskClip(
+            tokens=np.asarray(self.tokens[a:b], np.int32),
+            tracks=np.moveaxis(np.asarray(self.tracks[a:b], np.float32), 1, 0),
+            num_frames=int(r["num_frames"]),
+            fps=float(r["fps"]),
+            captions=tuple(r["captions"]),
+            frames_per_token=self.frames_per_token,
+        )
+
+    def indices(
+        self,
+        split: str | None = None,
+        *,
+        split_key: str = "split_random",
+        quality: Sequence[str] | None = None,
+        captioned_only: bool = False,
+    ) -> list[int]:
+        out = []
+        for i, r in enumerate(self.index):
+            if split is not None and clip_split(r["meta"], split_key) != split:
+                continue
+            if quality is not None and r["quality"] not in quality:
+                continue
+            if captioned_only and not r["captions"]:
+                continue
+            out.append(i)
+        return out
+
+
+class PackedBatches:
+    """Deterministic packed batches of instruction examples.
+
+    ``batch(step)`` -> dict of int32 arrays [B, L]: ``tokens`` (inputs), ``targets`` (the next
+    token), ``loss_mask`` (1 where the target is an answer token), ``segment_ids`` (0 = padding,
+    1, 2, ... one per packed example), ``positions`` (restarting at 0 per example).
+
+    A clip longer than ``max_steps`` token steps is cropped at a random step; an example longer
+    than L (rare; only with very long captions) is dropped and another drawn.
+    """
+
+    def __init__(
+        self,
+        data: TokenDataset,
+        indices: Sequence[int],
+        *,
+        vocab: Vocabulary,
+        text,
+        seq_len: int,
+        batch_size: int,
+        seed: int = 0,
+        mixture: Sequence[tuple[str, float]] = tasks.DEFAULT_MIXTURE,
+        caption_drop: float = 0.0,
+        max_steps: int | None = None,
+    ):
+        if not indices:
+            raise ValueError(
+                "instruction batches: no clips to sample from (check the split and quality filter)"
+            )
+        self.data, self.indices = data, list(indices)
+        self.vocab, self.text = vocab, text
+        self.seq_len, self.batch_size, self.seed = int(seq_len), int(batch_size), int(seed)
+        self.mixture = tuple(mixture)
+        tasks.mixture_weights(self.mixture)
+        self.caption_drop = float(caption_drop)
+        # the longest example: an occluded motion in, the motion out (2 P ids per step), plus
+        # text; tracks add 3 ids a step to 5
+        p = int(data.info["num_parts"])
+        self.max_steps = max_steps or max(1, (self.seq_len - 96) // (2 * p + 3))
+        self.dropped = 0
+
+    def example(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str]:
+        for _ in range(100):
+            i = self.indices[int(rng.integers(len(self.indices)))]
+            clip = self.data.clip(i)
+            if clip.steps > self.max_steps:
+                clip = tasks.crop(
+                    clip, int(rng.integers(clip.steps - self.max_steps + 1)), self.max_steps
+                )
+            if self.caption_drop and rng.random() < self.caption_drop:
+                clip = tasks.dataclasses.replace(clip, captions=())
+            ex = tasks.sample_example(clip, rng, self.mixture)
+            prompt, answer = tasks.tokenize_example(ex, self.vocab, self.text)
+            if len(prompt) + len(answer) <= self.seq_len + 1:
+                return prompt, answer, ex.subtask
+            self.dropped += 1
+        raise ValueError(f"instruction batches: examples keep exceeding seq_len {self.seq_len}")
+
+    def batch(self, step: int) -> dict[str, np.ndarray]:
+        b, L = self.batch_size, self.seq_len
+        out = {
+            k: np.zeros((b, L), np.int32)
+            for k in ("tokens", "targets", "loss_mask", "segment_ids", "positions")
+        }
+        rng = np.random.default_rng([self.seed, int(step)])
+        for row in range(b):
+            used, seg = 0, 0
+            pending = self.example(rng)
+            while True:
+                prompt, answer, _ = pending
+                seq = np.concatenate([prompt, answer])
+                n = len(seq) - 1  # inputs seq[:-1] predict seq[1:]
+                if used + n > L:
+                    break
+                seg += 1
+                sl = slice(used, used + n)
+                out["tokens"][row, sl] = seq[:-1]
+                out["targets"][row, sl] = seq[1:]
+                mask = np.zeros(n, np.int32)
+                mask[len(prompt) - 1 :] = 1  # targets from the first answer token on
+                out["loss_mask"][row, sl] = mask
+                out["segment_ids"][row, sl] = seg
+                out["positions"][row, sl] = np.arange(n)
+                used += n
+                pending = self.example(rng)
+        return out
