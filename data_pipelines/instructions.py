@@ -82,7 +82,7 @@ def build_token_dataset(
             joints.append(canonicalize(j))
             keep.append(i)
         toks = api.encode_many(tok, joints)
-        for i, j, t in zip(keep, joints, toks):
+        for i, j, t in zip(keep, joints, toks, strict=True):
             tr = tasks.compute_tracks(j, fpt)
             row = ds.index[i]
             rows.append(

@@ -72,7 +72,7 @@ def test_examples_are_deterministic_and_varied(vocab, text):
     clip = _clip()
     a = [tasks.sample_example(clip, np.random.default_rng([3, i])) for i in range(40)]
     b = [tasks.sample_example(clip, np.random.default_rng([3, i])) for i in range(40)]
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(
             np.concatenate(tasks.tokenize_example(x, vocab, text)),
             np.concatenate(tasks.tokenize_example(y, vocab, text)),

@@ -38,6 +38,7 @@ Attention modes (the KV cache is an explicit pytree, see :mod:`hvla_jax.lm.decod
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -293,10 +294,12 @@ def init_params(cfg: LMConfig, rng: jax.Array, boxed: bool = False) -> Any:
     ``nn.LogicallyPartitioned`` wrappers (for :mod:`hvla_jax.lm.sharding`)."""
     cfg.validate()
     tokens = jnp.zeros((1, 1), jnp.int32)
-    params = Transformer(cfg).init(rng, tokens)["params"]
+    # jitted: run op by op, the scanned init of a 30-layer model takes many seconds
+    params = jax.jit(Transformer(cfg).init)(rng, tokens)["params"]
     return params if boxed else nn.meta.unbox(params)
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "remat"))
 def forward(
     params: Any,
     cfg: LMConfig,
@@ -305,7 +308,7 @@ def forward(
     segment_ids: jax.Array | None = None,
     remat: bool = False,
 ) -> jax.Array:
-    """Full-sequence logits. tokens [B, T] -> [B, T, V] float32 (no cache)."""
+    """Full-sequence logits. tokens [B, T] -> [B, T, V] float32 (no cache). Jitted, cfg static."""
     logits, _ = Transformer(cfg, remat=remat).apply(
         {"params": params}, tokens, positions, segment_ids
     )

@@ -32,6 +32,10 @@ from hvla_jax.robot import g1
 class KinematicTree:
     """A body tree read off an MjModel (all bodies, world = body 0).
 
+    :func:`tree_from_model` fills it with host NumPy arrays, so a cached tree used inside a
+    traced function is folded in as constants (never a leaked tracer); passed as a jit argument
+    it is an ordinary pytree.
+
     body_pos, body_quat: [nbody, 3], [nbody, 4] each body's frame in its parent's (at qpos0).
     jnt_axis, jnt_pos: [nbody, 3] the body's hinge axis and anchor in its own frame (zero for
       bodies without a joint).
@@ -105,14 +109,14 @@ def tree_from_model(
     if keypoint_body is None:
         keypoint_body, keypoint_offset = g1.keypoint_bodies(model)
     return KinematicTree(
-        body_pos=jnp.asarray(model.body_pos, jnp.float32),
-        body_quat=jnp.asarray(model.body_quat, jnp.float32),
-        jnt_axis=jnp.asarray(jnt_axis),
-        jnt_pos=jnp.asarray(jnt_pos),
-        qpos_adr=jnp.asarray(qpos_adr),
-        qpos0=jnp.asarray(model.qpos0, jnp.float32),
-        keypoint_body=jnp.asarray(keypoint_body, jnp.int32),
-        keypoint_offset=jnp.asarray(keypoint_offset, jnp.float32),
+        body_pos=np.asarray(model.body_pos, np.float32),
+        body_quat=np.asarray(model.body_quat, np.float32),
+        jnt_axis=jnt_axis,
+        jnt_pos=jnt_pos,
+        qpos_adr=qpos_adr,
+        qpos0=np.asarray(model.qpos0, np.float32),
+        keypoint_body=np.asarray(keypoint_body, np.int32),
+        keypoint_offset=np.asarray(keypoint_offset, np.float32),
         parent=parent,
         levels=levels,
         free_adr=free_adr,
@@ -210,22 +214,31 @@ def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
 # Forward kinematics
 
 
+# 3x3 products as broadcast multiply-adds rather than dot_general: for tiny matrices under
+# several vmaps this is as fast on CPU, and it sidesteps an XLA CPU layout bug (an HLO verifier
+# failure on the batched dot) seen with jax 0.10 when FK runs inside vmap(scan(fori_loop)).
+def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
+    """[..., 3, 3] @ [..., 3, 3]."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _matvec(a: jax.Array, v: jax.Array) -> jax.Array:
+    """[..., 3, 3] @ [..., 3]."""
+    return jnp.sum(a * v[..., None, :], axis=-1)
+
+
 def _fk_single(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
     """qpos [nq] -> (xpos [nbody, 3], xmat [nbody, 3, 3])."""
     nbody = tree.nbody
-    has_hinge = tree.qpos_adr >= 0
-    angle = jnp.where(
-        has_hinge,
-        qpos[jnp.maximum(tree.qpos_adr, 0)] - tree.qpos0[jnp.maximum(tree.qpos_adr, 0)],
-        0,
-    )
+    adr = jnp.maximum(jnp.asarray(tree.qpos_adr), 0)
+    angle = jnp.where(tree.qpos_adr >= 0, qpos[adr] - jnp.asarray(tree.qpos0)[adr], 0.0)
     # Local transform of each body in its parent: the body offset, then the hinge rotation
     # about its anchor (MuJoCo: xanchor = x + R jnt_pos; R <- R Ra; x <- xanchor - R jnt_pos).
     r_body = quat_to_mat(tree.body_quat)  # [nbody, 3, 3]
     r_joint = axis_angle_to_mat(tree.jnt_axis, angle)
-    r_local = r_body @ r_joint
-    anchor_shift = tree.jnt_pos - jnp.einsum("bij,bj->bi", r_joint, tree.jnt_pos)
-    t_local = tree.body_pos + jnp.einsum("bij,bj->bi", r_body, anchor_shift)
+    r_local = _matmul(r_body, r_joint)
+    anchor_shift = tree.jnt_pos - _matvec(r_joint, tree.jnt_pos)
+    t_local = tree.body_pos + _matvec(r_body, anchor_shift)
 
     xpos = jnp.zeros((nbody, 3), qpos.dtype)
     xmat = jnp.broadcast_to(jnp.eye(3, dtype=qpos.dtype), (nbody, 3, 3))
@@ -238,8 +251,8 @@ def _fk_single(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array, jax.Arr
         ids = np.asarray(level)
         par = np.asarray([tree.parent[b] for b in level])
         rp, pp = xmat[par], xpos[par]
-        xmat = xmat.at[ids].set(rp @ r_local[ids])
-        xpos = xpos.at[ids].set(pp + jnp.einsum("bij,bj->bi", rp, t_local[ids]))
+        xmat = xmat.at[ids].set(_matmul(rp, r_local[ids]))
+        xpos = xpos.at[ids].set(pp + _matvec(rp, t_local[ids]))
     return xpos, xmat
 
 
@@ -264,7 +277,7 @@ def points_on_bodies(
     xpos, xmat: [..., nbody, 3], [..., nbody, 3, 3] body frames. body: [K] int ids.
     offset: [K, 3] the points in their bodies' frames. Returns [..., K, 3].
     """
-    return xpos[..., body, :] + jnp.einsum("...kij,kj->...ki", xmat[..., body, :, :], offset)
+    return xpos[..., body, :] + _matvec(xmat[..., body, :, :], jnp.asarray(offset))
 
 
 def keypoints(tree: KinematicTree, qpos: jax.Array) -> jax.Array:
