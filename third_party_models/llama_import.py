@@ -109,7 +109,7 @@ def params_from_hf(get: Callable[[str], np.ndarray], cfg: LMConfig, names: set[s
     }
     for i in range(cfg.n_layers):
         p = f"model.layers.{i}."
-        w = lambda s, shape: check(p + s, need(p + s), shape)  # noqa: E731
+        w = lambda s, shape, p=p: check(p + s, need(p + s), shape)  # noqa: E731
         layers["attn_norm"].append(w("input_layernorm.weight", (d,)))
         layers["mlp_norm"].append(w("post_attention_layernorm.weight", (d,)))
         layers["q"].append(w("self_attn.q_proj.weight", (n * h, d)).T.reshape(d, n, h))
@@ -121,9 +121,7 @@ def params_from_hf(get: Callable[[str], np.ndarray], cfg: LMConfig, names: set[s
         layers["down"].append(w("mlp.down_proj.weight", (d, cfg.d_ff)).T)
     st = {key: cast(np.stack(v)) for key, v in layers.items()}
     params = {
-        "embedding": cast(
-            check("embed", need("model.embed_tokens.weight"), (cfg.vocab_size, d))
-        ),
+        "embedding": cast(check("embed", need("model.embed_tokens.weight"), (cfg.vocab_size, d))),
         "layers": {
             "attn_norm": {"scale": st["attn_norm"]},
             "attn": {"q": st["q"], "k": st["k"], "v": st["v"], "o": st["o"]},
@@ -260,7 +258,9 @@ def config_from_gguf(meta: Mapping[str, Any], tensor_names: set[str], **override
     head_dim = int(meta.get(f"{arch}.attention.key_length", d // n))
     rope_dims = int(meta.get(f"{arch}.rope.dimension_count", head_dim))
     if rope_dims != head_dim:
-        raise ValueError(f"GGUF: partial rotary ({rope_dims} of {head_dim} dims) is not implemented")
+        raise ValueError(
+            f"GGUF: partial rotary ({rope_dims} of {head_dim} dims) is not implemented"
+        )
     vocab = meta.get(f"{arch}.vocab_size") or len(meta.get("tokenizer.ggml.tokens", ()))
     fields = dict(
         vocab_size=int(vocab),

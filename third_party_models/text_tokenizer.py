@@ -131,7 +131,9 @@ class TextTokenizer:
             raise ValueError(f"with_added_tokens: already in the vocabulary or repeated: {clash}")
         backend = Tokenizer.from_str(self.backend.to_str())
         start = self.vocab_size
-        backend.add_special_tokens([AddedToken(t, special=True, normalized=False) for t in new_tokens])
+        backend.add_special_tokens(
+            [AddedToken(t, special=True, normalized=False) for t in new_tokens]
+        )
         for i, t in enumerate(new_tokens):
             if backend.token_to_id(t) != start + i:
                 raise ValueError(f"with_added_tokens: {t!r} got id {backend.token_to_id(t)}")

@@ -289,13 +289,18 @@ class Transformer(nn.Module):
         return logits.astype(jnp.float32), cache
 
 
+@functools.lru_cache(maxsize=16)
+def _init_fn(cfg: LMConfig):
+    # jitted and kept per config: op by op, the scanned init of a deep model takes many
+    # seconds, and compiling its random-number generation takes a few more
+    return jax.jit(lambda rng: Transformer(cfg).init(rng, jnp.zeros((1, 1), jnp.int32))["params"])
+
+
 def init_params(cfg: LMConfig, rng: jax.Array, boxed: bool = False) -> Any:
     """Random parameters (the tree in the module docstring). boxed: keep the
     ``nn.LogicallyPartitioned`` wrappers (for :mod:`hvla_jax.lm.sharding`)."""
     cfg.validate()
-    tokens = jnp.zeros((1, 1), jnp.int32)
-    # jitted: run op by op, the scanned init of a 30-layer model takes many seconds
-    params = jax.jit(Transformer(cfg).init)(rng, tokens)["params"]
+    params = _init_fn(cfg)(rng)
     return params if boxed else nn.meta.unbox(params)
 
 
