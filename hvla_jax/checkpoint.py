@@ -67,9 +67,10 @@ class Checkpointer:
         defaults: dict[str, Any] | None = None,
     ):
         self.workdir = os.path.abspath(workdir)
-        self.config = config
+        # compared as JSON sees them (tuples are lists once saved)
+        self.config = json.loads(json.dumps(config))
         self.must_match = must_match
-        self.defaults = defaults
+        self.defaults = json.loads(json.dumps(defaults)) if defaults is not None else None
         os.makedirs(self.workdir, exist_ok=True)
         self._check_config()
         self.manager = ocp.CheckpointManager(

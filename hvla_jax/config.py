@@ -178,12 +178,61 @@ class LMConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class LMTrainConfig:
+    """Pre-alignment training of the language-motion model, in the seed's two stages.
+
+    Stage 1 trains on the large low-quality pool (clips whose ``quality`` is in
+    ``low_quality``; captions dropped from a ``caption_drop`` fraction of examples so the
+    model also learns from motion alone), stage 2 on the high-quality pool (``high_quality``,
+    captioned clips only if ``high_quality_captioned_only``). Each stage has its own linear
+    warm-up (``warmup_ratio`` of its steps) and cosine decay from ``learning_rate``; the step
+    counter runs across both, so a killed run resumes in either stage.
+
+    init: "" for random initialisation, or a pretrained Llama-architecture checkpoint (a
+      ``.gguf`` file or a Hugging Face folder with ``config.json`` + ``model.safetensors``);
+      its text tokenizer is then used and its vocabulary grown by the motion tokens. The
+      seed's learning rate for a pretrained start is 2e-5.
+    mixture: (family, weight) pairs of :mod:`hvla_jax.tasks` (empty: the default mixture).
+    """
+
+    low_quality_steps: int = 2000
+    high_quality_steps: int = 1000
+    low_quality: tuple[str, ...] = ("synthetic", "video")
+    high_quality: tuple[str, ...] = ("mocap",)
+    high_quality_captioned_only: bool = True
+    caption_drop: float = 0.3
+    batch_size: int = 32
+    seq_len: int = 512
+    learning_rate: float = 3e-4
+    warmup_ratio: float = 0.01
+    weight_decay: float = 0.0
+    b1: float = 0.9
+    b2: float = 0.95
+    grad_clip: float = 1.0
+    seed: int = 0
+    init: str = ""
+    split_key: str = "split_random"
+    mixture: tuple[tuple[str, float], ...] = ()
+    remat: bool = False
+    log_every: int = 50
+    eval_every: int = 500
+    eval_batches: int = 4
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+
+    @property
+    def steps(self) -> int:
+        return self.low_quality_steps + self.high_quality_steps
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     data: DataConfig = DataConfig()
     synth: SynthConfig = SynthConfig()
     tokenizer: TokenizerConfig = TokenizerConfig()
     tokenizer_train: TokenizerTrainConfig = TokenizerTrainConfig()
     lm: LMConfig = LMConfig()
+    lm_train: LMTrainConfig = LMTrainConfig()
 
 
 def load_config_file(path: str) -> Config:
@@ -224,8 +273,13 @@ def from_dict(cls, d: dict[str, Any]):
     kwargs = {}
     for k, v in d.items():
         t = hints[k]
-        kwargs[k] = from_dict(t, v) if dataclasses.is_dataclass(t) else v
+        kwargs[k] = from_dict(t, v) if dataclasses.is_dataclass(t) else _tuples(v)
     return cls(**kwargs)
+
+
+def _tuples(v):
+    """JSON lists back to the (hashable) tuples config fields hold."""
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
 
 
 def override(cfg, assignments: list[str]):
@@ -256,6 +310,8 @@ def _replace_path(obj, keys: list[str], value, full: str):
     if dataclasses.is_dataclass(current):
         raise ValueError(f"--set {full}: {keys[0]!r} is a section; set one of its fields")
     expected = type(current)
+    if expected is tuple:
+        value = _tuples(value)
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if not isinstance(value, expected):

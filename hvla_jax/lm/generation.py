@@ -1,0 +1,122 @@
+"""Answers from prompts with the answer grammar enforced: motion tokens, tracks, times, captions.
+
+    lm = load_lm("runs/lm")
+    tokens = generate_motion(lm, "a person waves with the right hand", rng)  # [T', 5]
+    joints = tokenizer.api.decode(motion_tokenizer, tokens)
+
+A prompt is a list of segments (text and spans, as :mod:`hvla_jax.tasks` builds them) or a
+plain caption, which is wrapped in the first caption-to-motion phrasing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hvla_jax import tasks
+from hvla_jax.lm import decode, grammar
+
+
+def caption_prompt(caption: str) -> tuple:
+    """The segments of a text-to-motion request for ``caption``."""
+    return (*tasks.get_subtask("caption_to_motion/plain").templates[0].split("<Caption>")[:1],
+            tasks.caption_span(caption))  # fmt: skip
+
+
+def prompt_ids(lm, segments) -> np.ndarray:
+    v = lm.vocab
+    return np.asarray(
+        [v.bos_id, *tasks.render_segments(segments, v, lm.text), v.answer_id], np.int32
+    )
+
+
+def _bucket(n: int, size: int = 32) -> int:
+    return -(-n // size) * size
+
+
+def generate_answers(
+    lm,
+    prompts: Sequence[Sequence],
+    rng: jax.Array,
+    *,
+    kind: str = "motion",
+    unit: str = "frames",
+    max_steps: int = 50,
+    min_steps: int = 1,
+    temperature: float = 1.0,
+    top_k: int = 0,
+) -> list[np.ndarray]:
+    """Answer ids (span tags included, eos excluded) for each prompt; one jitted program
+    (prompts padded to a bucketed common length)."""
+    ids = [prompt_ids(lm, p) for p in prompts]
+    t = _bucket(max(len(x) for x in ids))
+    batch = np.full((len(ids), t), lm.vocab.pad_id, np.int32)
+    for i, x in enumerate(ids):
+        batch[i, : len(x)] = x
+    lengths = np.asarray([len(x) for x in ids], np.int32)
+    P = lm.vocab.num_parts
+    body = {"motion": P * max_steps + 1, "state": P + 1, "track": 3 * max_steps + 1, "time": 2,
+            "caption": 47}[kind]  # fmt: skip
+    max_new = body + 2  # open tag, body + close, eos
+    fn = grammar.make_logits_fn(
+        lm.vocab, kind, unit=unit, min_steps=min_steps, max_steps=max_steps, max_text=46,
+        vocab_rows=lm.cfg.vocab_size,
+    )  # fmt: skip
+    if t + max_new > lm.cfg.max_len:
+        raise ValueError(
+            f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}"
+        )
+    out = decode.generate(
+        lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
+        max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
+        top_k=int(top_k), logits_fn=fn, pad_id=lm.vocab.pad_id,
+    )  # fmt: skip
+    toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
+    res = []
+    for row in range(len(ids)):
+        a = toks[row, : num[row]]
+        res.append(a[:-1] if len(a) and a[-1] == lm.vocab.eos_id else a)
+    return res
+
+
+def answer_to_motion(lm, answer: np.ndarray) -> np.ndarray:
+    """``<Motion> codes </Motion>`` ids -> tokens [T', P] (an unclosed span keeps whole steps)."""
+    v = lm.vocab
+    a = np.asarray(answer)
+    if not len(a) or a[0] not in (v.open("Motion"), v.open("State")):
+        raise ValueError("answer does not start with a motion span")
+    body = a[1:]
+    if len(body) and body[-1] in (v.close("Motion"), v.close("State")):
+        body = body[:-1]
+    return v.ids_to_motion(body)
+
+
+def generate_motion(
+    lm,
+    prompt: str | Sequence,
+    rng: jax.Array,
+    *,
+    num: int = 1,
+    max_steps: int = 50,
+    min_steps: int = 1,
+    temperature: float = 1.0,
+    top_k: int = 0,
+) -> np.ndarray | list[np.ndarray]:
+    """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1)."""
+    segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
+    answers = generate_answers(
+        lm, [segments] * num, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
+        temperature=temperature, top_k=top_k,
+    )  # fmt: skip
+    motions = [answer_to_motion(lm, a) for a in answers]
+    return motions[0] if num == 1 else motions
+
+
+def answer_to_text(lm, answer: np.ndarray) -> str:
+    """A caption span's text."""
+    v = lm.vocab
+    a = [int(i) for i in answer if i < v.text_size]
+    return lm.text.decode(a)

@@ -1,0 +1,361 @@
+"""The language-motion model's training loop and loading: where data, checkpoints and logs meet.
+
+    state = train(cfg, token_data="data/tokens", workdir="runs/lm")   # resumes if work exists
+    lm = load_lm("runs/lm")                                          # for generation
+
+The work directory holds ``config.json`` (the effective config: ``lm.vocab_size`` and, for a
+pretrained start, the checkpoint's shape), ``text_tokenizer.json`` or ``text_tokenizer.ref``
+(the pretrained file whose tokenizer is used), ``vocab.json``, ``checkpoints/`` (orbax),
+``tensorboard/`` and ``eval.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import queue
+import threading
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from data_pipelines.instructions import PackedBatches, TokenDataset
+from hvla_jax import config as cfg_lib
+from hvla_jax import tasks
+from hvla_jax.checkpoint import Checkpointer, load_config_json
+from hvla_jax.errors import CheckpointError
+from hvla_jax.lm import flops as lm_flops
+from hvla_jax.lm import model as lm_model
+from hvla_jax.lm.training import eval_step, init_state, make_optimizer, make_train_step
+from hvla_jax.progress import make_progress_fn
+from hvla_jax.text_tokenizer import TextTokenizer
+from hvla_jax.vocab import Vocabulary, for_text_tokenizer
+
+MUST_MATCH = (
+    "lm",
+    "lm_train.low_quality_steps",
+    "lm_train.high_quality_steps",
+    "lm_train.low_quality",
+    "lm_train.high_quality",
+    "lm_train.high_quality_captioned_only",
+    "lm_train.caption_drop",
+    "lm_train.batch_size",
+    "lm_train.seq_len",
+    "lm_train.learning_rate",
+    "lm_train.warmup_ratio",
+    "lm_train.weight_decay",
+    "lm_train.seed",
+    "lm_train.init",
+    "lm_train.mixture",
+    "lm_train.split_key",
+)
+CONSOLE_KEYS = (
+    "train/stage",
+    "train/loss",
+    "train/answer_accuracy",
+    "eval/loss",
+    "eval/answer_accuracy",
+    "train/tokens_per_s",
+    "train/mfu",
+)
+# Dense bf16 peak FLOP/s by device kind, for model-FLOPs utilisation (None: not reported).
+PEAK_FLOPS = {"H100": 989e12, "H200": 989e12, "A100": 312e12}
+
+
+def peak_flops() -> float | None:
+    kind = jax.devices()[0].device_kind
+    return next((v for k, v in PEAK_FLOPS.items() if k in kind), None)
+
+
+@dataclasses.dataclass
+class LanguageMotionModel:
+    """What generation needs: parameters, the model config, the vocabulary and text tokenizer."""
+
+    params: Any
+    cfg: cfg_lib.LMConfig
+    vocab: Vocabulary
+    text: Any
+    frames_per_token: int = 4
+    fps: float = 20.0
+
+
+def _pretrained(init: str):
+    """(params, lm cfg, text tokenizer) of a pretrained Llama-architecture checkpoint."""
+    from third_party_models import llama_import
+    from third_party_models import text_tokenizer as tt
+
+    if init.endswith(".gguf"):
+        params, cfg = llama_import.load_gguf(init)
+        return params, cfg, tt.load_gguf_tokenizer(init)
+    if os.path.isdir(init):
+        params, cfg = llama_import.load_hf_safetensors(init)
+        loader = getattr(tt, "load_hf_tokenizer", None)
+        if loader is None or not os.path.exists(os.path.join(init, "tokenizer.json")):
+            raise ValueError(f"lm_train.init {init}: needs a tokenizer.json beside the weights")
+        return params, cfg, loader(init)
+    raise ValueError(
+        f"lm_train.init {init!r}: expected a .gguf file or a Hugging Face folder "
+        f"(config.json + model.safetensors)"
+    )
+
+
+def _vocab(text, data: TokenDataset) -> Vocabulary:
+    return for_text_tokenizer(text, num_codes=data.num_codes, num_parts=int(data.info["num_parts"]))
+
+
+class _Prefetch:
+    """Batches of the given steps built on a background thread, ``depth`` ahead (the batches
+    are a function of the step alone, so resuming sees the same ones)."""
+
+    def __init__(self, make, steps, depth: int = 2):
+        self.q: queue.Queue = queue.Queue(maxsize=depth)
+        self.stop = threading.Event()
+
+        def produce():
+            try:
+                for s in steps:
+                    item = make(s)
+                    while not self.stop.is_set():
+                        try:
+                            self.q.put(item, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                    if self.stop.is_set():
+                        return
+            except BaseException as e:  # surfaced in the consumer
+                self.q.put(e)
+
+        self.thread = threading.Thread(target=produce, daemon=True, name="lm-prefetch")
+        self.thread.start()
+
+    def get(self):
+        item = self.q.get()
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(timeout=5)
+
+
+def train(
+    cfg: cfg_lib.Config,
+    token_data: str,
+    workdir: str,
+    *,
+    progress: bool = True,
+    stop_at: int | None = None,
+    tensorboard: bool = True,
+):
+    """Train (or resume) the language-motion model; returns (state, last eval metrics).
+
+    stop_at: leave after this step without a final save, as a killed run would (tests).
+    """
+    tcfg = cfg.lm_train
+    data = TokenDataset(token_data)
+    rng = jax.random.PRNGKey(tcfg.seed)
+    os.makedirs(workdir, exist_ok=True)
+    if tcfg.init:
+        params, lm_cfg, text = _pretrained(tcfg.init)
+        vocab = _vocab(text, data)
+        from third_party_models.llama_import import extend_vocab
+
+        params, lm_cfg = extend_vocab(params, lm_cfg, vocab.size - lm_cfg.vocab_size, rng)
+        lm_cfg = dataclasses.replace(
+            lm_cfg,
+            max_len=max(lm_cfg.max_len, tcfg.seq_len),
+            attention_impl=cfg.lm.attention_impl,
+            dtype=cfg.lm.dtype,
+            param_dtype=cfg.lm.param_dtype,
+        )
+        with open(os.path.join(workdir, "text_tokenizer.ref"), "w") as f:
+            f.write(os.path.abspath(tcfg.init))
+    else:
+        text = data.text
+        vocab = _vocab(text, data)
+        lm_cfg = dataclasses.replace(
+            cfg.lm, vocab_size=vocab.size, max_len=max(cfg.lm.max_len, tcfg.seq_len)
+        )
+        params = None
+        with open(os.path.join(workdir, "text_tokenizer.json"), "w") as f:
+            f.write(text.to_json())
+    lm_cfg.validate()
+    with open(os.path.join(workdir, "vocab.json"), "w") as f:
+        json.dump({**dataclasses.asdict(vocab), "frames_per_token": data.frames_per_token,
+                   "fps": float(data.info.get("fps", 20.0))}, f, indent=2)  # fmt: skip
+    cfg = dataclasses.replace(cfg, lm=lm_cfg)
+    ckpt = Checkpointer(
+        workdir,
+        cfg_lib.to_dict(cfg),
+        must_match=MUST_MATCH,
+        max_to_keep=tcfg.keep_checkpoints,
+        defaults=cfg_lib.to_dict(cfg_lib.Config()),
+    )
+
+    mixture = tcfg.mixture or tasks.DEFAULT_MIXTURE
+    common = dict(
+        vocab=vocab, text=text, seq_len=tcfg.seq_len, batch_size=tcfg.batch_size, mixture=mixture
+    )
+    pools = []
+    for stage, (steps, quality, captioned) in enumerate(
+        [
+            (tcfg.low_quality_steps, tcfg.low_quality, False),
+            (tcfg.high_quality_steps, tcfg.high_quality, tcfg.high_quality_captioned_only),
+        ]
+    ):
+        idx = data.indices(
+            "train", split_key=tcfg.split_key, quality=quality, captioned_only=captioned
+        )
+        if steps > 0 and not idx:
+            name = ("lm_train.low_quality", "lm_train.high_quality")[stage]
+            have = sorted({r["quality"] for r in data.index})
+            raise ValueError(
+                f"{name} = {list(quality)}: no training clips of that quality"
+                f"{' with captions' if captioned else ''} in {token_data} (it has {have})"
+            )
+        drop = tcfg.caption_drop if stage == 0 else 0.0
+        pools.append(
+            PackedBatches(data, idx or [0], seed=tcfg.seed * 2 + stage, caption_drop=drop, **common)
+            if idx
+            else None
+        )
+    held_out = data.indices("test", split_key=tcfg.split_key, captioned_only=False)
+    evals = None
+    if held_out:
+        ev = PackedBatches(data, held_out, seed=10_000 + tcfg.seed, **common)
+        evals = [
+            {k: jnp.asarray(v) for k, v in ev.batch(i).items()} for i in range(tcfg.eval_batches)
+        ]
+
+    tx = make_optimizer(tcfg)
+    abstract_params = jax.eval_shape(lambda: lm_model.init_params(lm_cfg, rng))
+    if ckpt.latest_step() is not None:
+        abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
+        state, _ = ckpt.restore(abstract)
+        print(f"resumed from step {int(state.step)} in {workdir}")
+    else:
+        if params is None:
+            params = lm_model.init_params(lm_cfg, rng)
+        else:
+            params = jax.tree.map(lambda a, s: jnp.asarray(a, s.dtype), params, abstract_params)
+        state = init_state(params, tx, tcfg.seed)
+    step_fn = make_train_step(lm_cfg, tx, remat=tcfg.remat)
+
+    logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
+    progress_fn, close_log = make_progress_fn(
+        logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write
+    )
+    flops_per_token = lm_flops.train_flops_per_token(lm_cfg, tcfg.seq_len, causal=True)
+    peak = peak_flops()
+    start = int(state.step)
+    boundary = tcfg.low_quality_steps
+
+    def make_batch(step):
+        stage = 0 if step < boundary else 1
+        return stage, pools[stage].batch(step - (0 if stage == 0 else boundary))
+
+    last_eval = None
+    prefetch = _Prefetch(make_batch, range(start, tcfg.steps))
+    bar = tqdm(total=tcfg.steps, initial=start, desc="lm", unit="step", disable=not progress)
+    t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
+    try:
+        for step in range(start, tcfg.steps):
+            stage, host = prefetch.get()
+            state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
+            tok_acc += float((host["segment_ids"] > 0).sum())
+            done = step + 1
+            bar.update(1)
+            if done % tcfg.log_every == 0 or done == tcfg.steps:
+                logged = {f"train/{k}": float(v) for k, v in jax.device_get(m).items()}
+                now = time.perf_counter()
+                tps = tok_acc / (now - t_last)
+                logged.update({
+                    "train/stage": stage + 1,
+                    "train/steps_per_s": (done - s_last) / (now - t_last),
+                    "train/tokens_per_s": tps,
+                    "train/tflops_per_s": tps * flops_per_token / 1e12,
+                })  # fmt: skip
+                if peak:
+                    logged["train/mfu"] = tps * flops_per_token / peak / jax.device_count()
+                t_last, s_last, tok_acc = now, done, 0.0
+                progress_fn(done, logged)
+            if done % tcfg.checkpoint_every == 0 or done == boundary:
+                ckpt.save(done, state, {"step": done})
+            if evals and (done % tcfg.eval_every == 0 or done == tcfg.steps):
+                last_eval = evaluate(state.params, lm_cfg, evals)
+                progress_fn(done, {f"eval/{k}": v for k, v in last_eval.items()})
+            if stop_at is not None and done >= stop_at:
+                return state, last_eval
+        if ckpt.latest_step() != int(state.step):
+            ckpt.save(int(state.step), state, {"step": int(state.step)})
+        if last_eval is not None:
+            with open(os.path.join(workdir, "eval.json"), "w") as f:
+                json.dump({"step": int(state.step), **last_eval}, f, indent=2)
+    finally:
+        prefetch.close()
+        bar.close()
+        ckpt.close()
+        close_log()
+    return state, last_eval
+
+
+def evaluate(params, lm_cfg, batches) -> dict[str, float]:
+    """Answer-token loss and accuracy over fixed held-out batches (token-weighted)."""
+    tot = {"loss": 0.0, "answer_accuracy": 0.0}
+    n = 0.0
+    for b in batches:
+        m = jax.device_get(eval_step(params, lm_cfg, b))
+        w = float(m["answer_tokens"])
+        tot["loss"] += float(m["loss"]) * w
+        tot["answer_accuracy"] += float(m["answer_accuracy"]) * w
+        n += w
+    return {k: v / max(n, 1.0) for k, v in tot.items()}
+
+
+def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
+    """The trained model of a work directory (latest checkpoint unless ``step``)."""
+    saved = load_config_json(workdir)
+    try:
+        cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(
+            f"config.json does not describe a Config: {e}", path=workdir
+        ) from None
+    vpath = os.path.join(workdir, "vocab.json")
+    try:
+        with open(vpath) as f:
+            v = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"cannot read the vocabulary: {e}", path=vpath) from None
+    fpt, fps = v.pop("frames_per_token", 4), v.pop("fps", 20.0)
+    vocab = Vocabulary(**v)
+    tpath = os.path.join(workdir, "text_tokenizer.json")
+    if os.path.exists(tpath):
+        with open(tpath) as f:
+            text = TextTokenizer.from_json(f.read(), path=tpath)
+    else:
+        with open(os.path.join(workdir, "text_tokenizer.ref")) as f:
+            ref = f.read().strip()
+        from third_party_models import text_tokenizer as tt
+
+        text = tt.load_gguf_tokenizer(ref)
+    tcfg = cfg.lm_train
+    tx = make_optimizer(tcfg)
+    rng = jax.random.PRNGKey(0)
+    abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))
+    abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
+    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+    try:
+        if ckpt.latest_step() is None:
+            raise CheckpointError("holds no checkpoint", path=workdir)
+        state, _ = ckpt.restore(abstract, step=step)
+    finally:
+        ckpt.close()
+    return LanguageMotionModel(state.params, cfg.lm, vocab, text, int(fpt), float(fps))

@@ -1,0 +1,145 @@
+"""Language-motion model training: loss on tiny data, resumption, stages, constrained decoding."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from experiments.lm_ci_tiny import get_config
+from hvla_jax import config as cfg_lib
+from hvla_jax.errors import CheckpointError
+from hvla_jax.lm import generation, grammar, runner, training
+from hvla_jax.lm import model as lm_model
+from tests.test_tasks import _write_token_dataset
+
+
+@pytest.fixture(scope="module")
+def token_data(tmp_path_factory):
+    from hvla_jax import tasks
+    from hvla_jax.text_tokenizer import TextTokenizer
+
+    text = TextTokenizer.train(tasks.corpus_texts(["a person walks forward, then turns left"]))
+    path = tmp_path_factory.mktemp("lmtok") / "tok"
+    _write_token_dataset(path, text, n=16)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def trained(token_data, tmp_path_factory):
+    workdir = str(tmp_path_factory.mktemp("lmrun"))
+    state, ev = runner.train(get_config(), token_data, workdir, progress=False, tensorboard=False)
+    return workdir, state, ev
+
+
+def test_schedule_warms_up_and_decays_per_stage():
+    t = cfg_lib.LMTrainConfig(low_quality_steps=100, high_quality_steps=50, learning_rate=1.0,
+                              warmup_ratio=0.1)  # fmt: skip
+    s = training.make_schedule(t)
+    assert float(s(0)) == 0.0 and float(s(10)) == pytest.approx(1.0)
+    assert float(s(99)) < 0.01  # stage 1 decayed
+    assert float(s(100)) == 0.0 and float(s(105)) == pytest.approx(1.0)  # stage 2 warms up again
+    assert float(s(149)) < 0.01
+
+
+def test_loss_goes_down_and_eval_is_written(trained, token_data):
+    workdir, state, ev = trained
+    assert int(state.step) == 40
+    lm = runner.load_lm(workdir)
+    cfg = get_config()
+    init = runner.evaluate(
+        lm_model.init_params(lm.cfg, jax.random.PRNGKey(cfg.lm_train.seed)),
+        lm.cfg,
+        _eval_batches(token_data, lm),
+    )
+    final = runner.evaluate(lm.params, lm.cfg, _eval_batches(token_data, lm))
+    # random codes are unpredictable, but the grammar (tags, part k's codes at position k,
+    # lengths, eos) is learnt: the answer loss on training examples falls by a quarter
+    assert final["loss"] < 0.75 * init["loss"], (init, final)
+    assert ev is not None and np.isfinite(ev["loss"])
+
+
+def _eval_batches(token_data, lm):
+    import jax.numpy as jnp
+
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    data = TokenDataset(token_data)
+    pb = PackedBatches(data, data.indices("train"), vocab=lm.vocab, text=lm.text, seq_len=256,
+                       batch_size=4, seed=99)  # fmt: skip
+    return [{k: jnp.asarray(v) for k, v in pb.batch(i).items()} for i in range(2)]
+
+
+def test_killed_run_resumes_to_the_same_state(trained, token_data, tmp_path):
+    workdir, state, _ = trained
+    other = str(tmp_path / "resumed")
+    runner.train(get_config(), token_data, other, progress=False, tensorboard=False, stop_at=17)
+    resumed, _ = runner.train(get_config(), token_data, other, progress=False, tensorboard=False)
+    assert int(resumed.step) == int(state.step)
+    for a, b in zip(jax.tree.leaves(resumed.params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_resume_refuses_another_config(trained, token_data):
+    workdir, _, _ = trained
+    cfg = get_config()
+    cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, seq_len=128))
+    with pytest.raises(CheckpointError, match="seq_len"):
+        runner.train(cfg, token_data, workdir, progress=False, tensorboard=False)
+
+
+def test_empty_high_quality_pool_is_a_clear_error(token_data, tmp_path):
+    cfg = get_config()
+    cfg = dataclasses.replace(
+        cfg, lm_train=dataclasses.replace(cfg.lm_train, high_quality=("mocap",))
+    )
+    with pytest.raises(ValueError, match=r"lm_train.high_quality = \['mocap'\].*synthetic"):
+        runner.train(cfg, token_data, str(tmp_path / "w"), progress=False, tensorboard=False)
+
+
+@pytest.mark.parametrize("kind", ["motion", "state", "track", "time", "caption"])
+def test_constrained_decoding_obeys_the_grammar(trained, kind):
+    lm = runner.load_lm(trained[0])
+    v = lm.vocab
+    prompts = [generation.caption_prompt("a person walks forward")] * 3
+    answers = generation.generate_answers(
+        lm, prompts, jax.random.PRNGKey(0), kind=kind, max_steps=6, temperature=1.5
+    )
+    tag = {
+        "motion": "Motion",
+        "state": "State",
+        "track": "Track",
+        "time": "Time",
+        "caption": "Caption",
+    }[kind]
+    for a in answers:
+        assert a[0] == v.open(tag) and a[-1] == v.close(tag), a
+        body = a[1:-1]
+        if kind in ("motion", "state"):
+            n = len(body)
+            assert n % v.num_parts == 0 and (kind == "motion" or n == v.num_parts)
+            assert 1 <= n // v.num_parts <= 6
+            v.ids_to_motion(body)  # raises if position k holds another part's code
+        elif kind == "track":
+            assert len(body) % 3 == 0 and len(body) >= 3
+            assert ((body >= v.track_offset) & (body < v.track_offset + v.track_bins)).all()
+        elif kind == "time":
+            assert len(body) == 1 and v.frames_offset <= body[0] <= v.frames_offset + v.max_frames
+        else:
+            assert (body < v.text_size).all()
+
+
+def test_generate_motion_returns_part_tokens(trained):
+    lm = runner.load_lm(trained[0])
+    tokens = generation.generate_motion(
+        lm, "a person walks forward", jax.random.PRNGKey(1), max_steps=5
+    )
+    assert tokens.ndim == 2 and tokens.shape[1] == 5 and 1 <= tokens.shape[0] <= 5
+    assert tokens.min() >= 0 and tokens.max() < lm.vocab.num_codes
+
+
+def test_answer_kind_of_subtasks():
+    assert grammar.answer_kind("motion_to_time/seconds") == ("time", "seconds")
+    assert grammar.answer_kind("occlusion_to_motion/legs")[0] == "motion"
+    with pytest.raises(ValueError, match="answer kind"):
+        grammar.make_logits_fn(None, "dance")
