@@ -6,9 +6,13 @@ and Data plumbing mjx computes. It reproduces ``mujoco.mj_kinematics`` (tested t
 trees whose root has a free joint and whose other bodies have at most one hinge joint each
 (the G1).
 
-The tree is read once from an ``MjModel`` into a :class:`KinematicTree` (arrays plus a static
-order of depth levels); FK then composes per-body local transforms level by level, so one
-vectorised gather/matmul handles all bodies at the same depth (11 levels for the G1's 31 bodies).
+Speed: the tree is read once from an ``MjModel`` into a :class:`KinematicTree` of host
+constants, and FK is written "structure of arrays": every rotation entry and coordinate is its
+own ``[N]`` vector over the N poses, composed body by body with the constant entries known at
+trace time (products with exact 0 or 1 are dropped, so unit hinge axes and identity body
+rotations cost nothing). XLA fuses this into long vector loops; ``[N, nbody, 3, 3]`` arrays
+with 3-wide minor dimensions ran ~30x slower on CPU. Reverse mode costs ~2-3 forward passes
+(qpos is split into its columns in one op; see :func:`_columns`).
 
 Conventions: quaternions (w, x, y, z) as MuJoCo; ``qpos [..., nq]`` with the free joint's
 position and quaternion first (the quaternion need not be normalised: FK normalises it, as
@@ -17,9 +21,9 @@ MuJoCo does).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
-import flax.struct
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -28,13 +32,12 @@ import numpy as np
 from hvla_jax.robot import g1
 
 
-@flax.struct.dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
 class KinematicTree:
-    """A body tree read off an MjModel (all bodies, world = body 0).
+    """A body tree read off an MjModel (all bodies, world = body 0), as host NumPy constants.
 
-    :func:`tree_from_model` fills it with host NumPy arrays, so a cached tree used inside a
-    traced function is folded in as constants (never a leaked tracer); passed as a jit argument
-    it is an ordinary pytree.
+    Not a pytree: FK specialises on these values while tracing. Use it as a closure constant
+    or a static argument (it hashes by identity).
 
     body_pos, body_quat: [nbody, 3], [nbody, 4] each body's frame in its parent's (at qpos0).
     jnt_axis, jnt_pos: [nbody, 3] the body's hinge axis and anchor in its own frame (zero for
@@ -42,22 +45,20 @@ class KinematicTree:
     qpos_adr: [nbody] int32 the hinge's qpos address (-1: no hinge).
     qpos0: [nq] reference configuration (a hinge's angle is measured from it).
     keypoint_body, keypoint_offset: [K] int32, [K, 3] the points :func:`keypoints` returns.
-    parent: static tuple, each body's parent id.
-    levels: static tuple of tuples of body ids, by depth (level 0: the free-joint root).
-    free_adr: static qpos address of the root's free joint.
+    parent: each body's parent id. root: the free-joint body. free_adr: its qpos address.
     """
 
-    body_pos: jax.Array
-    body_quat: jax.Array
-    jnt_axis: jax.Array
-    jnt_pos: jax.Array
-    qpos_adr: jax.Array
-    qpos0: jax.Array
-    keypoint_body: jax.Array
-    keypoint_offset: jax.Array
-    parent: tuple[int, ...] = flax.struct.field(pytree_node=False)
-    levels: tuple[tuple[int, ...], ...] = flax.struct.field(pytree_node=False)
-    free_adr: int = flax.struct.field(pytree_node=False, default=0)
+    body_pos: np.ndarray
+    body_quat: np.ndarray
+    jnt_axis: np.ndarray
+    jnt_pos: np.ndarray
+    qpos_adr: np.ndarray
+    qpos0: np.ndarray
+    keypoint_body: np.ndarray
+    keypoint_offset: np.ndarray
+    parent: tuple[int, ...]
+    root: int
+    free_adr: int = 0
 
     @property
     def nbody(self) -> int:
@@ -96,21 +97,17 @@ def tree_from_model(
             )
     if root is None:
         raise ValueError("FK needs a root body with a free joint under the world body")
-    depth = np.full(nbody, -1)
-    depth[root] = 0
     for b in range(1, nbody):  # MuJoCo orders bodies so that parents come first
-        if b != root:
-            if depth[parent[b]] < 0:
-                raise ValueError(f"body {model.body(b).name!r} is not below the free-joint root")
-            depth[b] = depth[parent[b]] + 1
-    levels = tuple(
-        tuple(int(b) for b in np.flatnonzero(depth == d)) for d in range(depth.max() + 1)
-    )
+        node = b
+        while node not in (0, root):
+            node = parent[node]
+        if node != root:
+            raise ValueError(f"body {model.body(b).name!r} is not below the free-joint root")
     if keypoint_body is None:
         keypoint_body, keypoint_offset = g1.keypoint_bodies(model)
     return KinematicTree(
-        body_pos=np.asarray(model.body_pos, np.float32),
-        body_quat=np.asarray(model.body_quat, np.float32),
+        body_pos=np.asarray(model.body_pos, np.float64),
+        body_quat=np.asarray(model.body_quat, np.float64),
         jnt_axis=jnt_axis,
         jnt_pos=jnt_pos,
         qpos_adr=qpos_adr,
@@ -118,7 +115,7 @@ def tree_from_model(
         keypoint_body=np.asarray(keypoint_body, np.int32),
         keypoint_offset=np.asarray(keypoint_offset, np.float32),
         parent=parent,
-        levels=levels,
+        root=root,
         free_adr=free_adr,
     )
 
@@ -145,19 +142,6 @@ def quat_to_mat(q: jax.Array) -> jax.Array:
         ],
         -2,
     )
-
-
-def axis_angle_to_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
-    """Rodrigues: rotation about unit ``axis`` [..., 3] by ``angle`` [...] -> [..., 3, 3]."""
-    c, s = jnp.cos(angle)[..., None, None], jnp.sin(angle)[..., None, None]
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    zero = jnp.zeros_like(x)
-    k = jnp.stack(
-        [jnp.stack([zero, -z, y], -1), jnp.stack([z, zero, -x], -1), jnp.stack([-y, x, zero], -1)],
-        -2,
-    )
-    outer = axis[..., :, None] * axis[..., None, :]
-    return c * jnp.eye(3) + s * k + (1 - c) * outer
 
 
 def mat_to_quat(m: jax.Array) -> jax.Array:
@@ -214,46 +198,155 @@ def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
 # Forward kinematics
 
 
-# 3x3 products as broadcast multiply-adds rather than dot_general: for tiny matrices under
-# several vmaps this is as fast on CPU, and it sidesteps an XLA CPU layout bug (an HLO verifier
-# failure on the batched dot) seen with jax 0.10 when FK runs inside vmap(scan(fori_loop)).
-def _matmul(a: jax.Array, b: jax.Array) -> jax.Array:
-    """[..., 3, 3] @ [..., 3, 3]."""
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+# Symbolic-constant arithmetic: an entry is a Python float (known while tracing) or an [N]
+# array. Exact zeros and ones are folded away.
+def _mul(a, b):
+    if isinstance(a, float) and isinstance(b, float):
+        return a * b
+    if isinstance(a, float):
+        return 0.0 if a == 0.0 else (b if a == 1.0 else a * b)
+    if isinstance(b, float):
+        return 0.0 if b == 0.0 else (a if b == 1.0 else a * b)
+    return a * b
 
 
-def _matvec(a: jax.Array, v: jax.Array) -> jax.Array:
-    """[..., 3, 3] @ [..., 3]."""
-    return jnp.sum(a * v[..., None, :], axis=-1)
+def _add(*terms):
+    consts = sum(t for t in terms if isinstance(t, float))
+    arrays = [t for t in terms if not isinstance(t, float)]
+    if not arrays:
+        return float(consts)
+    out = arrays[0]
+    for t in arrays[1:]:
+        out = out + t
+    return out + consts if consts != 0.0 else out
 
 
-def _fk_single(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """qpos [nq] -> (xpos [nbody, 3], xmat [nbody, 3, 3])."""
-    nbody = tree.nbody
-    adr = jnp.maximum(jnp.asarray(tree.qpos_adr), 0)
-    angle = jnp.where(tree.qpos_adr >= 0, qpos[adr] - jnp.asarray(tree.qpos0)[adr], 0.0)
-    # Local transform of each body in its parent: the body offset, then the hinge rotation
-    # about its anchor (MuJoCo: xanchor = x + R jnt_pos; R <- R Ra; x <- xanchor - R jnt_pos).
-    r_body = quat_to_mat(tree.body_quat)  # [nbody, 3, 3]
-    r_joint = axis_angle_to_mat(tree.jnt_axis, angle)
-    r_local = _matmul(r_body, r_joint)
-    anchor_shift = tree.jnt_pos - _matvec(r_joint, tree.jnt_pos)
-    t_local = tree.body_pos + _matvec(r_body, anchor_shift)
+def _mat_mul(a, b):
+    """3x3 nested lists of entries: a @ b."""
+    return [[_add(*(_mul(a[i][k], b[k][j]) for k in range(3))) for j in range(3)] for i in range(3)]
 
-    xpos = jnp.zeros((nbody, 3), qpos.dtype)
-    xmat = jnp.broadcast_to(jnp.eye(3, dtype=qpos.dtype), (nbody, 3, 3))
-    root = tree.levels[0][0]
+
+def _mat_vec(a, v):
+    return [_add(*(_mul(a[i][k], v[k]) for k in range(3))) for i in range(3)]
+
+
+def _const_mat(m: np.ndarray):
+    # Round-off of an identity quaternion (1e-17 entries) would defeat the folding.
+    return [[float(0.0 if abs(x) < 1e-12 else x) for x in row] for row in m]
+
+
+def _np_quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Host NumPy (this runs while tracing, where jnp would stage the constants)."""
+    w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _hinge_mat(axis: np.ndarray, c, s):
+    """Rodrigues entries for a constant unit axis and [N] cos/sin: c I + s [a]x + (1-c) a a^T."""
+    x, y, z = (float(v) for v in axis)
+    k = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+    one_minus_c = 1.0 - c
+    out = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            outer = float(axis[i] * axis[j])
+            row.append(_add(c if i == j else 0.0, _mul(k[i][j], s), _mul(outer, one_minus_c)))
+        out.append(row)
+    return out
+
+
+def _fk_soa(tree: KinematicTree, qpos: jax.Array) -> tuple[list, list]:
+    """qpos [N, nq] -> (pos, rot): per body, 3 and 3x3 nested lists of [N] arrays or floats."""
+    cols = _columns(qpos)
     a = tree.free_adr
     # A free joint sets its body's world frame directly (the body offset is ignored).
-    xpos = xpos.at[root].set(qpos[a : a + 3])
-    xmat = xmat.at[root].set(quat_to_mat(qpos[a + 3 : a + 7]))
-    for level in tree.levels[1:]:
-        ids = np.asarray(level)
-        par = np.asarray([tree.parent[b] for b in level])
-        rp, pp = xmat[par], xpos[par]
-        xmat = xmat.at[ids].set(_matmul(rp, r_local[ids]))
-        xpos = xpos.at[ids].set(pp + _matvec(rp, t_local[ids]))
+    r_root = _root_rotation(cols[a + 3 : a + 7])
+    eye = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    rot: list = [eye] * tree.nbody
+    pos: list = [[0.0, 0.0, 0.0]] * tree.nbody
+    rot[tree.root] = r_root
+    pos[tree.root] = [cols[a], cols[a + 1], cols[a + 2]]
+    for b in range(1, tree.nbody):
+        if b == tree.root:
+            continue
+        r_body = _const_mat(_np_quat_to_mat(tree.body_quat[b]))
+        t_local = [float(v) for v in tree.body_pos[b]]
+        r_local = r_body
+        adr = int(tree.qpos_adr[b])
+        if adr >= 0:
+            angle = cols[adr] - float(tree.qpos0[adr]) if tree.qpos0[adr] != 0 else cols[adr]
+            r_joint = _hinge_mat(tree.jnt_axis[b], jnp.cos(angle), jnp.sin(angle))
+            r_local = _mat_mul(r_body, r_joint)
+            jp = [float(v) for v in tree.jnt_pos[b]]
+            if any(jp):  # rotation about an anchor off the body origin
+                rj_jp = _mat_vec(r_joint, jp)
+                shift = [_add(jp[i], _mul(-1.0, rj_jp[i])) for i in range(3)]
+                t_local = [_add(t_local[i], v) for i, v in enumerate(_mat_vec(r_body, shift))]
+        p = tree.parent[b]
+        rot[b] = _mat_mul(rot[p], r_local)
+        pos[b] = [_add(pos[p][i], v) for i, v in enumerate(_mat_vec(rot[p], t_local))]
+    return pos, rot
+
+
+def _full(v, n: int, dtype) -> jax.Array:
+    return jnp.full((n,), v, dtype) if isinstance(v, float) else v
+
+
+def _fk_flat(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """qpos [N, nq] -> (xpos [N, nbody, 3], xmat [N, nbody, 3, 3])."""
+    n, dt = qpos.shape[0], qpos.dtype
+    pos, rot = _fk_soa(tree, qpos)
+    xpos = jnp.stack([jnp.stack([_full(v, n, dt) for v in pb], -1) for pb in pos], 1)
+    xmat = jnp.stack(
+        [
+            jnp.stack([jnp.stack([_full(v, n, dt) for v in row], -1) for row in rb], -2)
+            for rb in rot
+        ],
+        1,
+    )
     return xpos, xmat
+
+
+def _world_points(tree, pos, rot, body, offset):
+    return [
+        [_add(pos[b][i], v) for i, v in enumerate(_mat_vec(rot[b], list(off)))]
+        for b, off in zip(body, offset, strict=True)
+    ]
+
+
+def _stack_points(points, n: int, dt) -> jax.Array:
+    return jnp.stack([jnp.stack([_full(v, n, dt) for v in p], -1) for p in points], 1)
+
+
+def _points_flat(tree: KinematicTree, body: tuple, offset: tuple, qpos: jax.Array) -> jax.Array:
+    """qpos [N, nq] -> [N, K, 3] points fixed in bodies (body: K ids, offset: K 3-tuples)."""
+    pos, rot = _fk_soa(tree, qpos)
+    return _stack_points(_world_points(tree, pos, rot, body, offset), qpos.shape[0], qpos.dtype)
+
+
+def _columns(qpos: jax.Array) -> list[jax.Array]:
+    """[N, nq] -> nq vectors [N], split in one op: indexing columns one by one transposes (in
+    reverse mode) into one zero-padded [nq, N] array per use, which dominated the gradient."""
+    return [c[0] for c in jnp.split(qpos.T, qpos.shape[1], axis=0)]
+
+
+def _root_rotation(quat):
+    """Rotation entries (3x3 nested lists of [N]) of a free joint's quaternion (4 [N] vectors)."""
+    w, x, y, z = quat
+    norm = jnp.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
 
 
 def forward_kinematics(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -264,8 +357,7 @@ def forward_kinematics(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array,
     """
     qpos = jnp.asarray(qpos, jnp.float32)
     lead = qpos.shape[:-1]
-    flat = qpos.reshape((-1, qpos.shape[-1]))
-    xpos, xmat = jax.vmap(functools.partial(_fk_single, tree))(flat)
+    xpos, xmat = _fk_flat(tree, qpos.reshape((-1, qpos.shape[-1])))
     return xpos.reshape(lead + xpos.shape[1:]), xmat.reshape(lead + xmat.shape[1:])
 
 
@@ -277,13 +369,29 @@ def points_on_bodies(
     xpos, xmat: [..., nbody, 3], [..., nbody, 3, 3] body frames. body: [K] int ids.
     offset: [K, 3] the points in their bodies' frames. Returns [..., K, 3].
     """
-    return xpos[..., body, :] + _matvec(xmat[..., body, :, :], jnp.asarray(offset))
+    rot = xmat[..., body, :, :]
+    return xpos[..., body, :] + jnp.sum(rot * jnp.asarray(offset, rot.dtype)[:, None, :], axis=-1)
 
 
 def keypoints(tree: KinematicTree, qpos: jax.Array) -> jax.Array:
     """The tree's keypoints (for the G1: our 15 joints, skeleton order). [..., nq] -> [..., K, 3]."""
-    xpos, xmat = forward_kinematics(tree, qpos)
-    return points_on_bodies(xpos, xmat, tree.keypoint_body, tree.keypoint_offset)
+    return body_points(tree, qpos, tree.keypoint_body, tree.keypoint_offset)
+
+
+def body_points(tree: KinematicTree, qpos: jax.Array, body, offset) -> jax.Array:
+    """World positions of points fixed in bodies, straight from qpos (cheaper than
+    :func:`forward_kinematics` + :func:`points_on_bodies` when only a few points are needed).
+
+    qpos: [..., nq]; body: [K] ids and offset: [K, 3] (host constants). Returns [..., K, 3].
+    """
+    qpos = jnp.asarray(qpos, jnp.float32)
+    lead = qpos.shape[:-1]
+    body = tuple(int(b) for b in np.asarray(body).reshape(-1))
+    offset = tuple(
+        tuple(float(v) for v in o) for o in np.asarray(offset, np.float64).reshape(-1, 3)
+    )
+    pts = _points_flat(tree, body, offset, qpos.reshape((-1, qpos.shape[-1])))
+    return pts.reshape(lead + pts.shape[1:])
 
 
 def keypoints_from_frames(tree: KinematicTree, xpos: jax.Array, xmat: jax.Array) -> jax.Array:
