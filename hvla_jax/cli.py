@@ -7,6 +7,7 @@
     hvla data stats DIR                  print a dataset's statistics
     hvla show CLIP --out FILE            render a clip (a motion file, or DATASET_DIR:INDEX)
     hvla tokenizer train|eval|encode|decode   the compositional motion tokenizer
+    hvla lm data|train|generate|eval          the language-motion model
 
 Errors in the user's input are printed as one line naming the file and what was expected,
 with no traceback, and the exit status is non-zero.
@@ -108,6 +109,47 @@ def _add_tokenizer_parser(sub) -> None:
     dec.add_argument("--out", required=True, help=".npz, .gif or .mp4")
 
 
+def _add_lm_parser(sub) -> None:
+    lm = sub.add_parser(
+        "lm", help="instruction data, training and generation of the language-motion model"
+    )
+    lsub = lm.add_subparsers(dest="lm_command", required=True)
+    data = lsub.add_parser("data", help="tokenise a dataset with a trained motion tokenizer")
+    data.add_argument("--data", required=True, help="dataset folder (hvla data synth/build)")
+    data.add_argument("--tokenizer", required=True, help="tokenizer work directory")
+    data.add_argument("--out", required=True, help="token dataset folder to write")
+    data.add_argument(
+        "--split-key", default="split_random", help="whose train split trains the text tokenizer"
+    )
+    data.add_argument("--no-progress", action="store_true")
+    train = lsub.add_parser("train", help="train (or resume) the model, both stages")
+    train.add_argument("--tokens", required=True, help="token dataset folder (hvla lm data)")
+    train.add_argument("--workdir", required=True, help="checkpoints, logs; resumes if present")
+    train.add_argument("--config", help="experiment file (experiments/lm_*.py)")
+    train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    train.add_argument("--no-progress", action="store_true")
+    gen = lsub.add_parser("generate", help="text to motion (constrained decoding)")
+    gen.add_argument("text", help="what the motion should be, e.g. 'a person waves'")
+    gen.add_argument("--workdir", required=True, help="the model's work directory")
+    gen.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
+    gen.add_argument("--out", required=True, help=".npz, .gif or .mp4 (numbered when --num > 1)")
+    gen.add_argument("--num", type=int, default=1)
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--temperature", type=float, default=1.0)
+    gen.add_argument("--top-k", type=int, default=0)
+    gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
+    ev = lsub.add_parser("eval", help="answer loss and accuracy on held-out instruction data")
+    ev.add_argument("--workdir", required=True)
+    ev.add_argument("--tokens", required=True)
+    ev.add_argument("--split", default="test")
+    ev.add_argument("--split-key", default="split_random")
+    ev.add_argument("--batches", type=int, default=8)
+    ev.add_argument("--batch-size", type=int, default=8)
+    ev.add_argument("--seq-len", type=int, default=512)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", help="write the metrics as JSON here")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hvla", description="Humanoid-VLA in JAX: motion data, models and the G1 controller"
@@ -121,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_data_parser(sub)
     _add_tokenizer_parser(sub)
+    _add_lm_parser(sub)
 
     show = sub.add_parser("show", help="render a clip to GIF/MP4")
     show.add_argument("clip", help="a .npy/.npz/.bvh file, or DATASET_DIR:INDEX")
@@ -147,6 +190,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import tokenizer_commands
 
             return getattr(tokenizer_commands, args.tokenizer_command)(args)
+        if args.command == "lm":
+            from hvla_jax import lm_commands
+
+            return getattr(lm_commands, args.lm_command)(args)
         from hvla_jax import commands
 
         return getattr(commands, f"data_{args.data_command}")(args)

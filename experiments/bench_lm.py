@@ -1,0 +1,149 @@
+"""Language-motion model training throughput: tokens/s and model-FLOPs utilisation.
+
+    python experiments/bench_lm.py [--shape smollm2|tiny] [--batch-size 32] [--seq-len 512]
+        [--dtype bfloat16] [--impls xla,cudnn] [--out experiments/results/bench_lm.json]
+
+Times the jitted train step of :mod:`hvla_jax.lm.training` (AdamW, answer-only loss) on
+packed random batches of the model's full vocabulary (SmolLM2-135M's shape grown by our
+motion vocabulary, so the figures are what the pretrained start trains at), compile excluded,
+median of timed blocks each ended by a device sync. FLOPs per token are analytic
+(:mod:`hvla_jax.lm.flops`: 6 x matmul parameters + causal attention), so MFU = achieved
+FLOP/s over the device's dense bf16 peak.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hvla_jax.config import LMConfig, LMTrainConfig
+from hvla_jax.lm import flops as lm_flops
+from hvla_jax.lm import model as lm_model
+from hvla_jax.lm.runner import peak_flops
+from hvla_jax.lm.training import init_state, make_optimizer, make_train_step
+
+# SmolLM2's 49,152 text tokens + tags + 5 x 1024 codes + 256 track bins + time tokens
+SMOLLM2_PLUS_MOTION = 49152 + 14 + 5 * 1024 + 256 + 601 + 301
+SHAPES = {
+    "smollm2": LMConfig(vocab_size=SMOLLM2_PLUS_MOTION),
+    "tiny": LMConfig(vocab_size=2048, d_model=64, n_layers=2, n_heads=4, n_kv_heads=2, d_ff=128),
+}
+
+
+def packed_batch(rng, b: int, t: int, vocab: int, mean_len: int = 160) -> dict:
+    """Random tokens packed as training batches are: segments of ~mean_len, answer mask on
+    the second half of each segment."""
+    tokens = rng.integers(0, vocab, size=(b, t + 1)).astype(np.int32)
+    seg = np.zeros((b, t), np.int32)
+    pos = np.zeros((b, t), np.int32)
+    mask = np.zeros((b, t), np.int32)
+    for row in range(b):
+        used, s = 0, 0
+        while used < t:
+            n = min(int(rng.integers(mean_len // 2, mean_len * 3 // 2)), t - used)
+            s += 1
+            seg[row, used : used + n] = s
+            pos[row, used : used + n] = np.arange(n)
+            mask[row, used + n // 2 : used + n] = 1
+            used += n
+    return {"tokens": tokens[:, :-1], "targets": tokens[:, 1:], "segment_ids": seg,
+            "positions": pos, "loss_mask": mask}  # fmt: skip
+
+
+def bench(cfg: LMConfig, args) -> dict:
+    tcfg = LMTrainConfig(batch_size=args.batch_size, seq_len=args.seq_len)
+    tx = make_optimizer(tcfg)
+    params = lm_model.init_params(cfg, jax.random.PRNGKey(0))
+    state = init_state(params, tx, 0)
+    step = make_train_step(cfg, tx, remat=args.remat)
+    rng = np.random.default_rng(0)
+    batches = [
+        {k: jnp.asarray(v) for k, v in packed_batch(rng, args.batch_size, args.seq_len, cfg.vocab_size).items()}
+        for _ in range(2)
+    ]
+    t0 = time.perf_counter()
+    state, m = step(state, batches[0])
+    jax.block_until_ready(m)
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(args.blocks):
+        t0 = time.perf_counter()
+        for i in range(args.steps):
+            state, m = step(state, batches[i % 2])
+        jax.block_until_ready(m)
+        times.append((time.perf_counter() - t0) / args.steps)
+    sec = float(np.median(times))
+    tokens = args.batch_size * args.seq_len
+    fpt = lm_flops.train_flops_per_token(cfg, args.seq_len, causal=True)
+    peak = peak_flops()
+    tps = tokens / sec
+    return {
+        "attention_impl": cfg.attention_impl,
+        "dtype": cfg.dtype,
+        "params_M": lm_flops.num_params(cfg) / 1e6,
+        "batch_size": args.batch_size,
+        "seq_len": args.seq_len,
+        "compile_s": compile_s,
+        "step_ms": sec * 1e3,
+        "tokens_per_s": tps,
+        "train_flops_per_token": fpt,
+        "tflops_per_s": tps * fpt / 1e12,
+        "mfu": tps * fpt / peak if peak else None,
+        "loss": float(m["loss"]),
+    }
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--shape", choices=sorted(SHAPES), default="smollm2")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--seq-len", type=int, default=512)
+    p.add_argument("--dtype", default="bfloat16")
+    p.add_argument("--impls", default="xla,cudnn")
+    p.add_argument("--remat", action="store_true")
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--blocks", type=int, default=3)
+    p.add_argument("--out", default="experiments/results/bench_lm.json")
+    args = p.parse_args()
+    rows = []
+    for impl in args.impls.split(","):
+        if impl == "cudnn" and jax.default_backend() != "gpu":
+            print("skipping cudnn: no GPU")
+            continue
+        cfg = dataclasses.replace(
+            SHAPES[args.shape], attention_impl=impl, dtype=args.dtype, max_len=args.seq_len
+        )
+        rows.append(bench(cfg, args))
+        print(rows[-1], flush=True)
+    dev = jax.devices()[0]
+    print(f"\n{dev.device_kind} ({jax.default_backend()}), {args.shape}, B={args.batch_size} L={args.seq_len}")
+    print(f"{'impl':6} {'dtype':9} {'step ms':>8} {'tokens/s':>10} {'TFLOP/s':>8} {'MFU':>6}")
+    for r in rows:
+        mfu = f"{r['mfu']:.1%}" if r["mfu"] is not None else "-"
+        print(f"{r['attention_impl']:6} {r['dtype']:9} {r['step_ms']:8.1f} {r['tokens_per_s']:10.0f} "
+              f"{r['tflops_per_s']:8.1f} {mfu:>6}")  # fmt: skip
+    out = {
+        "date": datetime.date.today().isoformat(),
+        "device": dev.device_kind,
+        "backend": jax.default_backend(),
+        "host": platform.node(),
+        "shape": args.shape,
+        "rows": rows,
+    }
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(out, f, indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

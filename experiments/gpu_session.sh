@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# One device call's worth of GPU work, logged to $OUT/log.txt as it goes (the log comes back
+# even if the call runs out of time). Usage: bash experiments/gpu_session.sh TOKENIZER_STEPS
+#   1. tokenizer: train + held-out eval of both layouts (parts, whole_body) on 20k synthetic clips
+#   2. LM: the cuDNN-vs-XLA attention test, and training throughput (SmolLM2 shape, bf16)
+#   3. tokenizer speed benchmark (both layouts, both stream implementations)
+set -uo pipefail
+steps=${1:-6000}
+out=${OUT:-experiments/results/gpu}
+mkdir -p "$out"
+exec > >(tee "$out/log.txt") 2>&1
+export PYTHONUNBUFFERED=1
+SECONDS=0
+stamp() { echo "[$SECONDS s] $*"; }
+if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
+  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
+  export PYTHONPATH=/tmp/site
+fi
+export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
+python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+stamp synth
+[ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
+  --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
+for layout in parts whole_body; do
+  stamp "train $layout"
+  cfg=experiments/tokenizer_default.py
+  [ "$layout" = whole_body ] && cfg=experiments/tokenizer_whole_body.py
+  python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
+    --no-progress --set tokenizer_train.steps="$steps" --set tokenizer_train.eval_every="$steps" \
+    --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40))
+  for split in split_random split_param; do
+    stamp "eval $layout $split"
+    python3 -m hvla_jax.cli tokenizer eval --workdir "/tmp/tok_$layout" --data /tmp/synth \
+      --split test --split-key "$split" --limit 500 --out "$out/eval_${layout}_${split}.json"
+  done
+done
+stamp "lm cudnn test"
+python3 -m pytest -q -p no:cacheprovider tests/test_lm_model.py -k "cudnn or gpu" 2>&1 | tail -5
+stamp "lm bench"
+python3 experiments/bench_lm.py --shape smollm2 --batch-size 32 --seq-len 512 --out "$out/bench_lm.json"
+stamp "tokenizer bench"
+python3 experiments/bench_tokenizer.py --data /tmp/synth --steps 10 --blocks 3 --out "$out/bench_tokenizer.json"
+stamp done
