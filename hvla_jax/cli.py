@@ -7,7 +7,8 @@
     hvla data stats DIR                  print a dataset's statistics
     hvla show CLIP --out FILE            render a clip (a motion file, or DATASET_DIR:INDEX)
     hvla tokenizer train|eval|encode|decode   the compositional motion tokenizer
-    hvla lm data|train|generate|eval          the language-motion model
+    hvla lm data|train|generate|describe|eval the language-motion model
+    hvla generate TEXT [--time 4s] [--state-from CLIP] [--track root:FILE] [--occlude PART:CLIP]
 
 Errors in the user's input are printed as one line naming the file and what was expected,
 with no traceback, and the exit status is non-zero.
@@ -138,6 +139,11 @@ def _add_lm_parser(sub) -> None:
     gen.add_argument("--temperature", type=float, default=1.0)
     gen.add_argument("--top-k", type=int, default=0)
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
+    desc = lsub.add_parser("describe", help="the model's caption and duration of a motion clip")
+    desc.add_argument("clip", help="a motion file or DATASET_DIR:INDEX")
+    desc.add_argument("--workdir", required=True)
+    desc.add_argument("--tokenizer", required=True)
+    desc.add_argument("--seed", type=int, default=0)
     ev = lsub.add_parser("eval", help="answer loss and accuracy on held-out instruction data")
     ev.add_argument("--workdir", required=True)
     ev.add_argument("--tokens", required=True)
@@ -164,6 +170,26 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data_parser(sub)
     _add_tokenizer_parser(sub)
     _add_lm_parser(sub)
+    gen = sub.add_parser("generate", help="text (and conditions) to motion: npz + GIF in --out")
+    gen.add_argument(
+        "text", nargs="?", default=None, help="e.g. 'a person waves with the right hand'"
+    )
+    gen.add_argument("--workdir", required=True, help="the language-motion model's work directory")
+    gen.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
+    gen.add_argument("--out", required=True, help="folder for motion_NN.npz / .gif")
+    gen.add_argument("--time", help="duration, e.g. 4s or 80f (the motion is exactly this long)")
+    gen.add_argument("--state-from", help="start from the last pose of this clip")
+    gen.add_argument(
+        "--track", help="JOINT:FILE, joint root|left_hand|right_hand; FILE a clip or [T,3] .npy"
+    )
+    gen.add_argument(
+        "--occlude", help="PART:CLIP, complete this part of the clip (left_arm, legs, ...)"
+    )
+    gen.add_argument("--num", type=int, default=1)
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--temperature", type=float, default=1.0)
+    gen.add_argument("--top-k", type=int, default=0)
+    gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
 
     show = sub.add_parser("show", help="render a clip to GIF/MP4")
     show.add_argument("clip", help="a .npy/.npz/.bvh file, or DATASET_DIR:INDEX")
@@ -190,6 +216,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import tokenizer_commands
 
             return getattr(tokenizer_commands, args.tokenizer_command)(args)
+        if args.command == "generate":
+            from hvla_jax import lm_commands
+
+            return lm_commands.generate_cli(args)
         if args.command == "lm":
             from hvla_jax import lm_commands
 

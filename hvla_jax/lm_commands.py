@@ -105,3 +105,141 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
             json.dump(result, f, indent=2)
         print(f"wrote {args.out}")
     return 0
+
+
+def _load_pair(args):
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    lm = load_lm(args.workdir)
+    tok = load_tokenizer(args.tokenizer)
+    if tok.codebook.shape[0] != lm.vocab.num_parts or tok.codebook.shape[1] != lm.vocab.num_codes:
+        raise ValueError(
+            f"--tokenizer {args.tokenizer}: {tok.codebook.shape[0]} parts x {tok.codebook.shape[1]} "
+            f"codes, but the model in {args.workdir} was trained on {lm.vocab.num_parts} x "
+            f"{lm.vocab.num_codes} (use the tokenizer its token dataset was made with)"
+        )
+    return lm, tok
+
+
+def _clip_tokens(tok, spec: str, what: str):
+    """(canonical joints, tokens) of a clip named on the command line."""
+    from hvla_jax.clip import canonicalize
+    from hvla_jax.commands import load_clip
+    from hvla_jax.errors import MotionDataError
+    from hvla_jax.tokenizer import api
+
+    try:
+        clip = load_clip(spec, fps=tok.fps)
+    except MotionDataError as e:
+        raise MotionDataError(f"{what}: {e.reason}", path=e.path or spec, field=e.field) from None
+    joints = canonicalize(np.asarray(clip.joints, np.float32))
+    return joints, api.encode(tok, joints, path=spec)
+
+
+def _split_spec(value: str, flag: str) -> tuple[str, str]:
+    name, sep, path = value.partition(":")
+    if not sep or not name or not path:
+        raise ValueError(f"{flag} {value!r}: expected NAME:FILE, e.g. {flag} left_arm:walk.npz")
+    return name.replace("_", " "), path
+
+
+def generate_cli(args: argparse.Namespace) -> int:
+    """``hvla generate``: text and conditions -> motion clips (npz + GIF) in --out."""
+    import jax
+
+    from hvla_jax import tasks
+    from hvla_jax.lm import conditions as C
+    from hvla_jax.lm.generation import answer_to_motion, generate_answers
+    from hvla_jax.tokenizer import api
+
+    lm, tok = _load_pair(args)
+    fpt = tok.frames_per_token
+    seconds = frames = None
+    if args.time:
+        seconds, frames = C.parse_duration(args.time)
+    start = track = occlude = None
+    steps = None
+    if args.state_from:
+        _, t = _clip_tokens(tok, args.state_from, "--state-from")
+        start = t[-1]  # continue from where that clip ends
+    if args.track:
+        joint, path = _split_spec(args.track, "--track")
+        if path.endswith(".npy") and os.path.isfile(path):
+            arr = np.load(path)
+            if arr.ndim != 2 or arr.shape[1] != 3:
+                raise ValueError(
+                    f"--track {path}: expected [T, 3] positions in metres, got {list(arr.shape)}"
+                )
+            tr = arr[::fpt]
+        else:
+            joints, _ = _clip_tokens(tok, path, "--track")
+            if joint not in tasks.TRACK_JOINTS:
+                raise ValueError(
+                    f"--track {args.track}: joint must be one of {', '.join(tasks.TRACK_JOINTS)}"
+                )
+            tr = tasks.compute_tracks(joints, fpt)[tasks.TRACK_JOINTS.index(joint)]
+        track = (joint, tr)
+        steps = len(tr)
+    if args.occlude:
+        part, path = _split_spec(args.occlude, "--occlude")
+        _, t = _clip_tokens(tok, path, "--occlude")
+        occlude = (part, t)
+        steps = len(t)
+    cond = C.Conditions(caption=args.text, seconds=seconds, frames=frames, start_pose=start,
+                        track=track, occlude=occlude)  # fmt: skip
+    subtask, segments = C.build_prompt(cond, frames_per_token=fpt, fps=tok.fps)
+    if seconds is not None or frames is not None:
+        n = frames if frames is not None else int(round(seconds * tok.fps))
+        steps = max(1, -(-n // fpt))
+    max_steps = steps or args.max_steps
+    min_steps = steps or 1
+    answers = generate_answers(
+        lm, [segments] * args.num, jax.random.PRNGKey(args.seed), kind="motion",
+        max_steps=max_steps, min_steps=min_steps, temperature=args.temperature,
+        top_k=args.top_k,
+    )  # fmt: skip
+    os.makedirs(args.out, exist_ok=True)
+    print(f"task {subtask}: {tasks.segments_to_string(segments)}")
+    for i, a in enumerate(answers):
+        m = answer_to_motion(lm, a)
+        j = api.decode(tok, m)
+        base = os.path.join(args.out, f"motion_{i:02d}")
+        np.savez(base + ".npz", joints=j, tokens=m, fps=np.float64(tok.fps), text=args.text or "",
+                 subtask=subtask)  # fmt: skip
+        from hvla_jax import viz
+
+        viz.render_clip([j], base + ".gif", fps=tok.fps, titles=[args.text or subtask])
+        print(
+            f"wrote {base}.npz and .gif: {m.shape[0]} token steps, {j.shape[0]} frames ({j.shape[0] / tok.fps:.1f} s)"
+        )
+    return 0
+
+
+def describe(args: argparse.Namespace) -> int:
+    """``hvla lm describe CLIP``: the model's caption and duration of a motion."""
+    import jax
+
+    from hvla_jax import tasks
+    from hvla_jax.lm.generation import answer_to_text, generate_answers
+
+    lm, tok = _load_pair(args)
+    _, t = _clip_tokens(tok, args.clip, "clip")
+    motion = {"<Motion>": tasks.motion_span(t)}
+    rng = jax.random.PRNGKey(args.seed)
+    out = {}
+    (cap,) = generate_answers(
+        lm, [tasks.fill_template(tasks.get_subtask("motion_to_caption/plain").templates[0], motion)],
+        rng, kind="caption", temperature=0.0,
+    )  # fmt: skip
+    out["caption"] = answer_to_text(lm, cap)
+    for unit in ("frames", "seconds"):
+        tmpl = tasks.get_subtask(f"motion_to_time/{unit}").templates[0]
+        (a,) = generate_answers(lm, [tasks.fill_template(tmpl, motion)], rng, kind="time", unit=unit,
+                                temperature=0.0)  # fmt: skip
+        off = lm.vocab.frames_offset if unit == "frames" else lm.vocab.deciseconds_offset
+        value = int(a[1]) - off
+        out[unit] = value if unit == "frames" else value / 10
+    out["true_frames"] = int(len(_clip_tokens(tok, args.clip, "clip")[0]))
+    print(json.dumps(out, indent=2))
+    return 0

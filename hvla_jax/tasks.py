@@ -576,15 +576,23 @@ class Subtask:
             )
         spans, answer = self.build(clip, rng)
         template = self.templates[int(rng.integers(len(self.templates)))]
-        prompt = []
-        for piece in _PLACEHOLDER.split(template):
-            if not piece:
-                continue
-            if _PLACEHOLDER.fullmatch(piece):
-                prompt.append(spans[piece])
-            else:
-                prompt.append(piece)
+        prompt = fill_template(template, spans)
         return Example(self.name, tuple(prompt), tuple(answer))
+
+
+def fill_template(template: str, spans: Mapping[str, tuple]) -> list:
+    """A phrasing with its placeholders (``<Motion>``, ``<State1>`` ...) replaced by spans."""
+    out = []
+    for piece in _PLACEHOLDER.split(template):
+        if not piece:
+            continue
+        if _PLACEHOLDER.fullmatch(piece):
+            if piece not in spans:
+                raise ValueError(f"template {template!r} needs a {piece} span")
+            out.append(spans[piece])
+        else:
+            out.append(piece)
+    return out
 
 
 def _caption(clip, rng):
