@@ -72,9 +72,9 @@ class RetargetConfig:
 
     first_frame_steps: int = 300
     first_frame_lr: float = 0.05
-    frame_steps: int = 40
+    frame_steps: int = 60
     frame_lr: float = 0.02
-    clip_steps: int = 150
+    clip_steps: int = 300
     clip_lr: float = 0.005
     lr_final_frac: float = 0.05
     keypoint: float = 1.0
