@@ -35,6 +35,15 @@ from hvla_jax.lm.training import init_state, make_optimizer, make_train_step
 SMOLLM2_PLUS_MOTION = 49152 + 14 + 5 * 1024 + 256 + 601 + 301
 SHAPES = {
     "smollm2": LMConfig(vocab_size=SMOLLM2_PLUS_MOTION),
+    # SmolLM2-360M's shape: ~360M parameters with our vocabulary
+    "smollm2_360m": LMConfig(
+        vocab_size=SMOLLM2_PLUS_MOTION,
+        d_model=960,
+        n_layers=32,
+        n_heads=15,
+        n_kv_heads=5,
+        d_ff=2560,
+    ),
     "tiny": LMConfig(vocab_size=2048, d_model=64, n_layers=2, n_heads=4, n_kv_heads=2, d_ff=128),
 }
 
@@ -67,7 +76,10 @@ def bench(cfg: LMConfig, args) -> dict:
     step = make_train_step(cfg, tx, remat=args.remat)
     rng = np.random.default_rng(0)
     batches = [
-        {k: jnp.asarray(v) for k, v in packed_batch(rng, args.batch_size, args.seq_len, cfg.vocab_size).items()}
+        {
+            k: jnp.asarray(v)
+            for k, v in packed_batch(rng, args.batch_size, args.seq_len, cfg.vocab_size).items()
+        }
         for _ in range(2)
     ]
     t0 = time.perf_counter()
@@ -102,6 +114,61 @@ def bench(cfg: LMConfig, args) -> dict:
     }
 
 
+HBM_BYTES_PER_S = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
+
+
+def bench_decode(cfg: LMConfig, batch: int, new_tokens: int, prompt_len: int = 64) -> dict:
+    """Per-token decode latency (prefill subtracted) against the memory-bandwidth floor: every
+    step reads all weights and the KV cache written so far."""
+    from hvla_jax.lm import decode
+
+    params = lm_model.init_params(cfg, jax.random.PRNGKey(0))
+    prompt = jnp.asarray(
+        np.random.default_rng(0).integers(0, cfg.vocab_size, (batch, prompt_len)), jnp.int32
+    )
+    lengths = jnp.full((batch,), prompt_len, jnp.int32)
+
+    def run(n):
+        out = decode.generate(params, cfg, prompt, lengths, jax.random.PRNGKey(0), max_new_tokens=n)
+        return jax.block_until_ready(out.tokens)
+
+    for n in (1, new_tokens):
+        run(n)  # compile
+    t1 = min(_time(lambda: run(1)) for _ in range(3))
+    tn = min(_time(lambda: run(new_tokens)) for _ in range(3))
+    per_token = (tn - t1) / (new_tokens - 1)
+    itemsize = jnp.dtype(cfg.param_dtype).itemsize
+    weight_bytes = lm_flops.num_params(cfg) * itemsize
+    mean_ctx = prompt_len + new_tokens / 2
+    kv_bytes = (
+        2
+        * cfg.n_layers
+        * batch
+        * mean_ctx
+        * cfg.n_kv_heads
+        * cfg.dim_per_head
+        * jnp.dtype(cfg.dtype).itemsize
+    )
+    kind = jax.devices()[0].device_kind
+    bw = next((v for k, v in HBM_BYTES_PER_S.items() if k in kind), None)
+    floor = (weight_bytes + kv_bytes) / bw if bw else None
+    return {
+        "batch": batch,
+        "new_tokens": new_tokens,
+        "prefill_plus_one_ms": t1 * 1e3,
+        "per_token_ms": per_token * 1e3,
+        "tokens_per_s": batch / per_token,
+        "bandwidth_floor_ms": floor * 1e3 if floor else None,
+        "weight_bytes": weight_bytes,
+    }
+
+
+def _time(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--shape", choices=sorted(SHAPES), default="smollm2")
@@ -112,9 +179,10 @@ def main():
     p.add_argument("--remat", action="store_true")
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--blocks", type=int, default=3)
+    p.add_argument("--decode", action="store_true", help="also decode latency at batch 1 and 64")
     p.add_argument("--out", default="experiments/results/bench_lm.json")
     args = p.parse_args()
-    rows = []
+    rows, decode_rows = [], []
     for impl in args.impls.split(","):
         if impl == "cudnn" and jax.default_backend() != "gpu":
             print("skipping cudnn: no GPU")
@@ -123,9 +191,20 @@ def main():
             SHAPES[args.shape], attention_impl=impl, dtype=args.dtype, max_len=args.seq_len
         )
         rows.append(bench(cfg, args))
+        if jax.default_backend() == "gpu":
+            rows[-1]["peak_bytes"] = jax.devices()[0].memory_stats().get("peak_bytes_in_use")
         print(rows[-1], flush=True)
+    if args.decode:
+        # 10 s of motion at 20 fps = 50 token steps x 5 parts + tags = 253 new tokens
+        cfg = dataclasses.replace(SHAPES[args.shape], dtype=args.dtype, param_dtype=args.dtype,
+                                  max_len=1024, attention_impl="xla")  # fmt: skip
+        for b in (1, 64):
+            decode_rows.append(bench_decode(cfg, b, 253))
+            print(decode_rows[-1], flush=True)
     dev = jax.devices()[0]
-    print(f"\n{dev.device_kind} ({jax.default_backend()}), {args.shape}, B={args.batch_size} L={args.seq_len}")
+    print(
+        f"\n{dev.device_kind} ({jax.default_backend()}), {args.shape}, B={args.batch_size} L={args.seq_len}"
+    )
     print(f"{'impl':6} {'dtype':9} {'step ms':>8} {'tokens/s':>10} {'TFLOP/s':>8} {'MFU':>6}")
     for r in rows:
         mfu = f"{r['mfu']:.1%}" if r["mfu"] is not None else "-"
@@ -138,7 +217,12 @@ def main():
         "host": platform.node(),
         "shape": args.shape,
         "rows": rows,
+        "decode": decode_rows,
     }
+    for r in decode_rows:
+        fl = f"{r['bandwidth_floor_ms']:.2f}" if r["bandwidth_floor_ms"] else "-"
+        print(f"decode B={r['batch']:3d}: {r['per_token_ms']:.2f} ms/token (floor {fl} ms), "
+              f"{r['tokens_per_s']:.0f} tokens/s, 10 s of motion in {r['prefill_plus_one_ms'] + 252 * r['per_token_ms']:.0f} ms")  # fmt: skip
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(out, f, indent=2)

@@ -36,9 +36,11 @@ for layout in parts whole_body; do
   done
 done
 stamp "lm cudnn test"
-python3 -m pytest -q -p no:cacheprovider tests/test_lm_model.py -k "cudnn or gpu" 2>&1 | tail -5
-stamp "lm bench"
-python3 experiments/bench_lm.py --shape smollm2 --batch-size 32 --seq-len 512 --out "$out/bench_lm.json"
+JAX_PLATFORMS=cuda timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_lm_model.py -m gpu 2>&1 | tail -5
+stamp "lm bench 135M"
+timeout 150 python3 experiments/bench_lm.py --shape smollm2 --batch-size 32 --seq-len 512 --decode --out "$out/bench_lm.json"
+stamp "lm bench 360M"
+timeout 100 python3 experiments/bench_lm.py --shape smollm2_360m --batch-size 32 --seq-len 512 --out "$out/bench_lm_360m.json"
 stamp "tokenizer bench"
 python3 experiments/bench_tokenizer.py --data /tmp/synth --steps 10 --blocks 3 --out "$out/bench_tokenizer.json"
 stamp done

@@ -143,3 +143,35 @@ def test_answer_kind_of_subtasks():
     assert grammar.answer_kind("occlusion_to_motion/legs")[0] == "motion"
     with pytest.raises(ValueError, match="answer kind"):
         grammar.make_logits_fn(None, "dance")
+
+
+def test_conditions_select_the_trained_task_and_reject_others():
+    from hvla_jax.lm import conditions as C
+
+    pose = np.arange(5)
+    name, seg = C.build_prompt(C.Conditions(caption="a person waves", seconds=4.0))
+    assert name == "caption_time_to_motion/seconds"
+    assert ("time", (40, "seconds")) in seg and ("caption", "a person waves") in seg
+    name, _ = C.build_prompt(C.Conditions(caption="x", start_pose=pose, track=("root", np.zeros((3, 3)))))
+    assert name == "state_track_caption_to_motion/root"
+    name, seg = C.build_prompt(C.Conditions(occlude=("left arm", np.ones((4, 5), int))))
+    assert name == "occlusion_to_motion/left_arm"
+    (span,) = [s for s in seg if isinstance(s, tuple)]
+    assert (span[1][:, 3] == -1).all() and (span[1][:, [0, 1, 2, 4]] == 1).all()
+    with pytest.raises(ValueError, match="not a trained task; supported"):
+        C.build_prompt(C.Conditions(caption="x", start_pose=pose, occlude=("legs", np.ones((2, 5), int))))
+    with pytest.raises(ValueError, match=r"unknown tag <Dance>"):
+        C.build_prompt(C.Conditions(caption="do a <Dance>"))
+    with pytest.raises(ValueError, match="occluded part 'tail'"):
+        C.build_prompt(C.Conditions(occlude=("tail", np.ones((2, 5), int))))
+    assert C.parse_duration("4s") == (4.0, None) and C.parse_duration("80 frames") == (None, 80)
+    with pytest.raises(ValueError, match="--time 'soon'"):
+        C.parse_duration("soon")
+
+
+def test_prompt_longer_than_the_context_is_a_clear_error(trained):
+    lm = runner.load_lm(trained[0])
+    long = generation.caption_prompt("walk " * 600)
+    with pytest.raises(ValueError, match="exceed lm.max_len"):
+        generation.generate_answers(lm, [long], jax.random.PRNGKey(0), max_steps=4)
+

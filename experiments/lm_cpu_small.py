@@ -1,0 +1,27 @@
+"""A language-motion model small enough to pre-align on the 2-core CPU machine in minutes.
+
+    hvla lm data --data data/synth10k --tokenizer runs/tok_cpu_small --out data/tokens10k
+    hvla lm train --config experiments/lm_cpu_small.py --tokens data/tokens10k --workdir runs/lm_cpu_small
+
+Synthetic data is the only motion available offline, so both stages read it: stage 1 every
+training clip through the augmentation with 30% of captions dropped (motion without text),
+stage 2 the captioned clips with the default task mixture.
+"""
+
+import dataclasses
+
+from experiments.tokenizer_cpu_small import get_config as _tokenizer
+from hvla_jax.config import LMConfig, LMTrainConfig
+
+
+def get_config():
+    return dataclasses.replace(
+        _tokenizer(),
+        lm=LMConfig(d_model=256, n_layers=4, n_heads=4, n_kv_heads=2, d_ff=768, max_len=512,
+                    tie_embeddings=True),
+        lm_train=LMTrainConfig(
+            low_quality_steps=1200, high_quality_steps=400, high_quality=("synthetic",),
+            batch_size=16, seq_len=512, learning_rate=1e-3, warmup_ratio=0.01,
+            log_every=100, eval_every=400, eval_batches=4, checkpoint_every=200,
+        ),
+    )  # fmt: skip
