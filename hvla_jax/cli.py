@@ -138,6 +138,7 @@ def _add_lm_parser(sub) -> None:
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--temperature", type=float, default=1.0)
     gen.add_argument("--top-k", type=int, default=0)
+    gen.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass")
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
     desc = lsub.add_parser("describe", help="the model's caption and duration of a motion clip")
     desc.add_argument("clip", help="a motion file or DATASET_DIR:INDEX")
@@ -189,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--temperature", type=float, default=1.0)
     gen.add_argument("--top-k", type=int, default=0)
+    gen.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass")
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
 
     show = sub.add_parser("show", help="render a clip to GIF/MP4")

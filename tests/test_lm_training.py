@@ -152,14 +152,18 @@ def test_conditions_select_the_trained_task_and_reject_others():
     name, seg = C.build_prompt(C.Conditions(caption="a person waves", seconds=4.0))
     assert name == "caption_time_to_motion/seconds"
     assert ("time", (40, "seconds")) in seg and ("caption", "a person waves") in seg
-    name, _ = C.build_prompt(C.Conditions(caption="x", start_pose=pose, track=("root", np.zeros((3, 3)))))
+    name, _ = C.build_prompt(
+        C.Conditions(caption="x", start_pose=pose, track=("root", np.zeros((3, 3))))
+    )
     assert name == "state_track_caption_to_motion/root"
     name, seg = C.build_prompt(C.Conditions(occlude=("left arm", np.ones((4, 5), int))))
     assert name == "occlusion_to_motion/left_arm"
     (span,) = [s for s in seg if isinstance(s, tuple)]
     assert (span[1][:, 3] == -1).all() and (span[1][:, [0, 1, 2, 4]] == 1).all()
     with pytest.raises(ValueError, match="not a trained task; supported"):
-        C.build_prompt(C.Conditions(caption="x", start_pose=pose, occlude=("legs", np.ones((2, 5), int))))
+        C.build_prompt(
+            C.Conditions(caption="x", start_pose=pose, occlude=("legs", np.ones((2, 5), int)))
+        )
     with pytest.raises(ValueError, match=r"unknown tag <Dance>"):
         C.build_prompt(C.Conditions(caption="do a <Dance>"))
     with pytest.raises(ValueError, match="occluded part 'tail'"):
@@ -175,3 +179,14 @@ def test_prompt_longer_than_the_context_is_a_clear_error(trained):
     with pytest.raises(ValueError, match="exceed lm.max_len"):
         generation.generate_answers(lm, [long], jax.random.PRNGKey(0), max_steps=4)
 
+
+def test_top_p_keeps_the_nucleus_only():
+    import jax.numpy as jnp
+
+    from hvla_jax.lm.decode import sample_logits
+
+    logits = jnp.log(jnp.array([[0.5, 0.3, 0.15, 0.05]]))
+    draws = {int(sample_logits(logits, jax.random.PRNGKey(i), 1.0, 0, 0.75)[0]) for i in range(200)}
+    assert draws == {0, 1}  # 0.5 + 0.3 reaches 0.75; the tail is never drawn
+    draws = {int(sample_logits(logits, jax.random.PRNGKey(i), 1.0, 0, 1.0)[0]) for i in range(400)}
+    assert draws == {0, 1, 2, 3}

@@ -95,15 +95,28 @@ class GenerateOutput:
 
 
 def sample_logits(
-    logits: jax.Array, rng: jax.Array, temperature: float = 0.0, top_k: int = 0
+    logits: jax.Array, rng: jax.Array, temperature: float = 0.0, top_k: int = 0, top_p: float = 1.0
 ) -> jax.Array:
-    """Greedy (temperature 0) or temperature sampling among the top_k (0 = all). [B, V] -> [B]."""
+    """Greedy (temperature 0) or temperature sampling among the top_k (0 = all) and within the
+    smallest set of tokens whose probability reaches top_p (nucleus; 1.0 = all). [B, V] -> [B]."""
     if temperature == 0.0:
         return jnp.argmax(logits, axis=-1).astype(jnp.int32)
     logits = logits / temperature
     if top_k:
         kth = jax.lax.top_k(logits, top_k)[0][..., -1:]
         logits = jnp.where(logits < kth, -jnp.inf, logits)
+    if top_p < 1.0:
+        order = jnp.argsort(-logits, axis=-1)
+        sorted_logits = jnp.take_along_axis(logits, order, axis=-1)
+        probs = jax.nn.softmax(sorted_logits, axis=-1)
+        # keep a token if the mass before it is below top_p (the most likely one always stays)
+        keep_sorted = jnp.cumsum(probs, axis=-1) - probs < top_p
+        keep = (
+            jnp.zeros_like(keep_sorted)
+            .at[jnp.arange(logits.shape[0])[:, None], order]
+            .set(keep_sorted)
+        )
+        logits = jnp.where(keep, logits, -jnp.inf)
     return jax.random.categorical(rng, logits, axis=-1).astype(jnp.int32)
 
 
@@ -118,6 +131,7 @@ LogitsFn = Callable[[jax.Array, StepState], jax.Array]
         "eos_ids",
         "temperature",
         "top_k",
+        "top_p",
         "logits_fn",
         "cache_len",
         "pad_id",
@@ -134,6 +148,7 @@ def generate(
     eos_ids: Sequence[int] = (),
     temperature: float = 0.0,
     top_k: int = 0,
+    top_p: float = 1.0,
     logits_fn: LogitsFn | None = None,
     cache_len: int | None = None,
     pad_id: int = 0,
@@ -166,7 +181,7 @@ def generate(
         if logits_fn is not None:
             state = StepState(step, cache["end_index"][0], last, tokens, done)
             logits = logits_fn(logits, state)
-        tok = jnp.where(done, pad_id, sample_logits(logits, key, temperature, top_k))
+        tok = jnp.where(done, pad_id, sample_logits(logits, key, temperature, top_k, top_p))
         tokens = tokens.at[:, step].set(tok)
         done = done | jnp.any(tok[:, None] == eos[None, :], axis=-1)
         # One step past the last sampled token is wasted work, but keeps the loop body uniform.

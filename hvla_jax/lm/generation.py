@@ -48,6 +48,7 @@ def generate_answers(
     min_steps: int = 1,
     temperature: float = 1.0,
     top_k: int = 0,
+    top_p: float = 1.0,
 ) -> list[np.ndarray]:
     """Answer ids (span tags included, eos excluded) for each prompt; one jitted program
     (prompts padded to a bucketed common length)."""
@@ -72,7 +73,8 @@ def generate_answers(
     out = decode.generate(
         lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
         max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
-        top_k=int(top_k), logits_fn=fn, pad_id=lm.vocab.pad_id,
+        top_k=int(top_k),
+        top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
     )  # fmt: skip
     toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
     res = []
@@ -104,12 +106,13 @@ def generate_motion(
     min_steps: int = 1,
     temperature: float = 1.0,
     top_k: int = 0,
+    top_p: float = 1.0,
 ) -> np.ndarray | list[np.ndarray]:
     """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1)."""
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
     answers = generate_answers(
         lm, [segments] * num, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
-        temperature=temperature, top_k=top_k,
+        temperature=temperature, top_k=top_k, top_p=top_p,
     )  # fmt: skip
     motions = [answer_to_motion(lm, a) for a in answers]
     return motions[0] if num == 1 else motions

@@ -1,0 +1,86 @@
+"""The language-motion model from the command line, end to end on a tiny real pipeline:
+synthetic clips -> tokenizer -> token dataset -> two-stage training -> generation."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from hvla_jax.cli import main
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lmcli")
+    ds, tok, tokens, lm = (str(root / n) for n in ("ds", "tok", "tokens", "lm"))
+    assert (
+        main(["data", "synth", "--num-clips", "30", "--seed", "3", "--out", ds, "--workers", "1"])
+        == 0
+    )
+    assert main(["tokenizer", "train", "--config", "experiments/tokenizer_ci_tiny.py", "--data", ds,
+                 "--workdir", tok, "--no-progress", "--steps", "30"]) == 0  # fmt: skip
+    assert (
+        main(["lm", "data", "--data", ds, "--tokenizer", tok, "--out", tokens, "--no-progress"])
+        == 0
+    )
+    assert main(["lm", "train", "--config", "experiments/lm_ci_tiny.py", "--tokens", tokens,
+                 "--workdir", lm, "--no-progress", "--set", "lm_train.low_quality_steps=10",
+                 "--set", "lm_train.high_quality_steps=5"]) == 0  # fmt: skip
+    return root, ds, tok, tokens, lm
+
+
+def test_token_dataset_covers_every_clip(pipeline):
+    from data_pipelines.dataset import MotionDataset
+    from data_pipelines.instructions import TokenDataset
+
+    _, ds, _, tokens, _ = pipeline
+    data, motion = TokenDataset(tokens), MotionDataset(ds)
+    assert len(data) == len(motion)
+    for i in range(len(data)):
+        r = data.index[i]
+        assert r["steps"] == -(-motion.index[i]["num_frames"] // 4)
+        assert r["captions"] == motion.index[i]["captions"]
+
+
+def test_generate_writes_a_clip_of_the_asked_duration(pipeline):
+    root, ds, tok, _, lm = pipeline
+    out = str(root / "gen")
+    assert main(["generate", "a person walks forward", "--workdir", lm, "--tokenizer", tok,
+                 "--out", out, "--time", "2s", "--num", "2"]) == 0  # fmt: skip
+    for i in range(2):
+        z = np.load(os.path.join(out, f"motion_{i:02d}.npz"))
+        assert z["joints"].shape == (40, 15, 3) and np.isfinite(z["joints"]).all()
+        assert z["tokens"].shape == (10, 5)
+        assert os.path.getsize(os.path.join(out, f"motion_{i:02d}.gif")) > 0
+    assert main(["generate", "wave", "--workdir", lm, "--tokenizer", tok, "--out", out,
+                 "--occlude", f"left_arm:{ds}:0"]) == 0  # fmt: skip
+
+
+def test_describe_answers_caption_and_time(pipeline, capsys):
+    _, ds, tok, _, lm = pipeline
+    assert main(["lm", "describe", f"{ds}:1", "--workdir", lm, "--tokenizer", tok]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert isinstance(out["caption"], str) and out["frames"] >= 0 and out["seconds"] >= 0
+
+
+def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
+    _, ds, tok, _, lm = pipeline
+    args = ["--workdir", lm, "--tokenizer", tok, "--out", str(tmp_path / "g")]
+    assert main(["generate", "a <Dance> move", *args]) == 2
+    assert "unknown tag <Dance>" in capsys.readouterr().err
+    assert main(["generate", "x", *args, "--state-from", str(tmp_path / "missing.npz")]) == 2
+    assert "missing.npz" in capsys.readouterr().err
+    assert main(["generate", "x", *args, "--time", "soon"]) == 2
+    assert "--time 'soon'" in capsys.readouterr().err
+    # a tokenizer whose codebook differs from the model's vocabulary
+    other = str(tmp_path / "tok64")
+    assert main(["tokenizer", "train", "--config", "experiments/tokenizer_ci_tiny.py", "--data", ds,
+                 "--workdir", other, "--no-progress", "--steps", "2",
+                 "--set", "tokenizer.num_codes=64"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert (
+        main(["generate", "x", "--workdir", lm, "--tokenizer", other, "--out", str(tmp_path / "g")])
+        == 2
+    )
+    assert "was trained on 5 x 32" in capsys.readouterr().err
