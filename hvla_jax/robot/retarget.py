@@ -279,16 +279,19 @@ def _clip_loss(qpos, targets, contact, mask, fps: float, config: RetargetConfig)
     return loss
 
 
-def _adam(loss_fn, x0: jax.Array, steps: int, lr: float, final_frac: float) -> jax.Array:
-    """``steps`` projected Adam steps on loss_fn from x0 (cosine-decayed learning rate)."""
-    schedule = optax.cosine_decay_schedule(lr, max(steps, 1), alpha=final_frac)
-    opt = optax.adam(schedule)
+def _adam(loss_fn, x0: jax.Array, steps, lr, final_frac: float) -> jax.Array:
+    """``steps`` projected Adam steps on loss_fn from x0, learning rate cosine-decayed from
+    ``lr`` to ``final_frac * lr``. steps and lr may be traced (frame 0 of the per-frame scan
+    gets more and larger steps in the same compiled loop)."""
+    opt = optax.scale_by_adam()
     grad_fn = jax.grad(loss_fn)
 
-    def body(_, carry):
+    def body(i, carry):
         x, state = carry
-        updates, state = opt.update(grad_fn(x), state, x)
-        return _project(optax.apply_updates(x, updates)), state
+        direction, state = opt.update(grad_fn(x), state, x)
+        cosine = 0.5 * (1 + jnp.cos(jnp.pi * i / jnp.maximum(steps, 1)))
+        rate = lr * (final_frac + (1 - final_frac) * cosine)
+        return _project(x - rate * direction), state
 
     return jax.lax.fori_loop(0, steps, body, (x0, opt.init(x0)))[0]
 
@@ -313,36 +316,29 @@ def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetRes
     idx = jnp.minimum(jnp.arange(joints.shape[0]), last)
     targets, contact = targets[idx], contact[idx]
 
-    def frame_loss(x, tgt, con, prev):
+    def frame_loss(x, tgt, con, prev, w_vel):
         pose, _ = _pose_terms(x, tgt, con, config)
         # The velocity term, against the previous frame: keeps the per-frame path smooth.
-        return pose + config.velocity * jnp.sum(((x - prev) * fps) ** 2)
-
-    x0 = _initial_qpos(targets[0])
-    x0 = _adam(
-        lambda x: _pose_terms(x, targets[0], contact[0], config)[0],
-        x0,
-        config.first_frame_steps,
-        config.first_frame_lr,
-        config.lr_final_frac,
-    )
+        return pose + w_vel * jnp.sum(((x - prev) * fps) ** 2)
 
     def step(prev, inputs):
-        tgt, con, shift = inputs
-        # Warm start: the previous solution, moved with the target pelvis.
+        tgt, con, shift, first = inputs
+        # Warm start: the previous solution, moved with the target pelvis; frame 0 starts from
+        # the default pose and gets more, larger steps.
         init = prev.at[:3].add(shift)
         x = _adam(
-            lambda x: frame_loss(x, tgt, con, prev),
+            lambda x: frame_loss(x, tgt, con, prev, jnp.where(first, 0.0, config.velocity)),
             init,
-            config.frame_steps,
-            config.frame_lr,
+            jnp.where(first, config.first_frame_steps, config.frame_steps),
+            jnp.where(first, config.first_frame_lr, config.frame_lr),
             config.lr_final_frac,
         )
         return x, x
 
-    shifts = jnp.diff(targets[:, skeleton.ROOT], axis=0)
-    _, rest = jax.lax.scan(step, x0, (targets[1:], contact[1:], shifts))
-    qpos = jnp.concatenate([x0[None], rest], axis=0)
+    root = targets[:, skeleton.ROOT]
+    shifts = jnp.concatenate([jnp.zeros((1, 3)), jnp.diff(root, axis=0)])
+    first = jnp.arange(joints.shape[0]) == 0
+    _, qpos = jax.lax.scan(step, _initial_qpos(targets[0]), (targets, contact, shifts, first))
     if config.clip_steps > 0:
         qpos = _adam(
             lambda x: _clip_loss(x, targets, contact, mask, fps, config),
