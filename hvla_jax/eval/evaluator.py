@@ -264,7 +264,8 @@ class SmallTextEncoder(nn.Module):
         return nn.Dense(c.embed_dim)(nn.gelu(nn.Dense(c.text_width)(nn.LayerNorm()(pooled))))
 
 
-def _l2(x):
+def l2_normalize(x):
+    """Rows [..., D] scaled to unit length (a zero row stays near zero, never NaN)."""
     return x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), 1e-6)
 
 
@@ -285,13 +286,13 @@ class Evaluator(nn.Module):
 
     def embed_motion(self, x, mask):
         """x [B, T, 93] normalised features, mask [B, T] -> unit vectors [B, D]."""
-        return _l2(self.motion(x, mask))
+        return l2_normalize(self.motion(x, mask))
 
     def embed_text(self, text: dict):
         """text: {"minilm": [B, 384]} or {"ids": [B, L], "mask": [B, L]} -> unit vectors [B, D]."""
         if self.cfg.text_encoder == "minilm":
-            return _l2(self.text(text["minilm"]))
-        return _l2(self.text(text["ids"], text["mask"]))
+            return l2_normalize(self.text(text["minilm"]))
+        return l2_normalize(self.text(text["ids"], text["mask"]))
 
     def __call__(self, x, mask, text: dict):
         return self.embed_motion(x, mask), self.embed_text(text), self.logit_scale

@@ -137,9 +137,11 @@ def _check_joints(joints_list: Sequence, name: str = "joints") -> list[np.ndarra
 
 
 class ClipBank:
-    """The normalised features and captions of one split of a dataset (host memory)."""
+    """The features and captions of the captioned clips of one split (host memory).
 
-    def __init__(self, ds: MotionDataset, split: str, split_key: str, stats: F.FeatureStats):
+    stats: normalise the features with these; None keeps them raw (to compute statistics)."""
+
+    def __init__(self, ds: MotionDataset, split: str, split_key: str, stats: F.FeatureStats | None):
         self.indices = ds.indices(split, split_key)
         self.features: list[np.ndarray] = []
         self.captions: list[list[str]] = []
@@ -148,7 +150,9 @@ class ClipBank:
             if not caps:
                 continue  # an unlabelled clip has nothing to align with
             f = F.extract_features(ds.joints(i), ds.fps)
-            self.features.append(((f - stats.mean) / stats.std).astype(np.float32))
+            if stats is not None:
+                f = (f - stats.mean) / stats.std
+            self.features.append(f.astype(np.float32))
             self.captions.append(caps)
         if not self.features:
             raise MotionDataError(
@@ -353,21 +357,31 @@ def train_evaluator(
     *,
     stop_at: int | None = None,
     progress: bool = True,
-    eval_split: tuple[str, str] = ("val", "split_random"),
+    eval_split: tuple[str, str] | None = None,
     tensorboard: bool = True,
 ) -> tuple[TextMotionEvaluator, dict[str, float] | None]:
     """Train (or resume) the evaluator; returns (frozen evaluator, last held-out metrics).
 
     Trains on the clips of ``cfg.split`` under ``cfg.split_key`` only. eval_split: (split,
-    split_key) of the clips R-precision is logged on (none if the split is empty; it must not
-    be the training split). stop_at: leave the loop after this step without a final save, as a
-    killed run would (for tests of resumption).
+    split_key) of the clips R-precision is logged on; default "val" under ``cfg.split_key``
+    if that split has clips, else "test". It may share no clip with the training split.
+    stop_at: leave the loop after this step without a final save, as a killed run would (for
+    tests of resumption).
     """
     cfg = resolve_text_encoder(cfg, print_fn=tqdm.write)
-    if eval_split[0] == cfg.split and eval_split[1] == cfg.split_key:
-        raise ValueError(f"eval_split {eval_split}: that is the training split")
+    if eval_split is not None and tuple(eval_split) == (cfg.split, cfg.split_key):
+        raise ValueError(f"eval_split {tuple(eval_split)}: that is the training split")
     ds = MotionDataset(data_dir)
-    train_bank_raw = ClipBank(ds, cfg.split, cfg.split_key, F.FeatureStats(0.0, 1.0))
+    if eval_split is None:
+        has_val = bool(ds.indices("val", cfg.split_key))
+        eval_split = ("val" if has_val else "test", cfg.split_key)
+    overlap = set(ds.indices(*eval_split)) & set(ds.indices(cfg.split, cfg.split_key))
+    if overlap:
+        raise ValueError(
+            f"eval_split {tuple(eval_split)} shares {len(overlap)} clips with the training "
+            f"split {cfg.split_key}={cfg.split}; held-out metrics need disjoint clips"
+        )
+    bank = ClipBank(ds, cfg.split, cfg.split_key, None)
     ckpt = Checkpointer(
         workdir,
         _config_dict(cfg, ds.fps),
@@ -378,9 +392,8 @@ def train_evaluator(
     if os.path.exists(os.path.join(workdir, "stats.npz")):
         stats = _load_stats(workdir)  # a resumed run keeps the statistics it started with
     else:
-        stats = _train_stats(train_bank_raw)
+        stats = _train_stats(bank)
         _save_stats(workdir, stats)
-    bank = train_bank_raw
     bank.features = [((f - stats.mean) / stats.std).astype(np.float32) for f in bank.features]
     held_out = None
     if ds.indices(*eval_split):
