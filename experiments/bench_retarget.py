@@ -101,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     config = rt.RetargetConfig()
+    load_before = os.getloadavg()[0]
     res = run(args.num_clips, args.batch_size, args.bucket, args.seed, config)
     cols = (
         "clips",
@@ -124,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
             "device_kind": device.device_kind,
             "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "cpu_count": os.cpu_count(),
+            # Other processes on a shared machine slow every figure: record how busy it was.
+            "load_average_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)],
             "platform": platform.platform(),
             "python": sys.version.split()[0],
             "jax": jax.__version__,
