@@ -144,54 +144,11 @@ def quat_to_mat(q: jax.Array) -> jax.Array:
     )
 
 
-def mat_to_quat(m: jax.Array) -> jax.Array:
-    """Unit quaternions (w >= 0) of rotation matrices. [..., 3, 3] -> [..., 4].
-
-    Branch-free (Shepperd's four candidates, the best-conditioned one picked), so it is safe
-    under jit and vmap.
-    """
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    tr = m00 + m11 + m22
-    cands = jnp.stack(
-        [
-            jnp.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                       m[..., 1, 0] - m[..., 0, 1]], -1),
-            jnp.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22,
-                       m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-            jnp.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
-                       1 - m00 + m11 - m22, m[..., 1, 2] + m[..., 2, 1]], -1),
-            jnp.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                       m[..., 1, 2] + m[..., 2, 1], 1 - m00 - m11 + m22], -1),
-        ],
-        -2,
-    )  # fmt: skip
-    diag = jnp.stack([tr, m00, m11, m22], -1)
-    best = jnp.argmax(diag, axis=-1)
-    q = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
-
-
 def yaw_quat(yaw: jax.Array) -> jax.Array:
     """Quaternion of a rotation about +z. [...] -> [..., 4]."""
     h = 0.5 * yaw
     z = jnp.zeros_like(h)
     return jnp.stack([jnp.cos(h), z, z, jnp.sin(h)], -1)
-
-
-def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Hamilton product a * b. [..., 4] x [..., 4] -> [..., 4]."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
 
 
 # --------------------------------------------------------------------------------------------
