@@ -199,12 +199,14 @@ def matching_metrics(
 
 
 def fid(real_emb, gen_emb) -> float:
-    """FID between real [N_r, D] and generated [N_g, D] motion embeddings (N >= 2 each)."""
+    """FID between real [N_r, D] and generated [N_g, D] motion embeddings (N >= 2 each).
+
+    Clipped at 0: identical sets give round-off of either sign (~1e-8), never a real negative."""
     r = _embeddings(real_emb, "real_emb", 2)
     g = _embeddings(gen_emb, "gen_emb", 2)
     if r.shape[1] != g.shape[1]:
         raise ValueError(f"real_emb and gen_emb dims differ: {r.shape[1]} vs {g.shape[1]}")
-    return metrics.fid(r, g)
+    return max(0.0, metrics.fid(r, g))
 
 
 def diversity(emb, *, num_pairs: int = DIVERSITY_PAIRS, rng=0) -> float:
@@ -242,7 +244,7 @@ def fid_noise_floor(emb, *, repeats: int = REPEATS, rng=0) -> Estimate:
     for _ in range(repeats):
         p = r.permutation(e.shape[0])
         h = e.shape[0] // 2
-        vals.append(metrics.fid(e[p[:h]], e[p[h : 2 * h]]))
+        vals.append(fid(e[p[:h]], e[p[h : 2 * h]]))
     return confidence_interval(vals)
 
 
