@@ -118,11 +118,21 @@ class Checkpointer:
         )
 
     def restore(self, abstract_state, step: int | None = None):
-        """(state, extra) of ``step`` (default: the latest). abstract_state: a like-shaped pytree."""
+        """(state, extra) of ``step`` (default: the latest). abstract_state: a like-shaped pytree;
+        leaves without a sharding restore onto the default device, whatever devices saved them
+        (a run saved on 4 GPUs loads on 1)."""
         step = self.latest_step() if step is None else step
         if step is None:
             raise CheckpointError("no checkpoint to restore", path=self.workdir)
-        target = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, abstract_state)
+        default = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+
+        def struct(x):
+            sds = ocp.utils.to_shape_dtype_struct(x)
+            if getattr(sds, "sharding", None) is None:
+                sds = jax.ShapeDtypeStruct(sds.shape, sds.dtype, sharding=default)
+            return sds
+
+        target = jax.tree_util.tree_map(struct, abstract_state)
         try:
             out = self.manager.restore(
                 step,

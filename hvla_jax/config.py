@@ -214,6 +214,9 @@ class LMTrainConfig:
     split_key: str = "split_random"
     mixture: tuple[tuple[str, float], ...] = ()
     remat: bool = False
+    # with several devices: the size of the mesh's fsdp axis (parameters sharded over it; the
+    # rest of the devices replicate them as pure data parallelism)
+    fsdp: int = 1
     log_every: int = 50
     eval_every: int = 500
     eval_batches: int = 4

@@ -222,3 +222,47 @@ def test_pretrained_start_from_smollm2(token_data, tmp_path):
     assert lm.cfg.vocab_size == lm.vocab.size > 49152
     assert lm.text.encode("a person waves") == text.encode("a person waves")
     assert np.isfinite(ev["loss"])
+
+
+_MULTI = """
+import dataclasses, json, sys
+import jax
+from experiments.lm_ci_tiny import get_config
+from hvla_jax.lm import runner
+cfg = get_config()
+cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, **json.loads(sys.argv[3])))
+state, ev = runner.train(cfg, sys.argv[1], sys.argv[2], progress=False, tensorboard=False)
+q = state.params["layers"]["attn"]["q"]
+print(json.dumps({"devices": jax.device_count(), "q_shard": list(q.sharding.shard_shape(q.shape)),
+                  "loss": ev["loss"]}))
+"""
+
+
+def test_training_on_four_devices_matches_one(token_data, tmp_path):
+    """The same run on a (data 2, fsdp 2) mesh of 4 CPU devices and on one device."""
+    import json
+    import subprocess
+    import sys
+
+    short = {"low_quality_steps": 3, "high_quality_steps": 1, "eval_every": 4, "fsdp": 2}
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", _MULTI, token_data, str(tmp_path / "multi"), json.dumps(short)],
+        env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    cfg = get_config()
+    cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, **short))
+    state, ev = runner.train(
+        cfg, token_data, str(tmp_path / "one"), progress=False, tensorboard=False
+    )
+    assert got["devices"] == 4
+    # q [L, D, N, H] split along D (embed) over the 2-way fsdp axis
+    assert got["q_shard"][1] == cfg.lm.d_model // 2
+    assert got["loss"] == pytest.approx(ev["loss"], rel=1e-4)
+    multi = runner.load_lm(str(tmp_path / "multi"))
+    for a, b in zip(jax.tree.leaves(multi.params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)

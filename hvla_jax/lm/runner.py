@@ -21,6 +21,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from tqdm.auto import tqdm
 
 from data_pipelines.instructions import PackedBatches, TokenDataset
@@ -245,7 +246,18 @@ def train(
         else:
             params = jax.tree.map(lambda a, s: jnp.asarray(a, s.dtype), params, abstract_params)
         state = init_state(params, tx, tcfg.seed)
+    mesh = None
+    if jax.device_count() > 1:
+        # data + FSDP parallel over every local device, as the model's logical axes declare
+        mesh, state, put_batch = _shard(state, lm_cfg, tcfg, tx)
+    else:
+
+        def put_batch(host):
+            return {k: jnp.asarray(v) for k, v in host.items()}
+
     step_fn = make_train_step(lm_cfg, tx, remat=tcfg.remat)
+    if mesh is not None:
+        step_fn = _under_mesh(step_fn, mesh)
 
     logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
     progress_fn, close_log = make_progress_fn(
@@ -267,7 +279,7 @@ def train(
     try:
         for step in range(start, tcfg.steps):
             stage, host = prefetch.get()
-            state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
+            state, m = step_fn(state, put_batch(host))
             tok_acc += float((host["segment_ids"] > 0).sum())
             done = step + 1
             bar.update(1)
@@ -303,6 +315,54 @@ def train(
         ckpt.close()
         close_log()
     return state, last_eval
+
+
+def _shard(state, lm_cfg, tcfg, tx):
+    """Place the state on a (data, fsdp) mesh of all devices: parameters and both Adam moments
+    sharded by the logical-axis rules, batches split over the batch axis."""
+    from hvla_jax.lm import sharding
+
+    n = jax.device_count()
+    if tcfg.batch_size % n:
+        raise ValueError(f"lm_train.batch_size {tcfg.batch_size} does not split over {n} devices")
+    mesh = sharding.make_mesh(n, fsdp=tcfg.fsdp)
+    pshard = sharding.param_shardings(lm_cfg, mesh)
+    replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    params_struct = jax.tree.structure(state.params)
+
+    def place(x):
+        # a subtree shaped like the parameters (Adam's mu and nu) is sharded like them
+        if jax.tree.structure(x) == params_struct:
+            return jax.device_put(x, pshard)
+        return jax.device_put(x, replicated)
+
+    opt_state = jax.tree.map(
+        place, state.opt_state, is_leaf=lambda x: jax.tree.structure(x) == params_struct
+    )
+    state = state.replace(
+        params=jax.device_put(state.params, pshard),
+        opt_state=opt_state,
+        step=jax.device_put(state.step, replicated),
+        rng=jax.device_put(state.rng, replicated),
+    )
+    bshard = sharding.batch_sharding(mesh)
+
+    def put_batch(host):
+        return {k: jax.device_put(np.asarray(v), bshard) for k, v in host.items()}
+
+    return mesh, state, put_batch
+
+
+def _under_mesh(fn, mesh):
+    import flax.linen as nn
+
+    from hvla_jax.lm import sharding
+
+    def call(*a):
+        with jax.set_mesh(mesh), nn.logical_axis_rules(sharding.RULES):
+            return fn(*a)
+
+    return call
 
 
 def evaluate(params, lm_cfg, batches) -> dict[str, float]:
