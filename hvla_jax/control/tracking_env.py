@@ -244,12 +244,19 @@ class TrackingEnv(mjx_env.MjxEnv):
         return self._ref
 
     def reset(self, rng: jax.Array) -> mjx_env.State:
-        cfg = self._config
-        rng, k_clip, k_start, k_q, k_v, k_push = jax.random.split(rng, 6)
+        rng, k_clip, k_start = jax.random.split(rng, 3)
         clip = jax.random.randint(k_clip, (), 0, self._ref.num_clips)
         length = self._ref.lengths[clip]
         # Any frame that still has a next frame to track.
         start = jax.random.randint(k_start, (), 0, jnp.maximum(length - 1, 1))
+        return self.reset_at(rng, clip, start)
+
+    def reset_at(self, rng: jax.Array, clip: jax.Array, start: jax.Array) -> mjx_env.State:
+        """Reset onto frame ``start`` of clip ``clip`` (int scalars; evaluation starts at 0)."""
+        cfg = self._config
+        clip = jnp.asarray(clip, jnp.int32)
+        start = jnp.asarray(start, jnp.int32)
+        rng, k_q, k_v, k_push = jax.random.split(rng, 4)
         qpos = self._ref.qpos[clip, start]
         qvel = self._ref.qvel[clip, start]
         qpos = qpos.at[g1.ROOT_QPOS :].add(

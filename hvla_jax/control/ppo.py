@@ -1,0 +1,770 @@
+"""Train the G1 tracking controller with Brax's PPO and Playground's training wrappers.
+
+    from hvla_jax.control import ppo
+    cfg = ppo.ControllerConfig()                       # or an experiments/controller_*.py file
+    result = ppo.train_controller(cfg, "runs/controller")   # references: synthetic, cached
+    policy, layout = ppo.load_policy("runs/controller", expected_layout=...)
+
+* Training is ``brax.training.agents.ppo.train`` on :class:`TrackingEnv` wrapped by
+  ``mujoco_playground.wrapper.wrap_for_brax_training`` (``wrap_env_fn``), with the env's
+  :func:`domain_randomize` as ``randomization_fn`` and Brax's ``make_ppo_networks`` (policy on
+  ``state``, critic on ``privileged_state``, as Playground's G1 config). Brax's own evaluator
+  runs on the held-out reference clips, so ``eval/episode_reward`` is a held-out figure.
+* Progress leaves through one ``progress_fn(step, metrics)`` (console + TensorBoard by default,
+  :func:`hvla_jax.progress.make_progress_fn`), with ``step`` counted over all runs.
+* Checkpoints: orbax (:class:`hvla_jax.checkpoint.Checkpointer`), written from Brax's
+  ``policy_params_fn`` callback after every training epoch under ``workdir/checkpoints/<step>``
+  with the env steps done and the observation layout. A later run in the same ``workdir``
+  restores the latest one through Brax's ``restore_params`` and trains the remaining steps, so
+  a killed run continues from its last checkpoint. Brax 0.14.2's own ``save_checkpoint_path`` /
+  ``restore_checkpoint_path`` are not used: they restart the step count at 0 on every run (the
+  step folders of two runs collide) and, like ``restore_params``, restore only
+  (normalizer, policy, value) — the Adam moments restart on resume; nothing in Brax 0.14.2's
+  PPO accepts an optimizer state.
+* The observation layout (sizes and the env config that fixes them) is saved beside the policy
+  (``workdir/observation_layout.json`` and in every checkpoint); :func:`load_policy` refuses a
+  checkpoint whose layout differs from the env it is asked to drive (CheckpointError naming the
+  file and the fields).
+* Reference motions: synthetic clips (or a dataset folder), retargeted once and cached as an
+  ``.npz`` (:func:`load_references`); the ``train`` split trains, the ``test`` split evaluates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from ml_collections import config_dict
+
+from hvla_jax.control import envs
+from hvla_jax.control import references as refs
+from hvla_jax.control import tracking_env as te
+from hvla_jax.errors import CheckpointError
+from hvla_jax.robot import g1
+
+LAYOUT_FILE = "observation_layout.json"
+LAYOUT_VERSION = 1
+ENV_NAME = "G1Tracking"
+
+
+# --------------------------------------------------------------------------------------------
+# Config
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The tracking env's settings that an experiment chooses (the rest: env defaults)."""
+
+    ctrl_dt: float = 0.02
+    sim_dt: float = 0.004
+    action_scale: float = 0.5
+    lookahead: tuple = (1, 2, 5, 10)
+    noise_level: float = 1.0  # observation noise (0: none)
+    push: bool = True
+    domain_randomization: bool = True
+    min_pelvis_height: float = 0.3
+    max_keypoint_error: float = 0.3
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Brax PPO hyper-parameters (names as ``brax.training.agents.ppo.train``'s arguments)."""
+
+    num_timesteps: int = 200_000_000
+    num_evals: int = 20
+    episode_length: int = 1000
+    num_envs: int = 8192
+    batch_size: int = 256
+    num_minibatches: int = 32
+    unroll_length: int = 20
+    num_updates_per_batch: int = 4
+    learning_rate: float = 3e-4
+    entropy_cost: float = 0.005
+    discounting: float = 0.97
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    max_grad_norm: float = 1.0
+    reward_scaling: float = 1.0
+    normalize_observations: bool = True
+    num_resets_per_eval: int = 1
+    num_eval_envs: int = 128
+    deterministic_eval: bool = True
+    run_evals: bool = True
+    policy_hidden_layer_sizes: tuple = (512, 256, 128)
+    value_hidden_layer_sizes: tuple = (512, 256, 128)
+    policy_obs_key: str = "state"
+    value_obs_key: str = "privileged_state"
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionConfig:
+    """Where the reference motions come from and how they are retargeted.
+
+    source: "synthetic" (data_pipelines.synthetic, clips 0..num_clips-1 of dataset ``seed``) or
+      a dataset folder (data_pipelines.dataset.MotionDataset).
+    max_frames: clips are cropped to this many frames (at ``fps``) and padded to it, so the
+      retargeter compiles one shape. min_frames: shorter clips are skipped.
+    max_train_clips / max_eval_clips: the first that many clips of each split (0: all).
+    retarget_*: retargeting effort (hvla_jax.robot.retarget.RetargetConfig fields).
+    cache_dir: where the retargeted clips are cached ("" = <workdir>/references).
+    """
+
+    source: str = "synthetic"
+    num_clips: int = 500
+    seed: int = 0
+    fps: float = 20.0
+    split_key: str = "split_random"
+    train_split: str = "train"
+    eval_split: str = "test"
+    max_frames: int = 200
+    min_frames: int = 30
+    max_train_clips: int = 0
+    max_eval_clips: int = 32
+    retarget_batch: int = 16
+    retarget_first_frame_steps: int = 300
+    retarget_frame_steps: int = 60
+    retarget_clip_steps: int = 300
+    cache_dir: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    env: EnvConfig = EnvConfig()
+    ppo: PPOConfig = PPOConfig()
+    motions: MotionConfig = MotionConfig()
+
+
+# What must agree to resume in a work directory (the rest, e.g. num_timesteps, may change).
+MUST_MATCH = (
+    "env",
+    "ppo.policy_hidden_layer_sizes",
+    "ppo.value_hidden_layer_sizes",
+    "ppo.policy_obs_key",
+    "ppo.value_obs_key",
+    "ppo.normalize_observations",
+)
+
+
+def to_dict(cfg: ControllerConfig) -> dict[str, Any]:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def as_config(cfg_or_dict: ControllerConfig | Mapping[str, Any]) -> ControllerConfig:
+    """A ControllerConfig from itself or from a (nested) dict; unknown keys are a ValueError."""
+    if isinstance(cfg_or_dict, ControllerConfig):
+        return cfg_or_dict
+    from hvla_jax.config import from_dict
+
+    return from_dict(ControllerConfig, dict(cfg_or_dict))
+
+
+def load_config_file(path: str) -> ControllerConfig:
+    """Run an experiment file's ``get_config()`` (experiments/controller_*.py)."""
+    import importlib.util
+
+    if not os.path.isfile(path):
+        raise ValueError(f"--config {path}: no such file")
+    spec = importlib.util.spec_from_file_location("_hvla_controller_config", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if not hasattr(module, "get_config"):
+        raise ValueError(f"--config {path}: the file defines no get_config()")
+    cfg = module.get_config()
+    if not isinstance(cfg, ControllerConfig):
+        raise ValueError(
+            f"--config {path}: get_config() returned {type(cfg).__name__}, not ControllerConfig"
+        )
+    return cfg
+
+
+def env_config(cfg: EnvConfig, **overrides: Any) -> config_dict.ConfigDict:
+    """The tracking env's ConfigDict for ``cfg`` (keyword overrides win, dotted names allowed)."""
+    c = te.default_config()
+    c.ctrl_dt = float(cfg.ctrl_dt)
+    c.sim_dt = float(cfg.sim_dt)
+    c.action_scale = float(cfg.action_scale)
+    c.lookahead = tuple(int(k) for k in cfg.lookahead)
+    c.noise_config.level = float(cfg.noise_level)
+    c.push_config.enable = bool(cfg.push)
+    c.termination.min_pelvis_height = float(cfg.min_pelvis_height)
+    c.termination.max_keypoint_error = float(cfg.max_keypoint_error)
+    for k, v in overrides.items():
+        node = c
+        *parents, leaf = k.split(".")
+        for p in parents:
+            node = node[p]
+        node[leaf] = v
+    return c
+
+
+def eval_env_config(cfg: EnvConfig) -> config_dict.ConfigDict:
+    """The env config for measuring tracking: no observation noise, no pushes, no init noise."""
+    return env_config(
+        cfg,
+        **{"noise_config.level": 0.0, "push_config.enable": False,
+           "init_noise.joint_pos": 0.0, "init_noise.joint_vel": 0.0},
+    )  # fmt: skip
+
+
+def make_env(cfg: EnvConfig, references: refs.ReferenceSet, *, evaluation: bool = False):
+    config = eval_env_config(cfg) if evaluation else env_config(cfg)
+    return envs.get(ENV_NAME, config=config, references=references)
+
+
+# --------------------------------------------------------------------------------------------
+# Observation layout: saved beside the policy, checked on loading
+
+
+def observation_layout(cfg: ControllerConfig | EnvConfig, ppo_cfg: PPOConfig | None = None):
+    """What a policy's input and output mean: sizes, segments and the env settings behind them."""
+    if isinstance(cfg, ControllerConfig):
+        env_cfg, ppo_cfg = cfg.env, cfg.ppo
+    else:
+        env_cfg = cfg
+    ppo_cfg = ppo_cfg or PPOConfig()
+    c = env_config(env_cfg)
+    sizes = te.observation_sizes(c)
+    nj = g1.NU
+    future = [
+        [f"ref+{k}/{name}", n]
+        for k in c.lookahead
+        for name, n in (("keypoints", 45), ("root_pos", 3), ("root_rot6", 6), ("joint_pos", nj))
+    ]
+    segments = [
+        ["joint_pos", nj], ["joint_vel", nj], ["gravity", 3], ["gyro", 3], ["last_action", nj],
+    ] + future  # fmt: skip
+    return {
+        "version": LAYOUT_VERSION,
+        "env": ENV_NAME,
+        "observation_size": dict(sizes),
+        "action_size": g1.NU,
+        "policy_obs_key": ppo_cfg.policy_obs_key,
+        "value_obs_key": ppo_cfg.value_obs_key,
+        "state_segments": segments,
+        "joint_names": list(g1.JOINT_NAMES),
+        "ctrl_dt": float(c.ctrl_dt),
+        "sim_dt": float(c.sim_dt),
+        "action_scale": float(c.action_scale),
+        "lookahead": [int(k) for k in c.lookahead],
+        "policy_hidden_layer_sizes": [int(n) for n in ppo_cfg.policy_hidden_layer_sizes],
+        "value_hidden_layer_sizes": [int(n) for n in ppo_cfg.value_hidden_layer_sizes],
+        "normalize_observations": bool(ppo_cfg.normalize_observations),
+    }
+
+
+# Differences in these make a policy meaningless for an env (the rest is reported too).
+_LAYOUT_KEYS = (
+    "version", "env", "observation_size", "action_size", "policy_obs_key", "value_obs_key",
+    "state_segments", "joint_names", "ctrl_dt", "action_scale", "lookahead",
+    "policy_hidden_layer_sizes", "value_hidden_layer_sizes", "normalize_observations",
+)  # fmt: skip
+
+
+def layout_diff(saved: Mapping[str, Any], expected: Mapping[str, Any]) -> list[str]:
+    out = []
+    for k in _LAYOUT_KEYS:
+        a, b = saved.get(k), expected.get(k)
+        if json.loads(json.dumps(a)) != json.loads(json.dumps(b)):
+            if k in ("state_segments", "joint_names"):
+                out.append(f"{k} differ")
+            else:
+                out.append(f"{k}: checkpoint {a!r}, this env {b!r}")
+    return out
+
+
+def check_layout(saved: Mapping[str, Any], expected: Mapping[str, Any], path: str) -> None:
+    diffs = layout_diff(saved, expected)
+    if diffs:
+        raise CheckpointError(
+            "the policy was trained with another observation layout: " + "; ".join(diffs)
+            + " (evaluate it with the env config it was trained with)",
+            path=path,
+        )  # fmt: skip
+
+
+def read_layout(workdir: str) -> dict[str, Any]:
+    path = os.path.join(workdir, LAYOUT_FILE)
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise CheckpointError(
+            "no observation layout: not a controller work directory", path=workdir
+        ) from None
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"not valid JSON: {e}", path=path) from None
+
+
+# --------------------------------------------------------------------------------------------
+# Reference motions (retargeted once, cached)
+
+
+def _motion_key(m: MotionConfig) -> str:
+    d = dataclasses.asdict(m)
+    d.pop("cache_dir")
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _source_clips(m: MotionConfig) -> dict[str, list[tuple[int, np.ndarray]]]:
+    """{split: [(clip index, joints [T, 15, 3])]} for the train and eval splits."""
+    out: dict[str, list[tuple[int, np.ndarray]]] = {m.train_split: [], m.eval_split: []}
+    if m.source == "synthetic":
+        from data_pipelines.synthetic import generate_clips
+
+        for clip in generate_clips(m.num_clips, m.seed, m.fps):
+            split = clip.meta[m.split_key]
+            if split in out:
+                out[split].append((int(clip.meta["index"]), np.asarray(clip.joints)))
+        return out
+    from data_pipelines.dataset import MotionDataset
+
+    ds = MotionDataset(m.source)
+    for split in out:
+        for i in ds.indices(split, m.split_key)[: m.num_clips]:
+            clip = ds[i]
+            if abs(float(clip.fps) - m.fps) > 1e-6:
+                raise ValueError(
+                    f"motions.fps: {m.fps} but {m.source} clip {i} is at {clip.fps} fps"
+                )
+            out[split].append((int(i), np.asarray(clip.joints)))
+    return out
+
+
+def _retarget_split(
+    clips: list[tuple[int, np.ndarray]], m: MotionConfig, print_fn
+) -> dict[str, np.ndarray]:
+    from hvla_jax.robot import retarget as rt
+
+    config = rt.RetargetConfig(
+        first_frame_steps=m.retarget_first_frame_steps,
+        frame_steps=m.retarget_frame_steps,
+        clip_steps=m.retarget_clip_steps,
+    )
+    keep = [(i, j[: m.max_frames]) for i, j in clips if len(j) >= m.min_frames]
+    if not keep:
+        return {
+            "qpos": np.zeros((0, m.max_frames, g1.NQ), np.float32),
+            "lengths": np.zeros(0, np.int32),
+            "ids": np.zeros(0, np.int64),
+            "error_mm": np.zeros(0, np.float32),
+        }
+    qpos, lengths, errors = [], [], []
+    B = m.retarget_batch
+    for lo in range(0, len(keep), B):
+        chunk = [j for _, j in keep[lo : lo + B]]
+        n = len(chunk)
+        chunk = chunk + [chunk[-1]] * (B - n)  # one batch shape: one compile
+        joints, lens = rt.pad_clips(chunk, m.max_frames)
+        t = time.time()
+        res = jax.device_get(rt.retarget_batch(joints, lens, m.fps, config))
+        print_fn(f"retargeted clips {lo}..{lo + n - 1} of {len(keep)} in {time.time() - t:.0f} s")
+        qpos.append(np.asarray(res.qpos[:n], np.float32))
+        lengths.append(lens[:n])
+        mask = np.asarray(res.mask[:n], bool)
+        errors.append((np.asarray(res.error_mm[:n]) * mask).sum(-1) / mask.sum(-1))
+    return {
+        "qpos": np.concatenate(qpos),
+        "lengths": np.concatenate(lengths).astype(np.int32),
+        "ids": np.array([i for i, _ in keep], np.int64),
+        "error_mm": np.concatenate(errors).astype(np.float32),
+    }
+
+
+def reference_cache_path(m: MotionConfig, workdir: str | None) -> str:
+    base = m.cache_dir or os.path.join(workdir or ".", "references")
+    return os.path.join(base, f"references_{_motion_key(m)}.npz")
+
+
+def load_references(
+    m: MotionConfig,
+    *,
+    workdir: str | None = None,
+    dt: float = 0.02,
+    min_frames: int = 12,
+    print_fn: Callable[[str], None] = print,
+) -> dict[str, refs.ReferenceSet]:
+    """{"train": ReferenceSet, "eval": ReferenceSet} for the motion config.
+
+    The retargeted G1 clips are cached in :func:`reference_cache_path` (keyed by the motion
+    settings) and reused by every later run; retargeting compiles once per padded shape
+    (~40 s on a 2-core CPU), so the first run pays it once.
+    """
+    path = reference_cache_path(m, workdir)
+    if os.path.exists(path):
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+    else:
+        t = time.time()
+        clips = _source_clips(m)
+        data = {}
+        for name, split, cap in (
+            ("train", m.train_split, m.max_train_clips),
+            ("eval", m.eval_split, m.max_eval_clips),
+        ):
+            chosen = [c for c in clips[split] if len(c[1]) >= m.min_frames]
+            chosen = chosen[:cap] if cap > 0 else chosen
+            for k, v in _retarget_split(chosen, m, print_fn).items():
+                data[f"{name}_{k}"] = v
+        data["fps"] = np.float64(m.fps)
+        data["config"] = np.array(json.dumps(dataclasses.asdict(m)))
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, **data)
+        os.replace(tmp, path)
+        print_fn(f"reference motions cached in {path} ({time.time() - t:.0f} s)")
+    out = {}
+    for name in ("train", "eval"):
+        q, n = data[f"{name}_qpos"], data[f"{name}_lengths"]
+        if len(q) == 0:
+            raise ValueError(
+                f"motions: no {name} clips of at least {m.min_frames} frames in split "
+                f"{m.train_split if name == 'train' else m.eval_split!r} of {m.source} "
+                f"(num_clips={m.num_clips}); generate more clips"
+            )
+        out[name] = refs.make_reference_set(
+            [q[i, : n[i]] for i in range(len(q))], float(data["fps"]), dt=dt, min_frames=min_frames
+        )
+        out[f"{name}_ids"] = data[f"{name}_ids"]
+    return out
+
+
+def save_reference_set(path: str, r: refs.ReferenceSet) -> None:
+    """A ReferenceSet as an .npz (already at the control rate)."""
+    np.savez(path, **{k: np.asarray(getattr(r, k)) for k in ("qpos", "qvel", "keypoints",
+                                                            "lengths")}, dt=r.dt)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Networks and parameters
+
+
+def network_factory(p: PPOConfig):
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    return functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(p.policy_hidden_layer_sizes),
+        value_hidden_layer_sizes=tuple(p.value_hidden_layer_sizes),
+        policy_obs_key=p.policy_obs_key,
+        value_obs_key=p.value_obs_key,
+    )
+
+
+def _obs_shapes(layout: Mapping[str, Any]) -> dict[str, tuple[int]]:
+    return {k: (int(n),) for k, n in layout["observation_size"].items()}
+
+
+def make_networks(p: PPOConfig, layout: Mapping[str, Any]):
+    from brax.training.acme import running_statistics
+
+    normalize = running_statistics.normalize if p.normalize_observations else (lambda x, y: x)
+    return network_factory(p)(
+        _obs_shapes(layout), int(layout["action_size"]), preprocess_observations_fn=normalize
+    )
+
+
+def init_params(p: PPOConfig, layout: Mapping[str, Any], seed: int = 0):
+    """Freshly initialised (normalizer, policy, value), the shapes a checkpoint restores into."""
+    from brax.training.acme import running_statistics, specs
+
+    net = make_networks(p, layout)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    spec = {k: specs.Array(s, jnp.dtype("float32")) for k, s in _obs_shapes(layout).items()}
+    return (
+        running_statistics.init_state(spec),
+        net.policy_network.init(k1),
+        net.value_network.init(k2),
+    )
+
+
+def _params_tree(params) -> dict[str, Any]:
+    norm, policy, value = params
+    return {
+        "normalizer": {
+            "count": norm.count, "mean": norm.mean, "std": norm.std,
+            "summed_variance": norm.summed_variance,
+        },
+        "policy": policy,
+        "value": value,
+    }  # fmt: skip
+
+
+def _params_from_tree(tree, template):
+    norm = template[0].replace(**tree["normalizer"])
+    return (norm, tree["policy"], tree["value"])
+
+
+def make_policy_fn(p: PPOConfig, layout: Mapping[str, Any], params, *, deterministic=True):
+    """policy(obs dict, key) -> (action [29], extras), Brax's inference function."""
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    make = ppo_networks.make_inference_fn(make_networks(p, layout))
+    return make(params, deterministic=deterministic)
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+
+
+class TrainResult(NamedTuple):
+    params: Any  # (normalizer, policy, value)
+    step: int  # env steps done over all runs
+    start_step: int  # where this run started (0 unless it resumed)
+    metrics: dict[str, float]  # the last progress_fn metrics
+    layout: dict[str, Any]
+    history: list[tuple[int, dict[str, float]]]  # every progress_fn call of this run
+    wall_s: float
+
+
+def _checkpointer(cfg: ControllerConfig, workdir: str):
+    from hvla_jax.checkpoint import Checkpointer
+
+    return Checkpointer(
+        workdir, to_dict(cfg), must_match=MUST_MATCH, defaults=to_dict(ControllerConfig())
+    )
+
+
+def restore_latest(workdir: str, cfg: ControllerConfig, layout: Mapping[str, Any], ckpt=None):
+    """(params, step) of the latest checkpoint in ``workdir``, or (None, 0) when there is none.
+    Raises CheckpointError when its observation layout differs from ``layout``."""
+    ckpt = ckpt or _checkpointer(cfg, workdir)
+    step = ckpt.latest_step()
+    if step is None:
+        return None, 0
+    layout_path = os.path.join(workdir, LAYOUT_FILE)
+    if os.path.exists(layout_path):
+        check_layout(read_layout(workdir), layout, layout_path)
+    template = init_params(cfg.ppo, layout)
+    tree, extra = ckpt.restore(_params_tree(template), step)
+    check_layout(
+        extra.get("layout", {}), layout, os.path.join(ckpt.workdir, "checkpoints", str(step))
+    )
+    return _params_from_tree(tree, template), int(extra.get("env_steps", step))
+
+
+def _epoch_plan(p: PPOConfig, done: int) -> tuple[int, int, int]:
+    """(num_timesteps, num_evals, env steps per epoch) to pass Brax for the steps left.
+
+    Epochs (= checkpoints) are the config's length (num_timesteps / (num_evals - 1)), the last
+    one shortened so that a resumed run stops at ``p.num_timesteps`` (rounded up to one
+    training step, batch_size * unroll_length * num_minibatches env steps).
+    """
+    unit = p.batch_size * p.unroll_length * p.num_minibatches * max(p.num_resets_per_eval, 1)
+    evals_after_init = max(p.num_evals - 1, 1)
+    epoch = int(np.ceil(p.num_timesteps / (evals_after_init * unit))) * unit
+    left = max(p.num_timesteps - done, 0)
+    if left == 0:
+        return 0, 1, epoch
+    epochs = int(np.ceil(left / epoch))
+    k = int(np.ceil(left / (epochs * unit)))  # Brax's training steps per epoch
+    return epochs * k * unit, epochs + 1, k * unit
+
+
+def _check_ppo(p: PPOConfig) -> None:
+    if p.batch_size * p.num_minibatches % p.num_envs:
+        raise ValueError(
+            f"ppo: batch_size * num_minibatches ({p.batch_size} * {p.num_minibatches}) must be a "
+            f"multiple of num_envs ({p.num_envs}) (Brax's PPO)"
+        )
+    if p.num_timesteps <= 0 or p.num_envs <= 0:
+        raise ValueError("ppo: num_timesteps and num_envs must be positive")
+
+
+def _brax_jax_compat() -> None:
+    """Brax 0.14.2's PPO calls ``jax.device_put_replicated``, which jax 0.10 removed (it now
+    raises AttributeError); put back its documented equivalent: a leading device axis, one
+    shard per device."""
+    try:
+        jax.device_put_replicated  # noqa: B018
+        return
+    except AttributeError:
+        pass
+
+    def device_put_replicated(x, devices):
+        devices = list(devices)
+        mesh = jax.sharding.Mesh(np.array(devices), ("d",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
+
+        def put(a):
+            a = jnp.asarray(a)
+            return jax.device_put(jnp.broadcast_to(a, (len(devices), *a.shape)), sharding)
+
+        return jax.tree_util.tree_map(put, x)
+
+    jax.device_put_replicated = device_put_replicated
+
+
+def train_controller(
+    cfg_or_config_dict: ControllerConfig | Mapping[str, Any],
+    workdir: str,
+    *,
+    references: refs.ReferenceSet | None = None,
+    eval_references: refs.ReferenceSet | None = None,
+    progress_fn: Callable[[int, Mapping[str, Any]], None] | None = None,
+    policy_params_fn: Callable[[int, Any], None] | None = None,
+    print_fn: Callable[[str], None] = print,
+) -> TrainResult:
+    """Train (or continue training) the tracking controller in ``workdir``.
+
+    references / eval_references: the clips to train on / Brax's evaluator runs on (default:
+      :func:`load_references` of ``cfg.motions``, train and held-out test split).
+    progress_fn: ``(step, metrics)``, step counted over all runs (default: console +
+      TensorBoard under ``workdir/tb``).
+    policy_params_fn: ``(step, params)`` after every epoch (and at the start, with the
+      restored or initial params).
+    Returns :class:`TrainResult`. Raises CheckpointError when ``workdir`` holds a run of another
+    env/network config or observation layout.
+    """
+    from brax.training.agents.ppo import train as ppo_train
+    from mujoco_playground import wrapper
+
+    _brax_jax_compat()
+    cfg = as_config(cfg_or_config_dict)
+    p = cfg.ppo
+    _check_ppo(p)
+    workdir = os.path.abspath(workdir)
+    ckpt = _checkpointer(cfg, workdir)  # refuses another config (config.json)
+    layout = observation_layout(cfg)
+    restored, done = restore_latest(workdir, cfg, layout, ckpt)
+    with open(os.path.join(workdir, LAYOUT_FILE), "w") as f:
+        json.dump(layout, f, indent=2)
+
+    close = None
+    if progress_fn is None:
+        from hvla_jax.progress import make_progress_fn
+
+        keys = ("eval/episode_reward", "eval/avg_episode_length", "eval/episode_keypoint_error",
+                "training/sps", "training/walltime")  # fmt: skip
+        progress_fn, close = make_progress_fn(
+            os.path.join(workdir, "tb"), console_keys=keys, print_fn=print_fn
+        )
+
+    num_timesteps, num_evals, epoch = _epoch_plan(p, done)
+    if num_timesteps == 0:
+        print_fn(f"{workdir}: already trained {done} of {p.num_timesteps} env steps")
+        if close:
+            close()
+        return TrainResult(restored, done, done, {}, layout, [], 0.0)
+    if restored is not None:
+        print_fn(f"resuming from env step {done} ({workdir}/checkpoints/{done})")
+
+    if references is None or eval_references is None:
+        loaded = load_references(
+            cfg.motions,
+            workdir=workdir,
+            dt=cfg.env.ctrl_dt,
+            min_frames=int(max(cfg.env.lookahead)) + 2,
+            print_fn=print_fn,
+        )
+        references = references if references is not None else loaded["train"]
+        eval_references = eval_references if eval_references is not None else loaded["eval"]
+    env = make_env(cfg.env, references)
+    eval_env = make_env(cfg.env, eval_references)
+    randomizer = te.domain_randomize if cfg.env.domain_randomization else None
+
+    history: list[tuple[int, dict[str, float]]] = []
+
+    def progress(step, metrics):
+        host = {k: float(np.asarray(v)) for k, v in metrics.items() if np.ndim(v) == 0}
+        history.append((done + int(step), host))
+        progress_fn(done + int(step), host)
+
+    def on_params(step, make_policy, params):
+        del make_policy
+        step = done + int(step)
+        if step > done:
+            ckpt.save(step, _params_tree(params), extra={"env_steps": step, "layout": layout})
+            ckpt.wait()
+        if policy_params_fn is not None:
+            policy_params_fn(step, params)
+
+    t0 = time.time()
+    try:
+        _, params, _ = ppo_train.train(
+            environment=env,
+            eval_env=eval_env,
+            num_timesteps=num_timesteps,
+            num_evals=num_evals,
+            episode_length=p.episode_length,
+            num_envs=p.num_envs,
+            batch_size=p.batch_size,
+            num_minibatches=p.num_minibatches,
+            unroll_length=p.unroll_length,
+            num_updates_per_batch=p.num_updates_per_batch,
+            learning_rate=p.learning_rate,
+            entropy_cost=p.entropy_cost,
+            discounting=p.discounting,
+            gae_lambda=p.gae_lambda,
+            clipping_epsilon=p.clipping_epsilon,
+            max_grad_norm=p.max_grad_norm,
+            reward_scaling=p.reward_scaling,
+            normalize_observations=p.normalize_observations,
+            num_resets_per_eval=p.num_resets_per_eval,
+            num_eval_envs=p.num_eval_envs,
+            deterministic_eval=p.deterministic_eval,
+            run_evals=p.run_evals,
+            action_repeat=1,
+            network_factory=network_factory(p),
+            wrap_env_fn=wrapper.wrap_for_brax_training,
+            randomization_fn=randomizer,
+            # A resumed run draws new env/eval keys (the same seed would replay run 1's).
+            seed=p.seed + done,
+            restore_params=restored,
+            progress_fn=progress,
+            policy_params_fn=on_params,
+        )
+    finally:
+        ckpt.close()
+        if close:
+            close()
+    wall = time.time() - t0
+    step = done + num_timesteps
+    last = history[-1][1] if history else {}
+    return TrainResult(params, step, done, last, layout, history, wall)
+
+
+# --------------------------------------------------------------------------------------------
+# Loading a trained policy
+
+
+def load_policy(
+    workdir: str,
+    *,
+    expected_layout: Mapping[str, Any] | None = None,
+    step: int | None = None,
+):
+    """(cfg, params, layout, step) of a trained controller in ``workdir``.
+
+    expected_layout: the layout of the env the policy will drive (:func:`observation_layout`);
+      a checkpoint with another one raises CheckpointError naming the file and what differs.
+    """
+    from hvla_jax.checkpoint import load_config_json
+
+    saved_cfg = as_config(load_config_json(workdir))
+    layout_path = os.path.join(workdir, LAYOUT_FILE)
+    saved_layout = read_layout(workdir)
+    if expected_layout is not None:
+        check_layout(saved_layout, expected_layout, layout_path)
+    ckpt = _checkpointer(saved_cfg, workdir)
+    try:
+        step = ckpt.latest_step() if step is None else step
+        if step is None:
+            raise CheckpointError("no checkpoint to load", path=workdir)
+        template = init_params(saved_cfg.ppo, saved_layout)
+        tree, extra = ckpt.restore(_params_tree(template), step)
+    finally:
+        ckpt.close()
+    check_layout(
+        extra.get("layout", {}), saved_layout, os.path.join(workdir, "checkpoints", str(step))
+    )
+    return saved_cfg, _params_from_tree(tree, template), saved_layout, int(step)
