@@ -137,6 +137,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     device = jax.devices()[0]
+    load_before = os.getloadavg() if hasattr(os, "getloadavg") else None
     tracking, tracking_desc = make_tracking()
     joystick, joystick_desc, why = None, None, None
     if not args.no_joystick:
@@ -160,6 +161,7 @@ def main(argv=None) -> dict:
         "date": datetime.date.today().isoformat(),
         "device": f"{device.platform}: {device.device_kind}",
         "cpu_count": os.cpu_count(),
+        "load_average_before": load_before,
         "load_average_after": load,
         "host": platform.processor() or platform.machine(),
         "jax": jax.__version__,

@@ -1,0 +1,299 @@
+"""The controller: Brax PPO training, resume across runs, evaluation (MJX and CPU MuJoCo),
+rollout video, observation-layout refusal.
+
+Compiling the PPO epoch (MJX step inside) takes ~1.5 min on a 2-core CPU, so one module-scoped
+run trains 1,024 env steps (8 envs, 32x32 networks) and the other tests share it; the resumed
+run keeps the same epoch shape and reuses the first run's executable through JAX's persistent
+compilation cache (a temporary folder). Reference clips are hand-made G1 trajectories (no
+retargeting, which has its own tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from hvla_jax.control import evaluate, ppo
+from hvla_jax.control import references as refs
+from hvla_jax.errors import CheckpointError
+from hvla_jax.robot import g1
+
+STEPS = 1024  # 4 Brax training steps of 8 envs x 8 unroll x 4 minibatches
+
+
+def walking_qpos(num_frames: int, fps: float = 20.0, speed: float = 0.3) -> np.ndarray:
+    q = np.repeat(g1.default_qpos()[None], num_frames, 0).astype(np.float64)
+    t = np.arange(num_frames) / fps
+    q[:, 0] = speed * t
+    swing = 0.2 * np.sin(2 * np.pi * t)
+    q[:, 7 + g1.JOINT_INDEX["left_hip_pitch_joint"]] += swing
+    q[:, 7 + g1.JOINT_INDEX["right_hip_pitch_joint"]] -= swing
+    return q
+
+
+def tiny_config(**ppo_overrides) -> ppo.ControllerConfig:
+    cfg = ppo.load_config_file(
+        os.path.join(os.path.dirname(__file__), "..", "experiments", "controller_ci_tiny.py")
+    )
+    ppo_overrides = {"num_timesteps": STEPS, **ppo_overrides}
+    return dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **ppo_overrides))
+
+
+@pytest.fixture(scope="module")
+def clips():
+    train = refs.make_reference_set(
+        [walking_qpos(30), walking_qpos(24, speed=0.2), walking_qpos(20, speed=0.0)], fps=20.0
+    )
+    held_out = refs.make_reference_set([walking_qpos(16, speed=0.25), walking_qpos(14)], fps=20.0)
+    return train, held_out
+
+
+@pytest.fixture(scope="module")
+def compile_cache(tmp_path_factory):
+    old = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)  # fmt: skip
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    yield
+    jax.config.update("jax_compilation_cache_dir", old[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old[1])
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, clips, compile_cache):
+    """Run 1 trains STEPS env steps; run 2 (a separate train_controller call, as after a kill)
+    continues in the same workdir to 2 x STEPS."""
+    train, held_out = clips
+    workdir = str(tmp_path_factory.mktemp("controller") / "run")
+    logged1, logged2, start_params = [], [], []
+    r1 = ppo.train_controller(
+        tiny_config(), workdir, references=train, eval_references=held_out,
+        progress_fn=lambda s, m: logged1.append((s, dict(m))),
+    )  # fmt: skip
+    run1_dir = workdir + "_after_run1"
+    shutil.copytree(workdir, run1_dir)
+    r2 = ppo.train_controller(
+        tiny_config(num_timesteps=2 * STEPS), workdir, references=train,
+        eval_references=held_out, progress_fn=lambda s, m: logged2.append((s, dict(m))),
+        policy_params_fn=lambda s, p: start_params.append((s, jax.device_get(p))),
+    )  # fmt: skip
+    return {
+        "workdir": workdir, "run1_dir": run1_dir, "r1": r1, "r2": r2,
+        "logged1": logged1, "logged2": logged2, "start_params": start_params,
+    }  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def evaluation(runs, clips):
+    env, policy, info = evaluate.load_for_eval(runs["workdir"], references=clips[1])
+    return env, policy, info, evaluate.evaluate(env, policy)
+
+
+def _leaves_equal(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Training and resuming
+
+
+def test_first_run_trains_checkpoints_and_logs(runs):
+    r1 = runs["r1"]
+    assert r1.start_step == 0 and r1.step == STEPS
+    steps = [s for s, _ in runs["logged1"]]
+    assert steps == [STEPS]
+    metrics = runs["logged1"][-1][1]
+    for k in ("training/policy_loss", "training/v_loss", "training/sps"):
+        assert np.isfinite(metrics[k]), k
+    ckpts = os.listdir(os.path.join(runs["run1_dir"], "checkpoints"))
+    assert ckpts == [str(STEPS)]
+    layout = json.load(open(os.path.join(runs["run1_dir"], ppo.LAYOUT_FILE)))
+    assert layout == json.loads(json.dumps(ppo.observation_layout(tiny_config())))
+    assert layout["observation_size"]["state"] == 93 + 2 * 83  # proprio + 2 lookahead frames
+
+
+def test_second_run_starts_from_first_runs_params_and_step(runs):
+    r1, r2 = runs["r1"], runs["r2"]
+    assert r2.start_step == STEPS and r2.step == 2 * STEPS
+    # Brax's policy_params_fn before any update: the restored checkpoint, not a fresh init.
+    step0, params0 = runs["start_params"][0]
+    assert step0 == STEPS
+    assert _leaves_equal(params0, r1.params)
+    # progress and checkpoints continue the step count; training moved the params.
+    assert [s for s, _ in runs["logged2"]] == [2 * STEPS]
+    assert sorted(int(s) for s in os.listdir(os.path.join(runs["workdir"], "checkpoints"))) == [
+        STEPS, 2 * STEPS,
+    ]  # fmt: skip
+    assert not _leaves_equal(r2.params[1], r1.params[1])
+    # The normaliser's observation count grew across the two runs.
+    assert float(r2.params[0].count) > float(r1.params[0].count) > 0
+
+
+def test_a_finished_run_loads_instead_of_training(runs, clips):
+    r = ppo.train_controller(
+        tiny_config(num_timesteps=2 * STEPS), runs["workdir"], references=clips[0],
+        eval_references=clips[1], progress_fn=lambda *a: pytest.fail("trained again"),
+    )  # fmt: skip
+    assert r.step == 2 * STEPS and r.wall_s == 0.0
+    assert _leaves_equal(r.params, runs["r2"].params)
+
+
+def test_epoch_plan_keeps_epoch_length_and_stops_at_num_timesteps():
+    p = tiny_config().ppo  # one training step = 256 env steps
+    assert ppo._epoch_plan(p, 0) == (1024, 2, 1024)
+    p2 = dataclasses.replace(p, num_timesteps=2048)
+    assert ppo._epoch_plan(p2, 1024) == (1024, 2, 1024)  # the resumed run compiles run 1's epoch
+    assert ppo._epoch_plan(dataclasses.replace(p, num_timesteps=1300), 1024) == (256, 2, 256)
+    assert ppo._epoch_plan(p2, 2048)[0] == 0
+    p3 = dataclasses.replace(p, num_timesteps=4096, num_evals=3)
+    assert ppo._epoch_plan(p3, 0) == (4096, 3, 2048)
+
+
+def test_bad_ppo_config_is_refused(tmp_path, clips):
+    with pytest.raises(ValueError, match="multiple of num_envs"):
+        ppo.train_controller(tiny_config(num_envs=7), str(tmp_path), references=clips[0])
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation
+
+
+def test_evaluation_metrics_are_finite_and_in_mm(evaluation):
+    env, _, info, res = evaluation
+    assert info["step"] == 2 * STEPS
+    for sim in ("mjx", "mujoco_cpu"):
+        m = res[sim]
+        assert set(evaluate.METRIC_KEYS) <= set(m)
+        for k in evaluate.METRIC_KEYS:
+            assert np.isfinite(m[k]), (sim, k)
+        # a barely trained policy: off by centimetres to decimetres, not metres or microns
+        assert 1.0 < m["mpjpe_mm"] < 1000.0, m
+        assert 0.0 < m["pa_mpjpe_mm"] <= m["mpjpe_mm"] + 1e-6, m
+        assert m["vel_error_mm_s"] > 0 and m["accel_error_mm_s2"] > 0
+        assert 0.0 <= m["success_rate"] <= 1.0 and 0.0 < m["tracked_fraction"] <= 1.0
+        assert m["num_clips"] == 2 and m["frames"] == int(np.asarray(env.references.lengths).sum())
+
+
+def test_replaying_the_reference_scores_zero(evaluation):
+    env = evaluation[0]
+    m = evaluate.reference_metrics(env)
+    assert m["mpjpe_mm"] == 0.0 and m["vel_error_mm_s"] == 0.0 and m["success_rate"] == 1.0
+
+
+def test_cpu_mujoco_matches_mjx_at_the_start(evaluation):
+    """Both start in the reference state; the first control step (same observation function,
+    same policy, different engines) lands within a few millimetres."""
+    env, _, _, res = evaluation
+    a, b = res["rollouts"]["mjx"], res["rollouts"]["mujoco_cpu"]
+    ref0 = np.asarray(env.references.keypoints)[:, 0]
+    np.testing.assert_allclose(a["keypoints"][:, 0], ref0, atol=1e-4)
+    np.testing.assert_allclose(b["keypoints"][:, 0], ref0, atol=1e-4)
+    gap = np.linalg.norm(a["keypoints"][:, 1] - b["keypoints"][:, 1], axis=-1).max()
+    assert gap < 0.005, gap
+
+
+def test_rollout_video(evaluation, tmp_path):
+    from hvla_jax.control import rollout
+
+    env, _, _, res = evaluation
+    path = rollout.save_rollout_video(
+        str(tmp_path / "clip0.gif"), res["rollouts"]["mjx"], env.references, 0,
+        stride=4, height=64, width=80,
+    )  # fmt: skip
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(path)
+    assert len(frames) >= 2 and frames[0].shape[:2] == (64, 80)
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input (item 8)
+
+
+def test_policy_with_another_observation_layout_is_refused(runs, clips):
+    other = tiny_config()
+    other = dataclasses.replace(other, env=dataclasses.replace(other.env, lookahead=(1, 2, 5)))
+    with pytest.raises(CheckpointError) as e:
+        evaluate.load_for_eval(runs["workdir"], other, references=clips[1])
+    msg = str(e.value)
+    assert ppo.LAYOUT_FILE in msg and runs["workdir"] in msg
+    assert "observation_size" in msg and "lookahead: checkpoint [1, 5], this env [1, 2, 5]" in msg
+    # Training on in that workdir with another env is refused by the saved config.
+    with pytest.raises(CheckpointError, match=r"config.json.*env.lookahead"):
+        ppo.train_controller(other, runs["workdir"], references=clips[0])
+
+
+def test_checkpoint_whose_saved_layout_differs_is_refused(runs, tmp_path):
+    """A checkpoint written by another code version (its layout file edited) is refused
+    before its arrays are read."""
+    wd = str(tmp_path / "copy")
+    shutil.copytree(runs["run1_dir"], wd)
+    path = os.path.join(wd, ppo.LAYOUT_FILE)
+    layout = json.load(open(path))
+    layout["observation_size"]["state"] += 3
+    json.dump(layout, open(path, "w"))
+    with pytest.raises(CheckpointError, match=r"observation_layout.json.*observation_size"):
+        ppo.load_policy(wd, expected_layout=ppo.observation_layout(tiny_config()))
+    with pytest.raises(CheckpointError, match="not a controller work directory"):
+        ppo.load_policy(str(tmp_path))
+
+
+def test_bad_reference_motions_are_refused():
+    q = walking_qpos(30)
+    q[5, 10] = np.nan
+    with pytest.raises(ValueError, match=r"qpos\[0\].*non-finite"):
+        refs.make_reference_set([q], fps=20.0)
+    q = walking_qpos(30)
+    q[2, 7 + g1.JOINT_INDEX["right_knee_joint"]] = -1.0
+    with pytest.raises(ValueError, match=r"right_knee_joint.*within"):
+        refs.make_reference_set([q], fps=20.0)
+    short = refs.make_reference_set([walking_qpos(3)], fps=20.0)
+    with pytest.raises(ValueError, match="expected at least 7"):
+        ppo.make_env(tiny_config().env, short)
+
+
+def test_reference_cache_is_made_once(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_retarget(clips, m, print_fn):
+        calls.append(len(clips))
+        q = np.stack([walking_qpos(m.max_frames) for _ in clips]).astype(np.float32)
+        return {"qpos": q, "lengths": np.full(len(clips), m.max_frames, np.int32),
+                "ids": np.array([i for i, _ in clips]), "error_mm": np.zeros(len(clips))}  # fmt: skip
+
+    monkeypatch.setattr(ppo, "_retarget_split", fake_retarget)
+    m = dataclasses.replace(tiny_config().motions, num_clips=40)
+    a = ppo.load_references(m, workdir=str(tmp_path), print_fn=lambda s: None)
+    b = ppo.load_references(m, workdir=str(tmp_path), print_fn=lambda s: None)
+    assert len(calls) == 2  # train and eval split, first call only
+    assert os.path.exists(ppo.reference_cache_path(m, str(tmp_path)))
+    np.testing.assert_array_equal(np.asarray(a["train"].qpos), np.asarray(b["train"].qpos))
+    assert not set(a["train_ids"].tolist()) & set(a["eval_ids"].tolist())  # held-out is held out
+    none = dataclasses.replace(m, num_clips=3)  # no test-split clip among the first 3
+    with pytest.raises(ValueError, match="no eval clips"):
+        ppo.load_references(none, workdir=str(tmp_path), print_fn=lambda s: None)
+
+
+def test_cli_arguments():
+    from hvla_jax import control_commands
+
+    parser = argparse.ArgumentParser()
+    control_commands.add_controller_parser(parser.add_subparsers(dest="command"))
+    a = parser.parse_args(["controller", "train", "--workdir", "w", "--config", "c.py",
+                           "--set", "ppo.num_envs=64", "--timesteps", "1000"])  # fmt: skip
+    assert (a.controller_command, a.workdir, a.timesteps) == ("train", "w", 1000)
+    a = parser.parse_args(["controller", "eval", "--workdir", "w", "--out", "m.json"])
+    assert a.controller_command == "eval" and not a.no_cpu_mujoco
+    a = parser.parse_args(["controller", "rollout", "--workdir", "w", "--out", "v.mp4"])
+    assert a.sim == "mjx" and a.clip == 0
+    a.config, a.set = None, ["ppo.num_envs=64", "env.lookahead=[1,2]"]
+    a.timesteps = a.num_envs = a.data = a.cache_dir = None
+    cfg = control_commands._config(a, saved=False)
+    assert cfg.ppo.num_envs == 64 and cfg.env.lookahead == (1, 2)
