@@ -52,11 +52,8 @@ def build_token_dataset(
 
     ds = MotionDataset(data_dir)
     tok = load_tokenizer(tokenizer_workdir)
-    if tok.cfg.layout != "parts":
-        raise ValueError(
-            f"{tokenizer_workdir}: the language-motion vocabulary needs the compositional "
-            f"('parts') tokenizer, this one is {tok.cfg.layout!r}"
-        )
+    # a whole-body tokenizer gives one stream of codes (the T2M-GPT-style baseline); the
+    # vocabulary then has num_parts = 1 and the occlusion tasks are left out
     if abs(ds.fps - tok.fps) > 1e-6:
         raise MotionDataError(f"dataset fps {ds.fps} != tokenizer fps {tok.fps}", path=data_dir)
     fpt = tok.frames_per_token

@@ -17,11 +17,11 @@ from hvla_jax.config import LMConfig, LMTrainConfig
 def get_config():
     return dataclasses.replace(
         _tokenizer(),
-        lm=LMConfig(d_model=256, n_layers=4, n_heads=4, n_kv_heads=2, d_ff=768, max_len=512,
+        lm=LMConfig(d_model=192, n_layers=3, n_heads=4, n_kv_heads=2, d_ff=512, max_len=512,
                     tie_embeddings=True),
         lm_train=LMTrainConfig(
-            low_quality_steps=1200, high_quality_steps=400, high_quality=("synthetic",),
-            batch_size=16, seq_len=512, learning_rate=1e-3, warmup_ratio=0.01,
-            log_every=100, eval_every=400, eval_batches=4, checkpoint_every=200,
+            low_quality_steps=500, high_quality_steps=200, high_quality=("synthetic",),
+            batch_size=8, seq_len=384, learning_rate=2e-3, warmup_ratio=0.01,
+            log_every=50, eval_every=350, eval_batches=4, checkpoint_every=100,
         ),
     )  # fmt: skip

@@ -8,6 +8,7 @@
     hvla show CLIP --out FILE            render a clip (a motion file, or DATASET_DIR:INDEX)
     hvla tokenizer train|eval|encode|decode   the compositional motion tokenizer
     hvla lm data|train|generate|describe|eval the language-motion model
+    hvla eval train-evaluator|t2m             the text-motion evaluator and the generation tables
     hvla generate TEXT [--time 4s] [--state-from CLIP] [--track root:FILE] [--occlude PART:CLIP]
 
 Errors in the user's input are printed as one line naming the file and what was expected,
@@ -157,6 +158,33 @@ def _add_lm_parser(sub) -> None:
     ev.add_argument("--out", help="write the metrics as JSON here")
 
 
+def _add_eval_parser(sub) -> None:
+    ev = sub.add_parser("eval", help="the text-motion evaluator and the generation tables")
+    esub = ev.add_subparsers(dest="eval_command", required=True)
+    tr = esub.add_parser("train-evaluator", help="train (or resume) the contrastive evaluator")
+    tr.add_argument("--data", required=True, help="dataset folder; only its train split is read")
+    tr.add_argument("--workdir", required=True)
+    tr.add_argument("--config", help="experiment file (experiments/evaluator_*.py)")
+    tr.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    tr.add_argument("--no-progress", action="store_true")
+    t = esub.add_parser("t2m", help="FID / Diversity / R-precision / MM-Dist tables, with 95% CIs")
+    t.add_argument("--evaluator", required=True, help="the evaluator's work directory")
+    t.add_argument("--data", required=True, help="dataset folder holding the held-out clips")
+    t.add_argument("--model", action="append", default=[], metavar="NAME=LM_DIR:TOKENIZER_DIR",
+                   help="a model to score (repeatable), e.g. parts=runs/lm:runs/tok")  # fmt: skip
+    t.add_argument("--tiers", default="D", help="comma list of D,T,A,S_n,D+T,D+A,D+S_n,D+S1SN")
+    t.add_argument("--split", default="test")
+    t.add_argument("--split-key", default="split_random")
+    t.add_argument("--limit", type=int, default=1000, help="at most this many held-out clips")
+    t.add_argument("--max-frames", type=int, default=200,
+                   help="crop held-out clips to this many frames (what the models trained on)")  # fmt: skip
+    t.add_argument("--repeats", type=int, default=20)
+    t.add_argument("--batch", type=int, default=64)
+    t.add_argument("--temperature", type=float, default=1.0)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, help="folder for t2m.md and t2m.json")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hvla", description="Humanoid-VLA in JAX: motion data, models and the G1 controller"
@@ -171,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data_parser(sub)
     _add_tokenizer_parser(sub)
     _add_lm_parser(sub)
+    _add_eval_parser(sub)
     gen = sub.add_parser("generate", help="text (and conditions) to motion: npz + GIF in --out")
     gen.add_argument(
         "text", nargs="?", default=None, help="e.g. 'a person waves with the right hand'"
@@ -222,6 +251,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import lm_commands
 
             return lm_commands.generate_cli(args)
+        if args.command == "eval":
+            from hvla_jax import eval_commands
+
+            return getattr(eval_commands, args.eval_command.replace("-", "_"))(args)
         if args.command == "lm":
             from hvla_jax import lm_commands
 

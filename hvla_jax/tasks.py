@@ -880,14 +880,19 @@ def sample_example(
     clip: TaskClip, rng: np.random.Generator, mixture: Sequence[tuple[str, float]] = DEFAULT_MIXTURE
 ) -> Example:
     """A subtask drawn by family weight (then uniformly within the family) among those the clip
-    supports (captions, length), and its example."""
+    supports (captions, length, body parts), and its example.
+
+    A clip of one token stream (the whole-body baseline tokenizer) has no parts to occlude, so
+    the occlusion families are left out for it."""
     weights = mixture_weights(mixture)
+    single_stream = clip.tokens.shape[1] == 1
     ok = [
         s
         for s in SUBTASKS
         if weights.get(s.family, 0.0) > 0
         and clip.steps >= s.min_steps
         and (clip.captions or not s.needs_caption)
+        and not (single_stream and "occlusion" in s.family)
     ]
     if not ok:
         raise ValueError(f"no subtask of the mixture applies to a clip of {clip.steps} steps")

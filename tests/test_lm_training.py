@@ -266,3 +266,39 @@ def test_training_on_four_devices_matches_one(token_data, tmp_path):
     multi = runner.load_lm(str(tmp_path / "multi"))
     for a, b in zip(jax.tree.leaves(multi.params), jax.tree.leaves(state.params), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)
+
+
+def test_per_row_length_bounds_share_one_program(trained):
+    lm = runner.load_lm(trained[0])
+    prompts = [generation.caption_prompt("a person walks forward")] * 3
+    answers = generation.generate_answers(
+        lm, prompts, jax.random.PRNGKey(2), kind="motion", max_steps=6,
+        row_min_steps=[1, 3, 6], row_max_steps=[2, 3, 6], temperature=1.5,
+    )  # fmt: skip
+    steps = [generation.answer_to_motion(lm, a).shape[0] for a in answers]
+    assert 1 <= steps[0] <= 2 and steps[1] == 3 and steps[2] == 6
+    with pytest.raises(ValueError, match="min <= max <= max_steps"):
+        generation.generate_answers(lm, prompts[:1], jax.random.PRNGKey(0), max_steps=4,
+                                    row_min_steps=[2], row_max_steps=[5])  # fmt: skip
+
+
+def test_t2m_tier_prompts_carry_their_conditions():
+    from hvla_jax.eval import t2m_tables
+
+    rng = np.random.default_rng(0)
+    tokens = rng.integers(0, 32, size=(9, 5))
+    for tier in t2m_tables.TIERS:
+        seg, lo, hi, cond = t2m_tables._prompt(tier, "a person waves", tokens, 34, 4, rng)
+        kinds = [s[0] for s in seg if isinstance(s, tuple)]
+        assert ("caption" in kinds) == tier.startswith("D"), tier
+        if "T" in tier.split("+"):
+            assert ("time", (34, "frames")) in seg and lo == hi == 9
+        if tier.endswith("A"):
+            (occ,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "occlusion"]
+            hidden = [p for p in range(5) if (occ[:, p] == -1).all()]
+            assert len(hidden) == 1 and lo == hi == 9
+        if tier.endswith("S_n"):
+            n = cond["state_frames"][0] // 4
+            (st,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "state"]
+            np.testing.assert_array_equal(st[0], tokens[n])
+            assert lo >= n + 1

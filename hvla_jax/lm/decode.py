@@ -75,6 +75,8 @@ class StepState:
     last_token: [B] int32, the previous token (the last prompt token at step 0).
     tokens: [B, max_new_tokens] int32, tokens generated so far (pad_id beyond ``step``).
     done: [B] bool, rows that already emitted an EOS id.
+    aux: whatever ``generate`` was given as ``logits_aux`` (traced arrays, e.g. per-row length
+      bounds), so a constraint can vary by row without a recompilation.
     """
 
     step: jax.Array
@@ -82,6 +84,7 @@ class StepState:
     last_token: jax.Array
     tokens: jax.Array
     done: jax.Array
+    aux: Any = None
 
 
 @struct.dataclass
@@ -152,6 +155,7 @@ def generate(
     logits_fn: LogitsFn | None = None,
     cache_len: int | None = None,
     pad_id: int = 0,
+    logits_aux: Any = None,
 ) -> GenerateOutput:
     """Continue each prompt by up to ``max_new_tokens`` tokens.
 
@@ -179,7 +183,7 @@ def generate(
         step, logits, cache, last, tokens, done, rng = carry
         rng, key = jax.random.split(rng)
         if logits_fn is not None:
-            state = StepState(step, cache["end_index"][0], last, tokens, done)
+            state = StepState(step, cache["end_index"][0], last, tokens, done, logits_aux)
             logits = logits_fn(logits, state)
         tok = jnp.where(done, pad_id, sample_logits(logits, key, temperature, top_k, top_p))
         tokens = tokens.at[:, step].set(tok)

@@ -49,9 +49,14 @@ def generate_answers(
     temperature: float = 1.0,
     top_k: int = 0,
     top_p: float = 1.0,
+    row_min_steps: Sequence[int] | None = None,
+    row_max_steps: Sequence[int] | None = None,
 ) -> list[np.ndarray]:
     """Answer ids (span tags included, eos excluded) for each prompt; one jitted program
-    (prompts padded to a bucketed common length)."""
+    (prompts padded to a bucketed common length).
+
+    row_min_steps / row_max_steps: per-prompt motion length bounds in token steps (each at
+    most ``max_steps``, which sizes the program); one compilation serves any mix of them."""
     ids = [prompt_ids(lm, p) for p in prompts]
     t = _bucket(max(len(x) for x in ids))
     batch = np.full((len(ids), t), lm.vocab.pad_id, np.int32)
@@ -62,6 +67,24 @@ def generate_answers(
     body = {"motion": P * max_steps + 1, "state": P + 1, "track": 3 * max_steps + 1, "time": 2,
             "caption": 47}[kind]  # fmt: skip
     max_new = body + 2  # open tag, body + close, eos
+    aux = None
+    if row_min_steps is not None or row_max_steps is not None:
+        lo = np.asarray(
+            row_min_steps if row_min_steps is not None else [min_steps] * len(ids), np.int32
+        )
+        hi = np.asarray(
+            row_max_steps if row_max_steps is not None else [max_steps] * len(ids), np.int32
+        )
+        if (
+            lo.shape != (len(ids),)
+            or hi.shape != (len(ids),)
+            or (hi > max_steps).any()
+            or (lo > hi).any()
+        ):
+            raise ValueError(
+                "row_min_steps/row_max_steps: one bound per prompt, min <= max <= max_steps"
+            )
+        aux = {"min_steps": jnp.asarray(lo), "max_steps": jnp.asarray(hi)}
     fn = grammar.make_logits_fn(
         lm.vocab, kind, unit=unit, min_steps=min_steps, max_steps=max_steps, max_text=46,
         vocab_rows=lm.cfg.vocab_size,
@@ -74,7 +97,7 @@ def generate_answers(
         lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
         max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
         top_k=int(top_k),
-        top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
+        top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id, logits_aux=aux,
     )  # fmt: skip
     toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
     res = []

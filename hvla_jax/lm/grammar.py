@@ -69,16 +69,21 @@ def make_logits_fn(
     open_id, close_id = vocab.open(_TAG[kind]), vocab.close(_TAG[kind])
     eos = vocab.eos_id
 
-    def body_mask(step, batch):
+    def body_mask(step, batch, aux):
         pos = step - 1  # index inside the span body
+        lo_steps, hi_steps = min_steps, max_steps
+        if aux is not None and "min_steps" in aux:
+            # per-row bounds [B] (traced): one compilation serves prompts of any length asked
+            lo_steps = aux["min_steps"][:, None]
+            hi_steps = aux["max_steps"][:, None]
         if kind in ("motion", "state"):
             k = jnp.mod(pos, P)
             lo = vocab.motion_offset + k * K
             allowed = _range_mask(V, lo, lo + K)
             if kind == "motion":
-                at_boundary = (k == 0) & (pos >= min_steps * P)
-                allowed = allowed & (pos < max_steps * P) | (_one(V, close_id) & at_boundary)
-                allowed = allowed | (_one(V, close_id) & (pos >= max_steps * P))
+                at_boundary = (k == 0) & (pos >= lo_steps * P)
+                allowed = allowed & (pos < hi_steps * P) | (_one(V, close_id) & at_boundary)
+                allowed = allowed | (_one(V, close_id) & (pos >= hi_steps * P))
             else:
                 allowed = jnp.where(pos < P, allowed, _one(V, close_id))
         elif kind == "track":
@@ -100,7 +105,7 @@ def make_logits_fn(
         step = state.step
         first = jnp.broadcast_to(_one(V, open_id), (b, V))
         closed = state.last_token[:, None] == close_id
-        allowed = jnp.where(step == 0, first, body_mask(step, b))
+        allowed = jnp.where(step == 0, first, body_mask(step, b, state.aux))
         allowed = jnp.where(closed & (step > 0), jnp.broadcast_to(_one(V, eos), (b, V)), allowed)
         return jnp.where(allowed, logits, NEG)
 

@@ -1,0 +1,227 @@
+"""The seed's text-to-motion tables, regenerated: models generate for held-out clips, the frozen
+evaluator embeds, :mod:`hvla_jax.eval.t2m` scores with repeated draws.
+
+A *model* is a (language-motion model, motion tokenizer) pair; the compositional model and the
+whole-body-VQ baseline are two of them. A *tier* is a set of conditions of the seed's
+controllable-generation table, each built from the held-out clip itself:
+
+====== ======================================  ==================================
+tier   prompt (subtask)                         conditional metric
+====== ======================================  ==================================
+D      caption_to_motion                        -
+T      time_to_motion/frames                    duration error (frames)
+A      occlusion_to_motion/<a random part>      completion MPJPE of that part (mm)
+S_n    state_to_motion/at_n                     state error at frame n (mm, pose)
+D+T    caption_time_to_motion/frames            duration error
+D+A    occlusion_caption_to_motion/<part>       completion MPJPE
+D+S_n  caption_state_to_motion/at_n             state error at frame n
+D+S1SN caption_state_to_motion/first_last       state error at the first/last frames
+====== ======================================  ==================================
+
+The generated motion of a tier is compared with the real held-out motions (FID, Diversity)
+and, with its caption, in the evaluator's space (R-precision, MM-Dist). State errors compare
+root-relative poses (where the body is depends on the generated trajectory). Occlusion needs
+part tokens, so the whole-body baseline skips the A tiers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+
+from hvla_jax import skeleton, tasks
+from hvla_jax.eval import t2m
+from hvla_jax.lm.generation import answer_to_motion, generate_answers
+
+TIERS = ("D", "T", "A", "S_n", "D+T", "D+A", "D+S_n", "D+S1SN")
+MAX_STEPS = 50  # 10 s at 4 frames a token and 20 fps
+SINGLE_PARTS = tuple(n for n, idx in tasks.OCCLUSIONS if len(idx) == 1)
+
+
+@dataclasses.dataclass
+class HeldOut:
+    """Held-out clips as the tables use them: canonical joints, one caption each, tokens of
+    the model's tokenizer."""
+
+    joints: list[np.ndarray]
+    captions: list[str]
+    fps: float
+
+
+def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, rng):
+    """(segments, min_steps, max_steps, condition) for one clip."""
+    steps = tokens.shape[0]
+    cond: dict = {}
+    spans = {"<Caption>": tasks.caption_span(caption)}
+    if "T" in tier.split("+") or tier == "T":
+        spans["<Time>"] = tasks.time_span(frames, "frames")
+        lo = hi = steps
+        cond["frames"] = frames
+    else:
+        lo, hi = 1, MAX_STEPS
+    if tier.endswith("A"):
+        part = SINGLE_PARTS[int(rng.integers(len(SINGLE_PARTS)))]
+        spans["<Occlusion>"] = tasks.occlusion_span(tokens, dict(tasks.OCCLUSIONS)[part])
+        lo = hi = steps
+        cond["part"] = part
+    if tier.endswith("S_n"):
+        n = int(rng.integers(steps))
+        spans["<State>"] = tasks.state_span(tokens[n])
+        spans["<Time>"] = tasks.time_span(n * fpt, "frames")
+        lo = max(lo, n + 1)
+        hi = max(hi, lo)
+        cond["state_frames"] = [n * fpt]
+    if tier.endswith("S1SN"):
+        spans["<State1>"] = tasks.state_span(tokens[0])
+        spans["<StateN>"] = tasks.state_span(tokens[-1])
+        cond["state_frames"] = [0, -1]
+    name = {
+        "D": "caption_to_motion/plain",
+        "T": "time_to_motion/frames",
+        "A": "occlusion_to_motion/{p}",
+        "S_n": "state_to_motion/at_n",
+        "D+T": "caption_time_to_motion/frames",
+        "D+A": "occlusion_caption_to_motion/{p}",
+        "D+S_n": "caption_state_to_motion/at_n",
+        "D+S1SN": "caption_state_to_motion/first_last",
+    }[tier].format(p=cond.get("part", "").replace(" ", "_"))
+    template = tasks.get_subtask(name).templates[0]
+    return tuple(tasks.fill_template(template, spans)), lo, hi, cond
+
+
+def generate_for_tier(
+    lm, tok, held: HeldOut, clip_tokens: Sequence[np.ndarray], tier: str, seed: int, *,
+    batch: int = 64, temperature: float = 1.0,
+) -> tuple[list[np.ndarray], list[dict]]:  # fmt: skip
+    """One generated clip (joints [T, 15, 3]) per held-out clip for ``tier``."""
+    from hvla_jax.tokenizer import api
+
+    rng = np.random.default_rng([seed, TIERS.index(tier)])
+    fpt = tok.frames_per_token
+    items = [
+        _prompt(tier, c, t, len(j), fpt, rng)
+        for c, t, j in zip(held.captions, clip_tokens, held.joints, strict=True)
+    ]
+    out: list[np.ndarray | None] = [None] * len(items)
+    cap = max(it[2] for it in items)
+    key = jax.random.PRNGKey(seed)
+    # per-row length bounds are traced (one compilation for every chunk of this size)
+    for s in range(0, len(items), batch):
+        chunk = list(range(s, min(s + batch, len(items))))
+        key, sub = jax.random.split(key)
+        answers = generate_answers(
+            lm, [items[i][0] for i in chunk], sub, kind="motion", max_steps=cap,
+            row_min_steps=[items[i][1] for i in chunk], row_max_steps=[items[i][2] for i in chunk],
+            temperature=temperature,
+        )  # fmt: skip
+        for i, a in zip(chunk, answers, strict=True):
+            out[i] = api.decode(tok, answer_to_motion(lm, a))
+    return out, [it[3] for it in items]
+
+
+def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held: HeldOut) -> dict:
+    """The tier's condition error (mean over clips) in mm or frames."""
+    if tier in ("T", "D+T"):
+        err = t2m.duration_error(gen, [c["frames"] for c in conds], held.fps)
+        # generated lengths come in whole tokens: a clip of 37 frames is asked as 10 steps
+        return {"duration_error_frames": float(err.frames.mean())}
+    if tier.endswith("A"):
+        errs = []
+        for g, c, real in zip(gen, conds, held.joints, strict=True):
+            n = min(len(g), len(real))
+            errs.append(t2m.completion_mpjpe([g[:n]], [real[:n]], c["part"], root_relative=True)[0])
+        return {"completion_mpjpe_mm": float(np.mean(errs))}
+    if "S" in tier:
+        poses, frames, ok = [], [], []
+        for g, c, real in zip(gen, conds, held.joints, strict=True):
+            f = [x if x >= 0 else len(real) + x for x in c["state_frames"]]
+            gf = [x if x < len(g) else len(g) - 1 for x in f]
+            if c["state_frames"] == [0, -1]:
+                gf = [0, len(g) - 1]
+            poses.append(real[f])
+            frames.append(gf)
+            ok.append(g)
+        err = t2m.state_error(ok, poses, frames, root_relative=True)
+        return {"state_error_mm": float(err.mean())}
+    return {}
+
+
+def run_tables(
+    models: dict[str, tuple], evaluator, held: HeldOut, *, tiers: Sequence[str] = ("D",),
+    repeats: int = 20, batch: int = 64, temperature: float = 1.0, progress=print,
+) -> dict:  # fmt: skip
+    """{model: {tier: {metric: Estimate-dict}}} plus the real-data reference row."""
+    from hvla_jax.tokenizer import api
+
+    real_emb = evaluator.embed_motion(held.joints)
+    text_emb = evaluator.embed_text(held.captions)
+    results: dict = {
+        "real": {"D": _as_dict(t2m.evaluate_t2m(text_emb, real_emb, real_emb, repeats=repeats))}
+    }
+    results["real"]["D"]["fid_noise_floor"] = t2m.fid_noise_floor(
+        real_emb, repeats=repeats
+    ).as_dict()
+    for name, (lm, tok) in models.items():
+        clip_tokens = api.encode_many(tok, held.joints)
+        results[name] = {}
+        for tier in tiers:
+            if tier.endswith("A") and lm.vocab.num_parts != skeleton.NUM_PARTS:
+                progress(f"{name}: tier {tier} needs part tokens; skipped")
+                continue
+            gens, conds_all, cond_metrics = [], [], []
+            for r in range(repeats):
+                gen, conds = generate_for_tier(lm, tok, held, clip_tokens, tier, seed=r, batch=batch,
+                                               temperature=temperature)  # fmt: skip
+                gens.append(evaluator.embed_motion(gen))
+                cond_metrics.append(conditional_metric(tier, gen, conds, held))
+                conds_all.append(conds)
+                progress(f"{name} {tier}: repeat {r + 1}/{repeats}")
+            est = t2m.evaluate_t2m(text_emb, gens, real_emb, repeats=repeats)
+            row = _as_dict(est)
+            if cond_metrics and cond_metrics[0]:
+                row.update(_as_dict(t2m.summarize(cond_metrics)))
+            results[name][tier] = row
+    return results
+
+
+def _as_dict(est: dict) -> dict:
+    return {k: v.as_dict() for k, v in est.items()}
+
+
+def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
+    """The FID/Diversity/R-precision table (tier D) and the controllable-generation table."""
+
+    def cell(row, key):
+        if key not in row:
+            return "-"
+        v = row[key]
+        return f"{v['mean']:.3f} ± {v['ci95']:.3f}"
+
+    lines = ["| model | FID ↓ | Diversity → | R-precision top-1 ↑ | top-2 | top-3 | MM-Dist ↓ |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    for name, rows in results.items():
+        if "D" not in rows:
+            continue
+        r = rows["D"]
+        lines.append(f"| {name} | {cell(r, 'fid')} | {cell(r, 'diversity')} | {cell(r, 'r_precision_top1')} | "
+                     f"{cell(r, 'r_precision_top2')} | {cell(r, 'r_precision_top3')} | {cell(r, 'mm_dist')} |")  # fmt: skip
+    if "fid_noise_floor" in results.get("real", {}).get("D", {}):
+        nf = results["real"]["D"]["fid_noise_floor"]
+        lines.append(f"\nReal data's FID noise floor (one half of the held-out set against the other): "
+                     f"{nf['mean']:.4f} ± {nf['ci95']:.4f}.")  # fmt: skip
+    extra = [t for t in tiers if t != "D"]
+    if extra:
+        lines += ["", "| model | tier | FID ↓ | R-precision top-3 ↑ | condition error |",
+                  "| --- | --- | ---: | ---: | ---: |"]  # fmt: skip
+        for name, rows in results.items():
+            for t in tiers:
+                if t not in rows or name == "real":
+                    continue
+                r = rows[t]
+                ck = next((k for k in r if k.endswith(("_mm", "_frames"))), None)
+                lines.append(f"| {name} | {t} | {cell(r, 'fid')} | {cell(r, 'r_precision_top3')} | "
+                             f"{(ck + ' ' + cell(r, ck)) if ck else '-'} |")  # fmt: skip
+    return "\n".join(lines) + "\n"

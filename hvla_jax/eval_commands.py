@@ -1,0 +1,99 @@
+"""What ``hvla eval train-evaluator|t2m`` do (parsing lives in :mod:`hvla_jax.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def _evaluator_config(args):
+    import importlib.util
+
+    from hvla_jax import config as cfg_lib
+    from hvla_jax.eval.evaluator import EvaluatorConfig
+
+    cfg = EvaluatorConfig()
+    if args.config:
+        if not os.path.isfile(args.config):
+            raise ValueError(f"--config {args.config}: no such file")
+        spec = importlib.util.spec_from_file_location("_hvla_evaluator_config", args.config)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        cfg = module.get_config()
+        if not isinstance(cfg, EvaluatorConfig):
+            raise ValueError(f"--config {args.config}: get_config() must return an EvaluatorConfig")
+    return cfg_lib.override(cfg, list(args.set))
+
+
+def train_evaluator(args: argparse.Namespace) -> int:
+    from hvla_jax.eval.evaluator_runner import train_evaluator as run
+
+    cfg = _evaluator_config(args)
+    _, metrics = run(cfg, args.data, args.workdir, progress=not args.no_progress)
+    if metrics:
+        print(
+            "held-out: "
+            + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if isinstance(v, float))
+        )
+    print(f"evaluator in {args.workdir}")
+    return 0
+
+
+def _parse_model(spec: str) -> tuple[str, str, str]:
+    name, sep, rest = spec.partition("=")
+    lm, sep2, tok = rest.partition(":")
+    if not sep or not sep2 or not name or not lm or not tok:
+        raise ValueError(f"--model {spec!r}: expected NAME=LM_WORKDIR:TOKENIZER_WORKDIR")
+    return name, lm, tok
+
+
+def t2m(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from data_pipelines.dataset import MotionDataset
+    from hvla_jax.clip import canonicalize
+    from hvla_jax.eval import t2m_tables
+    from hvla_jax.eval.evaluator_runner import load_evaluator
+    from hvla_jax.lm_commands import _load_pair
+
+    tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
+    bad = [t for t in tiers if t not in t2m_tables.TIERS]
+    if bad:
+        raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
+    evaluator = load_evaluator(args.evaluator)
+    ds = MotionDataset(args.data)
+    idx = [i for i in ds.indices(args.split, args.split_key) if ds.index[i]["captions"]][
+        : args.limit
+    ]
+    if len(idx) < 32:
+        raise ValueError(f"--data {args.data}: {len(idx)} captioned clips in {args.split_key}={args.split}; "
+                         "R-precision needs at least 32")  # fmt: skip
+    rng = np.random.default_rng(args.seed)
+    held = t2m_tables.HeldOut(
+        # cropped to what the models saw in training (their seq_len bounds the clip length)
+        joints=[canonicalize(ds.joints(i))[: args.max_frames] for i in idx],
+        captions=[
+            ds.index[i]["captions"][int(rng.integers(len(ds.index[i]["captions"])))] for i in idx
+        ],
+        fps=ds.fps,
+    )
+    models = {}
+    for spec in args.model:
+        name, lm_dir, tok_dir = _parse_model(spec)
+        models[name] = _load_pair(argparse.Namespace(workdir=lm_dir, tokenizer=tok_dir))
+    results = t2m_tables.run_tables(
+        models, evaluator, held, tiers=tiers, repeats=args.repeats, batch=args.batch,
+        temperature=args.temperature, progress=print,
+    )  # fmt: skip
+    os.makedirs(args.out, exist_ok=True)
+    meta = {"data": args.data, "split": args.split, "split_key": args.split_key, "clips": len(idx),
+            "repeats": args.repeats, "evaluator": args.evaluator, "models": args.model}  # fmt: skip
+    with open(os.path.join(args.out, "t2m.json"), "w") as f:
+        json.dump({"meta": meta, "results": results}, f, indent=2)
+    md = t2m_tables.to_markdown(results, tiers=tiers)
+    with open(os.path.join(args.out, "t2m.md"), "w") as f:
+        f.write(md)
+    print(md)
+    print(f"wrote {args.out}/t2m.md and t2m.json")
+    return 0
