@@ -95,6 +95,11 @@ def evaluation(runs, clips):
     return env, policy, info, evaluate.evaluate(env, policy)
 
 
+def _count(c) -> int:
+    """The normaliser's sample count (Brax keeps it as a UInt64(hi, lo) pair)."""
+    return int(c.hi) * 2**32 + int(c.lo) if hasattr(c, "lo") else int(c)
+
+
 def _leaves_equal(a, b) -> bool:
     la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
     return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True))  # fmt: skip
@@ -133,7 +138,7 @@ def test_second_run_starts_from_first_runs_params_and_step(runs):
     ]  # fmt: skip
     assert not _leaves_equal(r2.params[1], r1.params[1])
     # The normaliser's observation count grew across the two runs.
-    assert float(r2.params[0].count) > float(r1.params[0].count) > 0
+    assert _count(r2.params[0].count) > _count(r1.params[0].count) > 0
 
 
 def test_a_finished_run_loads_instead_of_training(runs, clips):
@@ -150,7 +155,7 @@ def test_epoch_plan_keeps_epoch_length_and_stops_at_num_timesteps():
     assert ppo._epoch_plan(p, 0) == (1024, 2, 1024)
     p2 = dataclasses.replace(p, num_timesteps=2048)
     assert ppo._epoch_plan(p2, 1024) == (1024, 2, 1024)  # the resumed run compiles run 1's epoch
-    assert ppo._epoch_plan(dataclasses.replace(p, num_timesteps=1300), 1024) == (256, 2, 256)
+    assert ppo._epoch_plan(dataclasses.replace(p, num_timesteps=1300), 1024) == (512, 2, 512)
     assert ppo._epoch_plan(p2, 2048)[0] == 0
     p3 = dataclasses.replace(p, num_timesteps=4096, num_evals=3)
     assert ppo._epoch_plan(p3, 0) == (4096, 3, 2048)
@@ -241,7 +246,7 @@ def test_checkpoint_whose_saved_layout_differs_is_refused(runs, tmp_path):
     json.dump(layout, open(path, "w"))
     with pytest.raises(CheckpointError, match=r"observation_layout.json.*observation_size"):
         ppo.load_policy(wd, expected_layout=ppo.observation_layout(tiny_config()))
-    with pytest.raises(CheckpointError, match="not a controller work directory"):
+    with pytest.raises(CheckpointError, match="not a training work directory"):
         ppo.load_policy(str(tmp_path))
 
 
@@ -261,9 +266,12 @@ def test_bad_reference_motions_are_refused():
 
 def test_reference_cache_is_made_once(tmp_path, monkeypatch):
     calls = []
+    real = ppo._retarget_split
 
     def fake_retarget(clips, m, print_fn):
         calls.append(len(clips))
+        if not clips:
+            return real(clips, m, print_fn)  # the empty case, no solver run
         q = np.stack([walking_qpos(m.max_frames) for _ in clips]).astype(np.float32)
         return {"qpos": q, "lengths": np.full(len(clips), m.max_frames, np.int32),
                 "ids": np.array([i for i, _ in clips]), "error_mm": np.zeros(len(clips))}  # fmt: skip
