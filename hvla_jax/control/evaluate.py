@@ -8,8 +8,9 @@ track: mean keypoint error above ``termination.max_keypoint_error``; NaN).
 Metrics (hvla_jax.metrics, millimetres) between the robot's 15 keypoints (FK of the simulated
 qpos) and the reference keypoints, over the frames tracked before a termination:
 ``mpjpe_mm`` (global), ``pa_mpjpe_mm``, ``vel_error_mm_s``, ``accel_error_mm_s2``; and
-``success_rate`` (no termination before the clip ends), ``fall_rate``, ``lost_rate``,
-``tracked_fraction`` (frames tracked / frames).
+``success_rate`` (no termination before the clip ends), ``fall_rate`` / ``lost_rate`` (clips
+in which a fall / lost track happens at any frame: the rollout runs on past the first
+termination, so one clip can count in both), ``tracked_fraction`` (frames tracked / frames).
 
 * :func:`rollout_mjx`: every clip in parallel, ``vmap`` over clips, ``lax.scan`` over steps of
   the env's own ``reset_at``/``step``.
