@@ -9,6 +9,7 @@
     hvla tokenizer train|eval|encode|decode   the compositional motion tokenizer
     hvla lm data|train|generate|describe|eval the language-motion model
     hvla eval train-evaluator|t2m             the text-motion evaluator and the generation tables
+    hvla controller train|eval|rollout        the G1 tracking policy (Brax PPO on MJX)
     hvla generate TEXT [--time 4s] [--state-from CLIP] [--track root:FILE] [--occlude PART:CLIP]
 
 Errors in the user's input are printed as one line naming the file and what was expected,
@@ -200,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_tokenizer_parser(sub)
     _add_lm_parser(sub)
     _add_eval_parser(sub)
+    from hvla_jax.control_commands import add_controller_parser
+
+    add_controller_parser(sub)
     gen = sub.add_parser("generate", help="text (and conditions) to motion: npz + GIF in --out")
     gen.add_argument(
         "text", nargs="?", default=None, help="e.g. 'a person waves with the right hand'"
@@ -251,6 +255,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import lm_commands
 
             return lm_commands.generate_cli(args)
+        if args.command == "controller":
+            from hvla_jax import control_commands
+
+            return getattr(control_commands, args.controller_command)(args)
         if args.command == "eval":
             from hvla_jax import eval_commands
 
