@@ -78,13 +78,19 @@ def prefetch_batches(
     """The batches of ``steps`` in order, sampled ``depth`` ahead on a background thread, so
     host sampling overlaps the device step. Deterministic: batch i is windows.batch(seed, i).
     Stops its thread when the consumer stops early (break, exception, garbage collection)."""
+    return prefetch(lambda step: windows.batch(seed, step, batch_size), steps, depth=depth)
+
+
+def prefetch(make, steps: range, *, depth: int = 2) -> Iterator:
+    """``make(step)`` for each step in order, built ``depth`` ahead on a background thread.
+    Errors in ``make`` surface in the consumer; the thread stops when the consumer does."""
     q: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
 
     def produce():
         try:
             for step in steps:
-                item = windows.batch(seed, step, batch_size)
+                item = make(step)
                 while not stop.is_set():
                     try:
                         q.put(item, timeout=0.1)

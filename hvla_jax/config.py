@@ -238,11 +238,15 @@ class Config:
     lm_train: LMTrainConfig = LMTrainConfig()
 
 
-def load_config_file(path: str) -> Config:
-    """Run an experiment file's ``get_config()`` (the big_vision / ml_collections convention)."""
+def load_config_file(path: str, expected: type | None = None):
+    """Run an experiment file's ``get_config()`` (the big_vision / ml_collections convention).
+
+    expected: the config class the file must return (default :class:`Config`; the evaluator
+    and the controller have their own)."""
     import importlib.util
     import os
 
+    expected = expected or Config
     if not os.path.isfile(path):
         raise ValueError(f"--config {path}: no such file")
     spec = importlib.util.spec_from_file_location("_hvla_experiment_config", path)
@@ -251,8 +255,10 @@ def load_config_file(path: str) -> Config:
     if not hasattr(module, "get_config"):
         raise ValueError(f"--config {path}: the file defines no get_config()")
     cfg = module.get_config()
-    if not isinstance(cfg, Config):
-        raise ValueError(f"--config {path}: get_config() returned {type(cfg).__name__}, not Config")
+    if not isinstance(cfg, expected):
+        raise ValueError(
+            f"--config {path}: get_config() returned {type(cfg).__name__}, not {expected.__name__}"
+        )
     return cfg
 
 

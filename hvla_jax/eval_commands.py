@@ -8,21 +8,12 @@ import os
 
 
 def _evaluator_config(args):
-    import importlib.util
-
     from hvla_jax import config as cfg_lib
     from hvla_jax.eval.evaluator import EvaluatorConfig
 
-    cfg = EvaluatorConfig()
-    if args.config:
-        if not os.path.isfile(args.config):
-            raise ValueError(f"--config {args.config}: no such file")
-        spec = importlib.util.spec_from_file_location("_hvla_evaluator_config", args.config)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        cfg = module.get_config()
-        if not isinstance(cfg, EvaluatorConfig):
-            raise ValueError(f"--config {args.config}: get_config() must return an EvaluatorConfig")
+    cfg = (
+        cfg_lib.load_config_file(args.config, EvaluatorConfig) if args.config else EvaluatorConfig()
+    )
     return cfg_lib.override(cfg, list(args.set))
 
 

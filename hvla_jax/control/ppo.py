@@ -170,21 +170,9 @@ def as_config(cfg_or_dict: ControllerConfig | Mapping[str, Any]) -> ControllerCo
 
 def load_config_file(path: str) -> ControllerConfig:
     """Run an experiment file's ``get_config()`` (experiments/controller_*.py)."""
-    import importlib.util
+    from hvla_jax.config import load_config_file as _load
 
-    if not os.path.isfile(path):
-        raise ValueError(f"--config {path}: no such file")
-    spec = importlib.util.spec_from_file_location("_hvla_controller_config", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    if not hasattr(module, "get_config"):
-        raise ValueError(f"--config {path}: the file defines no get_config()")
-    cfg = module.get_config()
-    if not isinstance(cfg, ControllerConfig):
-        raise ValueError(
-            f"--config {path}: get_config() returned {type(cfg).__name__}, not ControllerConfig"
-        )
-    return cfg
+    return _load(path, ControllerConfig)
 
 
 def env_config(cfg: EnvConfig, **overrides: Any) -> config_dict.ConfigDict:

@@ -14,8 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import queue
-import threading
 import time
 from typing import Any
 
@@ -25,6 +23,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from data_pipelines.instructions import PackedBatches, TokenDataset
+from data_pipelines.windows import prefetch
 from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
 from hvla_jax.checkpoint import Checkpointer, load_config_json
@@ -106,43 +105,6 @@ def _pretrained(init: str):
 
 def _vocab(text, data: TokenDataset) -> Vocabulary:
     return for_text_tokenizer(text, num_codes=data.num_codes, num_parts=int(data.info["num_parts"]))
-
-
-class _Prefetch:
-    """Batches of the given steps built on a background thread, ``depth`` ahead (the batches
-    are a function of the step alone, so resuming sees the same ones)."""
-
-    def __init__(self, make, steps, depth: int = 2):
-        self.q: queue.Queue = queue.Queue(maxsize=depth)
-        self.stop = threading.Event()
-
-        def produce():
-            try:
-                for s in steps:
-                    item = make(s)
-                    while not self.stop.is_set():
-                        try:
-                            self.q.put(item, timeout=0.1)
-                            break
-                        except queue.Full:
-                            continue
-                    if self.stop.is_set():
-                        return
-            except BaseException as e:  # surfaced in the consumer
-                self.q.put(e)
-
-        self.thread = threading.Thread(target=produce, daemon=True, name="lm-prefetch")
-        self.thread.start()
-
-    def get(self):
-        item = self.q.get()
-        if isinstance(item, BaseException):
-            raise item
-        return item
-
-    def close(self):
-        self.stop.set()
-        self.thread.join(timeout=5)
 
 
 def train(
@@ -273,12 +235,12 @@ def train(
         return stage, pools[stage].batch(step - (0 if stage == 0 else boundary))
 
     last_eval = None
-    prefetch = _Prefetch(make_batch, range(start, tcfg.steps))
+    batches = prefetch(make_batch, range(start, tcfg.steps))
     bar = tqdm(total=tcfg.steps, initial=start, desc="lm", unit="step", disable=not progress)
     t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
-            stage, host = prefetch.get()
+            stage, host = next(batches)
             state, m = step_fn(state, put_batch(host))
             tok_acc += float((host["segment_ids"] > 0).sum())
             done = step + 1
@@ -310,7 +272,7 @@ def train(
             with open(os.path.join(workdir, "eval.json"), "w") as f:
                 json.dump({"step": int(state.step), **last_eval}, f, indent=2)
     finally:
-        prefetch.close()
+        batches.close()  # stops the prefetch thread
         bar.close()
         ckpt.close()
         close_log()
