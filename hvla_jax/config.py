@@ -229,6 +229,83 @@ class LMTrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class VisionConfig:
+    """The vision adapter: an image encoder and gated cross-attention layers over a frozen copy
+    of the language-motion model (:mod:`hvla_jax.vision.model`).
+
+    image_size, patch_size: square RGB images cut into (image_size / patch_size)^2 patches, the
+      visual tokens. d_model, n_layers, n_heads, d_ff: the ViT encoder (bidirectional,
+      pre-norm, learned positions).
+    cross_every: one cross-attention layer before every ``cross_every``-th language-model layer
+      (it must divide lm.n_layers); cross_heads: its heads (queries from the language model's
+      width, keys/values from the visual tokens).
+    gate_init: initial tanh-gate value of each cross-attention and its feed-forward (0: the
+      adapted model starts exactly as the language model).
+    """
+
+    image_size: int = 96
+    patch_size: int = 8
+    d_model: int = 192
+    n_layers: int = 4
+    n_heads: int = 3
+    d_ff: int = 768
+    cross_every: int = 1
+    cross_heads: int = 4
+    cross_d_ff: int = 0  # 0: the language model's d_ff
+    gate_init: float = 0.0
+    dtype: str = "float32"
+
+    @property
+    def num_patches(self) -> int:
+        return (self.image_size // self.patch_size) ** 2
+
+    def validate(self, lm: "LMConfig | None" = None) -> None:
+        if self.image_size % self.patch_size:
+            raise ValueError(
+                f"vision.image_size {self.image_size} is not a multiple of vision.patch_size "
+                f"{self.patch_size}"
+            )
+        if self.d_model % self.n_heads:
+            raise ValueError(f"vision.d_model {self.d_model} is not divisible by vision.n_heads")
+        if lm is not None:
+            if self.cross_every < 1 or lm.n_layers % self.cross_every:
+                raise ValueError(
+                    f"vision.cross_every {self.cross_every} must divide lm.n_layers {lm.n_layers}"
+                )
+            if lm.d_model % self.cross_heads:
+                raise ValueError(
+                    f"vision.cross_heads {self.cross_heads} must divide lm.d_model {lm.d_model}"
+                )
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionTrainConfig:
+    """Vision-conditioned fine-tuning: only the image encoder and the cross-attention layers
+    train (AdamW, warm-up + cosine); the copied language-model layers stay frozen.
+
+    lm: the pre-aligned language-motion model's work directory (its latest checkpoint is
+      copied and frozen). blank_image_p: the fraction of training examples whose image is
+      replaced by a blank one (0 keeps the task honest: with it > 0 the model also learns to
+      act on text alone).
+    """
+
+    lm: str = ""
+    steps: int = 2000
+    batch_size: int = 32
+    seq_len: int = 0  # 0: the longest example, rounded up to a multiple of 32
+    learning_rate: float = 3e-4
+    warmup_ratio: float = 0.05
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    blank_image_p: float = 0.0
+    seed: int = 0
+    log_every: int = 50
+    eval_every: int = 500
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 2
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     data: DataConfig = DataConfig()
     synth: SynthConfig = SynthConfig()
@@ -236,6 +313,8 @@ class Config:
     tokenizer_train: TokenizerTrainConfig = TokenizerTrainConfig()
     lm: LMConfig = LMConfig()
     lm_train: LMTrainConfig = LMTrainConfig()
+    vision: VisionConfig = VisionConfig()
+    vision_train: VisionTrainConfig = VisionTrainConfig()
 
 
 def load_config_file(path: str, expected: type | None = None):

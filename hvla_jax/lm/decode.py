@@ -15,6 +15,11 @@ lets a query see a pad.
 steps that stops when every row has emitted an EOS id or ``max_new_tokens`` were produced.
 ``logits_fn(logits, StepState) -> logits`` runs before every sampling step: the hook for
 constrained decoding (e.g. letting position k of a motion frame emit only part k's codes).
+
+``apply_fn(params, cfg, tokens, cache, prefill, context) -> (logits, cache)`` is the model
+(default :func:`lm_apply`, the language model alone); a model conditioned on something else
+(the vision adapter, :mod:`hvla_jax.vision.model`) passes its own and that condition as
+``context``, a pytree of arrays computed once before decoding (e.g. the visual tokens).
 """
 
 from __future__ import annotations
@@ -43,15 +48,32 @@ def init_cache(cfg: LMConfig, batch: int, max_len: int | None = None, dtype: Any
     }
 
 
+def lm_apply(
+    params: Any, cfg: LMConfig, tokens: jax.Array, cache: Cache, prefill: bool, context: Any
+) -> tuple[jax.Array, Cache]:
+    """The language model alone (``context`` unused): the default ``apply_fn``."""
+    del context
+    return Transformer(cfg).apply({"params": params}, tokens, cache=cache, prefill=prefill)
+
+
+ApplyFn = Callable[[Any, LMConfig, jax.Array, Cache, bool, Any], tuple[jax.Array, Cache]]
+
+
 def prefill(
-    params: Any, cfg: LMConfig, tokens: jax.Array, lengths: jax.Array, cache: Cache
+    params: Any,
+    cfg: LMConfig,
+    tokens: jax.Array,
+    lengths: jax.Array,
+    cache: Cache,
+    apply_fn: ApplyFn = lm_apply,
+    context: Any = None,
 ) -> tuple[jax.Array, Cache]:
     """Run the prompts into an empty cache.
 
     tokens [B, T] right-padded prompts; lengths [B] int32 (1 <= length <= T).
     Returns (logits of each row's last prompt token [B, V] float32, cache with end_index = lengths).
     """
-    logits, cache = Transformer(cfg).apply({"params": params}, tokens, cache=cache, prefill=True)
+    logits, cache = apply_fn(params, cfg, tokens, cache, True, context)
     lengths = lengths.astype(jnp.int32)
     last = jnp.take_along_axis(logits, (lengths - 1)[:, None, None], axis=1)[:, 0]
     cache = dict(cache, end_index=jnp.broadcast_to(lengths, cache["end_index"].shape))
@@ -59,10 +81,15 @@ def prefill(
 
 
 def decode_step(
-    params: Any, cfg: LMConfig, tokens: jax.Array, cache: Cache
+    params: Any,
+    cfg: LMConfig,
+    tokens: jax.Array,
+    cache: Cache,
+    apply_fn: ApplyFn = lm_apply,
+    context: Any = None,
 ) -> tuple[jax.Array, Cache]:
     """One token per row at position ``end_index``. tokens [B] -> (logits [B, V], cache)."""
-    logits, cache = Transformer(cfg).apply({"params": params}, tokens[:, None], cache=cache)
+    logits, cache = apply_fn(params, cfg, tokens[:, None], cache, False, context)
     return logits[:, 0], cache
 
 
@@ -138,6 +165,7 @@ LogitsFn = Callable[[jax.Array, StepState], jax.Array]
         "logits_fn",
         "cache_len",
         "pad_id",
+        "apply_fn",
     ),
 )
 def generate(
@@ -156,6 +184,8 @@ def generate(
     cache_len: int | None = None,
     pad_id: int = 0,
     logits_aux: Any = None,
+    apply_fn: ApplyFn | None = None,
+    context: Any = None,
 ) -> GenerateOutput:
     """Continue each prompt by up to ``max_new_tokens`` tokens.
 
@@ -165,13 +195,18 @@ def generate(
     logits_fn: optional ``(logits [B, V], StepState) -> logits [B, V]``, e.g. adding -inf to
       disallowed tokens; a static argument, so pass the same function object to reuse the
       compilation.
+    apply_fn / context: the model and its extra input (module docstring; default: the
+      language model alone). apply_fn is static: pass the same function object.
     """
+    apply_fn = apply_fn or lm_apply
     b, t = prompt.shape
     s = cache_len or t + max_new_tokens
     if s < t + max_new_tokens:
         raise ValueError(f"cache_len {s} < prompt length {t} + max_new_tokens {max_new_tokens}")
     lengths = lengths.astype(jnp.int32)
-    logits, cache = prefill(params, cfg, prompt, lengths, init_cache(cfg, b, s))
+    logits, cache = prefill(
+        params, cfg, prompt, lengths, init_cache(cfg, b, s), apply_fn, context
+    )
     eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
     last = jnp.take_along_axis(prompt, (lengths - 1)[:, None], axis=1)[:, 0].astype(jnp.int32)
 
@@ -189,7 +224,7 @@ def generate(
         tokens = tokens.at[:, step].set(tok)
         done = done | jnp.any(tok[:, None] == eos[None, :], axis=-1)
         # One step past the last sampled token is wasted work, but keeps the loop body uniform.
-        logits, cache = decode_step(params, cfg, tok, cache)
+        logits, cache = decode_step(params, cfg, tok, cache, apply_fn, context)
         return step + 1, logits, cache, tok, tokens, done, rng
 
     tokens = jnp.full((b, max_new_tokens), pad_id, jnp.int32)

@@ -51,12 +51,17 @@ def generate_answers(
     top_p: float = 1.0,
     row_min_steps: Sequence[int] | None = None,
     row_max_steps: Sequence[int] | None = None,
+    context=None,
 ) -> list[np.ndarray]:
     """Answer ids (span tags included, eos excluded) for each prompt; one jitted program
     (prompts padded to a bucketed common length).
 
     row_min_steps / row_max_steps: per-prompt motion length bounds in token steps (each at
-    most ``max_steps``, which sizes the program); one compilation serves any mix of them."""
+    most ``max_steps``, which sizes the program); one compilation serves any mix of them.
+
+    A model with an extra input (the vision adapter's :class:`~hvla_jax.vision.runner.VisionLM`)
+    carries its ``apply_fn``; ``context`` is that input for each prompt (e.g. visual tokens
+    [B, N, D], one row per prompt)."""
     ids = [prompt_ids(lm, p) for p in prompts]
     t = _bucket(max(len(x) for x in ids))
     batch = np.full((len(ids), t), lm.vocab.pad_id, np.int32)
@@ -98,6 +103,7 @@ def generate_answers(
         max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
         top_k=int(top_k),
         top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id, logits_aux=aux,
+        apply_fn=getattr(lm, "apply_fn", None), context=context,
     )  # fmt: skip
     toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
     res = []
@@ -130,12 +136,16 @@ def generate_motion(
     temperature: float = 1.0,
     top_k: int = 0,
     top_p: float = 1.0,
+    context=None,
 ) -> np.ndarray | list[np.ndarray]:
-    """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1)."""
+    """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1).
+    context: the model's extra input for one prompt (repeated ``num`` times)."""
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
+    if context is not None:
+        context = jax.tree.map(lambda a: jnp.repeat(jnp.asarray(a)[:1], num, axis=0), context)
     answers = generate_answers(
         lm, [segments] * num, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
-        temperature=temperature, top_k=top_k, top_p=top_p,
+        temperature=temperature, top_k=top_k, top_p=top_p, context=context,
     )  # fmt: skip
     motions = [answer_to_motion(lm, a) for a in answers]
     return motions[0] if num == 1 else motions

@@ -72,6 +72,19 @@ def segment_positions(segment_ids: jax.Array) -> jax.Array:
     return idx - start_idx
 
 
+def default_positions(tokens, positions, segment_ids, cache) -> jax.Array:
+    """The positions :class:`Transformer` uses: the given ones, else ``cache end_index +
+    arange(T)`` with a cache, else restarting per segment, else ``arange(T)``. [B, T] int32."""
+    if positions is None:
+        if cache is not None:
+            positions = cache["end_index"][0][:, None] + jnp.arange(tokens.shape[1])
+        elif segment_ids is not None:
+            positions = segment_positions(segment_ids)
+        else:
+            positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
+    return positions.astype(jnp.int32)
+
+
 def rope_cos_sin(positions: jax.Array, head_dim: int, theta: float) -> tuple[jax.Array, jax.Array]:
     """Rotary tables in Hugging Face's layout. positions [B, T] -> cos, sin [B, T, H] float32.
 
@@ -250,14 +263,7 @@ class Transformer(nn.Module):
     ) -> tuple[jax.Array, Cache | None]:
         c = self.cfg
         dt, pdt = _dtype(c.dtype), _dtype(c.param_dtype)
-        if positions is None:
-            if cache is not None:
-                positions = cache["end_index"][0][:, None] + jnp.arange(tokens.shape[1])
-            elif segment_ids is not None:
-                positions = segment_positions(segment_ids)
-            else:
-                positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
-        positions = positions.astype(jnp.int32)
+        positions = default_positions(tokens, positions, segment_ids, cache)
 
         embedding = self.param(
             "embedding",

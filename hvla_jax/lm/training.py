@@ -80,6 +80,12 @@ def loss_fn(params, cfg: LMConfig, batch: dict, remat: bool = False):
     logits = lm_model.forward(
         params, cfg, batch["tokens"], batch["positions"], batch["segment_ids"], remat=remat
     )
+    return answer_loss(logits, batch)
+
+
+def answer_loss(logits: jax.Array, batch: dict):
+    """(mean cross-entropy over ``loss_mask`` tokens, metrics) of logits [B, L, V] against
+    ``batch['targets']`` (the loss of every model that trains on answer tokens)."""
     mask = batch["loss_mask"].astype(jnp.float32)
     ce = optax.softmax_cross_entropy_with_integer_labels(logits, batch["targets"])
     n = jnp.maximum(mask.sum(), 1.0)

@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The controller's GPU work for one device call, logged to $OUT/log.txt as it goes.
+#   bash experiments/gpu_controller.sh STAGES TRAIN_SECONDS
+# STAGES: comma list of bench (env steps/s, ours vs Playground's G1 joystick at 1024/4096/8192),
+# train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS, then stopped;
+# it resumes from its last checkpoint next call), eval (held-out MJX + CPU-MuJoCo metrics).
+# The work directory travels between calls as one tar file: it is read from
+# runs/gpu/controller.tar when carried there and written to $OUT/controller.tar every minute
+# (device calls return at most 8 files, no more than 2 folders deep).
+set -uo pipefail
+stages=${1:-train}
+train_s=${2:-420}
+out=${OUT:-experiments/results/gpu}
+mkdir -p "$out"
+exec > >(tee "$out/log.txt") 2>&1
+export PYTHONUNBUFFERED=1
+SECONDS=0
+stamp() { echo "[$SECONDS s] $*"; }
+python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
+export PYTHONPATH=/tmp/site:$PWD
+export MUJOCO_GL=egl
+python3 -c "import jax, mujoco, brax; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'brax', brax.__version__, jax.devices())"
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+wd=/tmp/controller
+mkdir -p $wd
+[ -f runs/gpu/controller.tar ] && tar -xf runs/gpu/controller.tar -C $wd && stamp "restored workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
+snapshot() { tar -cf /tmp/controller.tar -C $wd --exclude=tb . && mv /tmp/controller.tar "$out/controller.tar"; }
+sets=(--set motions.retarget_batch=256)
+if [[ $stages == *bench* ]]; then
+  stamp bench
+  timeout 330 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 100 --repeats 3 \
+    --out "$out/bench_env_gpu.json"
+fi
+if [[ $stages == *train* ]]; then
+  stamp "train (at most $train_s s)"
+  (while sleep 60; do snapshot; done) &
+  snap=$!
+  timeout --signal=INT --kill-after=20 "$train_s" python3 -m hvla_jax.cli controller train \
+    --config experiments/controller_default.py --workdir $wd "${sets[@]}"
+  stamp "train exited $?"
+  kill $snap 2>/dev/null
+  snapshot
+  stamp "workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
+fi
+if [[ $stages == *eval* ]]; then
+  stamp eval
+  timeout 240 python3 -m hvla_jax.cli controller eval --workdir $wd --out "$out/controller_eval.json"
+fi
+stamp done

@@ -1,0 +1,255 @@
+"""The vision adapter: an image encoder and gated cross-attention over a frozen language model.
+
+The pre-aligned language-motion transformer (:mod:`hvla_jax.lm.model`) is copied unchanged and
+frozen; before every ``cross_every``-th of its layers a gated cross-attention layer lets the
+sequence (text and motion tokens, as queries) read the visual tokens (keys and values) of a
+small ViT, then a gated feed-forward follows (Flamingo's gated xattn-dense). Each gate is
+``tanh(alpha)`` with alpha initialised to ``VisionConfig.gate_init`` (0 by default), so the
+adapted model starts exactly as the language model and learns how much to look.
+
+Parameter tree (two subtrees: ``lm`` is frozen, ``vision`` trains)::
+
+    lm        the language model's tree, as hvla_jax.lm.model documents it
+    vision/encoder/patch/{kernel,bias}     [p, p, 3, Dv], [Dv]      patch embedding
+    vision/encoder/pos                     [N, Dv]                  learned positions
+    vision/encoder/block_i/...             ViT blocks (LayerNorm, attention, GELU MLP)
+    vision/encoder/out_norm/...
+    vision/xattn/...                       [G, ...] one cross-attention layer per group of
+                                           ``cross_every`` language-model layers (G = L / k)
+
+Visual tokens are computed once per image (:func:`encode_images`) and passed to
+:func:`apply` as ``context``, so decoding (:func:`hvla_jax.lm.decode.generate` with
+``apply_fn=make_apply_fn(vcfg)``) does not re-run the encoder at every step. Free of I/O.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from hvla_jax.config import LMConfig, VisionConfig
+from hvla_jax.lm import model as lm_model
+
+_INIT = nn.initializers.normal(stddev=0.02)
+
+
+def preprocess(images: jax.Array) -> jax.Array:
+    """uint8 RGB [B, H, W, 3] (or floats in [0, 1]) -> float32 in [-1, 1]."""
+    x = images.astype(jnp.float32)
+    if images.dtype == jnp.uint8:
+        x = x / 255.0
+    return x * 2.0 - 1.0
+
+
+class EncoderBlock(nn.Module):
+    """Pre-norm bidirectional transformer block. [B, N, D] -> [B, N, D]."""
+
+    vcfg: VisionConfig
+
+    @nn.compact
+    def __call__(self, x):
+        v = self.vcfg
+        dt = jnp.dtype(v.dtype)
+        h = nn.LayerNorm(dtype=dt, name="attn_norm")(x)
+        h = nn.MultiHeadDotProductAttention(
+            num_heads=v.n_heads, dtype=dt, kernel_init=_INIT, name="attn"
+        )(h, h)
+        x = x + h
+        h = nn.LayerNorm(dtype=dt, name="mlp_norm")(x)
+        h = nn.Dense(v.d_ff, dtype=dt, kernel_init=_INIT, name="mlp_in")(h)
+        h = nn.Dense(v.d_model, dtype=dt, kernel_init=_INIT, name="mlp_out")(nn.gelu(h))
+        return x + h
+
+
+class ImageEncoder(nn.Module):
+    """A small ViT: images [B, H, W, 3] -> visual tokens [B, N, Dv] (N = (H / patch)^2)."""
+
+    vcfg: VisionConfig
+
+    @nn.compact
+    def __call__(self, images):
+        v = self.vcfg
+        dt = jnp.dtype(v.dtype)
+        if images.shape[1:] != (v.image_size, v.image_size, 3):
+            raise ValueError(
+                f"images: expected [B, {v.image_size}, {v.image_size}, 3] (vision.image_size), "
+                f"got {list(images.shape)}"
+            )
+        x = preprocess(images).astype(dt)
+        p = v.patch_size
+        x = nn.Conv(v.d_model, (p, p), strides=(p, p), padding="VALID", dtype=dt, name="patch")(x)
+        x = x.reshape(x.shape[0], -1, v.d_model)
+        pos = self.param("pos", _INIT, (x.shape[1], v.d_model))
+        x = x + pos.astype(dt)
+        for i in range(v.n_layers):
+            x = EncoderBlock(v, name=f"block_{i}")(x)
+        return nn.LayerNorm(dtype=dt, name="out_norm")(x)
+
+
+class GatedCrossAttention(nn.Module):
+    """x [B, T, D] (queries) reads visual tokens [B, N, Dv]; two tanh gates. -> [B, T, D]."""
+
+    cfg: LMConfig
+    vcfg: VisionConfig
+
+    @nn.compact
+    def __call__(self, x, visual):
+        c, v = self.cfg, self.vcfg
+        dt = jnp.dtype(c.dtype)
+        heads = v.cross_heads
+        hd = c.d_model // heads
+        gate_init = nn.initializers.constant(v.gate_init)
+        h = lm_model.RMSNorm(c.norm_eps, dt, jnp.float32, name="attn_norm")(x)
+        q = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="q")(h)
+        k = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="k")(visual.astype(dt))
+        val = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="v")(
+            visual.astype(dt)
+        )
+        a = jax.nn.dot_product_attention(q, k, val, implementation="xla")
+        a = nn.DenseGeneral(c.d_model, axis=(-2, -1), dtype=dt, kernel_init=_INIT, name="o")(a)
+        x = x + jnp.tanh(self.param("attn_gate", gate_init, ())).astype(dt) * a
+        h = lm_model.RMSNorm(c.norm_eps, dt, jnp.float32, name="mlp_norm")(x)
+        f = v.cross_d_ff or c.d_ff
+        g = nn.Dense(f, use_bias=False, dtype=dt, kernel_init=_INIT, name="gate")(h)
+        u = nn.Dense(f, use_bias=False, dtype=dt, kernel_init=_INIT, name="up")(h)
+        m = nn.Dense(c.d_model, use_bias=False, dtype=dt, kernel_init=_INIT, name="down")(
+            nn.silu(g) * u
+        )
+        return x + jnp.tanh(self.param("mlp_gate", gate_init, ())).astype(dt) * m
+
+
+def num_groups(cfg: LMConfig, vcfg: VisionConfig) -> int:
+    return cfg.n_layers // vcfg.cross_every
+
+
+@functools.lru_cache(maxsize=16)
+def _init_fn(cfg: LMConfig, vcfg: VisionConfig):
+    def init(rng):
+        r_enc, r_x = jax.random.split(rng)
+        s = vcfg.image_size
+        enc = ImageEncoder(vcfg).init(r_enc, jnp.zeros((1, s, s, 3), jnp.uint8))["params"]
+        x = jnp.zeros((1, 1, cfg.d_model), jnp.dtype(cfg.dtype))
+        vis = jnp.zeros((1, vcfg.num_patches, vcfg.d_model), jnp.dtype(vcfg.dtype))
+        keys = jax.random.split(r_x, num_groups(cfg, vcfg))
+        xattn = jax.vmap(lambda k: GatedCrossAttention(cfg, vcfg).init(k, x, vis)["params"])(keys)
+        return nn.meta.unbox({"encoder": enc, "xattn": xattn})
+
+    return jax.jit(init)
+
+
+def init_vision_params(cfg: LMConfig, vcfg: VisionConfig, rng: jax.Array) -> dict:
+    """The trainable subtree ``{'encoder', 'xattn'}`` for a language model of config ``cfg``."""
+    cfg.validate()
+    vcfg.validate(cfg)
+    return _init_fn(cfg, vcfg)(rng)
+
+
+def encode_images(params: dict, vcfg: VisionConfig, images: jax.Array) -> jax.Array:
+    """Visual tokens [B, N, Dv] of images [B, H, W, 3] (``params``: the full tree)."""
+    return ImageEncoder(vcfg).apply({"params": params["vision"]["encoder"]}, images)
+
+
+def _grouped(tree, g: int, k: int):
+    return jax.tree.map(lambda a: a.reshape(g, k, *a.shape[1:]), tree)
+
+
+def apply(
+    params: dict,
+    cfg: LMConfig,
+    vcfg: VisionConfig,
+    tokens: jax.Array,
+    visual: jax.Array,
+    positions: jax.Array | None = None,
+    segment_ids: jax.Array | None = None,
+    cache: lm_model.Cache | None = None,
+    prefill: bool = False,
+    remat: bool = False,
+) -> tuple[jax.Array, lm_model.Cache | None]:
+    """Next-token logits of the adapted model: the language model's :class:`Transformer`
+    computation with a gated cross-attention layer before each group of ``cross_every`` layers.
+
+    tokens [B, T], visual [B, N, Dv] (:func:`encode_images`); positions, segment_ids, cache and
+    prefill as :class:`hvla_jax.lm.model.Transformer`. The ``lm`` subtree is wrapped in
+    ``stop_gradient``: no gradient reaches it. Returns (logits [B, T, V] float32, cache).
+    """
+    c = cfg
+    dt, pdt = jnp.dtype(c.dtype), jnp.dtype(c.param_dtype)
+    lm = jax.lax.stop_gradient(params["lm"])
+    xattn = params["vision"]["xattn"]
+    positions = lm_model.default_positions(tokens, positions, segment_ids, cache)
+    x = jnp.take(lm["embedding"], tokens, axis=0).astype(dt)
+    k = vcfg.cross_every
+    g = num_groups(c, vcfg)
+    layers = _grouped(lm["layers"], g, k)
+    cache_g = None if cache is None else _grouped(cache, g, k)
+    block = lm_model.Block(c, prefill)
+    cross = GatedCrossAttention(c, vcfg)
+
+    def group(x, xs):
+        lp, xp, cg = xs
+        x = cross.apply({"params": xp}, x, visual)
+        new = []
+        for j in range(k):
+            cj = None if cg is None else jax.tree.map(lambda a: a[j], cg)
+            x, cj = block.apply(
+                {"params": jax.tree.map(lambda a: a[j], lp)}, x, positions, segment_ids, cj
+            )
+            new.append(cj)
+        out = None if cg is None else jax.tree.map(lambda *a: jnp.stack(a), *new)
+        return x, out
+
+    if remat:
+        group = jax.checkpoint(group, prevent_cse=False)
+    x, new_cache = jax.lax.scan(group, x, (layers, xattn, cache_g))
+    if new_cache is not None:
+        new_cache = jax.tree.map(lambda a: a.reshape(c.n_layers, *a.shape[2:]), new_cache)
+    x = lm_model.RMSNorm(c.norm_eps, dt, pdt).apply({"params": lm["final_norm"]}, x)
+    if c.tie_embeddings:
+        logits = jnp.einsum("btd,vd->btv", x, lm["embedding"].astype(dt))
+    else:
+        logits = jnp.einsum("btd,dv->btv", x, lm["lm_head"].astype(dt))
+    return logits.astype(jnp.float32), new_cache
+
+
+@functools.lru_cache(maxsize=16)
+def make_apply_fn(vcfg: VisionConfig):
+    """:func:`hvla_jax.lm.decode.generate`'s ``apply_fn`` for this adapter (context = visual
+    tokens). One function object per config, so decoding compiles once."""
+
+    def apply_fn(params, cfg, tokens, cache, prefill, context):
+        return apply(params, cfg, vcfg, tokens, context, cache=cache, prefill=prefill)
+
+    return apply_fn
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "vcfg", "remat"))
+def forward(
+    params: dict,
+    cfg: LMConfig,
+    vcfg: VisionConfig,
+    tokens: jax.Array,
+    images: jax.Array,
+    positions: jax.Array | None = None,
+    segment_ids: jax.Array | None = None,
+    remat: bool = False,
+) -> jax.Array:
+    """Full-sequence logits from token ids and images. [B, T], [B, H, W, 3] -> [B, T, V]."""
+    visual = encode_images(params, vcfg, images)
+    logits, _ = apply(params, cfg, vcfg, tokens, visual, positions, segment_ids, remat=remat)
+    return logits
+
+
+def param_labels(params: dict) -> dict:
+    """'frozen' for every leaf of the ``lm`` subtree, 'train' for ``vision``'s (for optax)."""
+    return {
+        "lm": jax.tree.map(lambda _: "frozen", params["lm"]),
+        "vision": jax.tree.map(lambda _: "train", params["vision"]),
+    }
+
+
+def count_params(tree: Any) -> int:
+    return int(sum(x.size for x in jax.tree.leaves(tree)))

@@ -1,0 +1,73 @@
+"""Vision-conditioned fine-tuning: the optimiser that freezes the language model, one jitted step.
+
+The optimiser is ``optax.multi_transform``: the ``vision`` subtree (image encoder and
+cross-attention layers) gets global-norm clipping and AdamW with warm-up + cosine; the ``lm``
+subtree gets ``optax.set_to_zero()`` (no optimiser state, a zero update), and the forward pass
+wraps it in ``stop_gradient`` as well, so the copied layers stay bit-identical however long
+the adapter trains. The loss is the language model's answer-token cross-entropy.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import optax
+
+from hvla_jax.config import LMConfig, VisionConfig, VisionTrainConfig
+from hvla_jax.lm.training import LMTrainState, answer_loss, decay_mask, init_state
+from hvla_jax.vision import model as vision_model
+
+__all__ = ["LMTrainState", "init_state", "make_optimizer", "loss_fn", "make_train_step"]
+
+
+def make_schedule(tcfg: VisionTrainConfig) -> optax.Schedule:
+    warmup = max(1, int(round(tcfg.steps * tcfg.warmup_ratio)))
+    return optax.warmup_cosine_decay_schedule(
+        0.0, tcfg.learning_rate, warmup, max(tcfg.steps, warmup + 1), 0.0
+    )
+
+
+def make_optimizer(tcfg: VisionTrainConfig) -> optax.GradientTransformation:
+    """AdamW on the ``vision`` subtree, nothing (``set_to_zero``) on ``lm``."""
+    train = optax.chain(
+        optax.clip_by_global_norm(tcfg.grad_clip),
+        optax.adamw(make_schedule(tcfg), weight_decay=tcfg.weight_decay, mask=decay_mask),
+    )
+    return optax.multi_transform(
+        {"train": train, "frozen": optax.set_to_zero()}, vision_model.param_labels
+    )
+
+
+def loss_fn(params, cfg: LMConfig, vcfg: VisionConfig, batch: dict, remat: bool = False):
+    """batch: tokens, targets, loss_mask, segment_ids, positions [B, L] int32 and images
+    [B, H, W, 3] uint8. Returns (loss, metrics)."""
+    logits = vision_model.forward(
+        params, cfg, vcfg, batch["tokens"], batch["images"], batch["positions"],
+        batch["segment_ids"], remat=remat,
+    )  # fmt: skip
+    return answer_loss(logits, batch)
+
+
+def train_step(state: LMTrainState, batch: dict, *, cfg, vcfg, tx, remat=False):
+    (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        state.params, cfg, vcfg, batch, remat
+    )
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    # the frozen subtree is passed through as it is (its update is zero by construction)
+    params = dict(state.params, vision=optax.apply_updates(state.params["vision"], updates["vision"]))
+    metrics["grad_norm"] = optax.global_norm(grads["vision"])
+    return state.replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
+
+
+def make_train_step(cfg: LMConfig, vcfg: VisionConfig, tx, remat: bool = False):
+    """The jitted step; donates the state."""
+    return jax.jit(
+        functools.partial(train_step, cfg=cfg, vcfg=vcfg, tx=tx, remat=remat), donate_argnums=0
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "vcfg"))
+def eval_step(params, cfg: LMConfig, vcfg: VisionConfig, batch: dict) -> dict:
+    _, metrics = loss_fn(params, cfg, vcfg, batch)
+    return metrics

@@ -1,0 +1,120 @@
+"""The vision adapter: starts as the language model, freezes it, and learns to use the image."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hvla_jax.config import LMConfig, VisionConfig, VisionTrainConfig
+from hvla_jax.lm import decode
+from hvla_jax.lm import model as lm_model
+from hvla_jax.vision import model as vm
+from hvla_jax.vision import training as vt
+
+CFG = LMConfig(vocab_size=64, d_model=32, n_layers=4, n_heads=4, n_kv_heads=2, d_ff=64, max_len=64)
+VC = VisionConfig(
+    image_size=16, patch_size=8, d_model=32, n_layers=1, n_heads=2, d_ff=64, cross_every=2,
+    cross_heads=4,
+)  # fmt: skip
+
+
+def _params(seed=0):
+    return {
+        "lm": lm_model.init_params(CFG, jax.random.PRNGKey(seed)),
+        "vision": vm.init_vision_params(CFG, VC, jax.random.PRNGKey(seed + 1)),
+    }
+
+
+def _images(n, seed=0):
+    return jax.random.randint(jax.random.PRNGKey(seed), (n, 16, 16, 3), 0, 256).astype(jnp.uint8)
+
+
+def test_starts_as_the_language_model():
+    params = _params()
+    tok = jax.random.randint(jax.random.PRNGKey(2), (2, 12), 0, CFG.vocab_size)
+    img = _images(2)
+    np.testing.assert_array_equal(
+        np.asarray(vm.forward(params, CFG, VC, tok, img)),
+        np.asarray(lm_model.forward(params["lm"], CFG, tok)),
+    )
+    # the cached decoding path too (prefill + steps through apply_fn)
+    lengths = jnp.array([12, 7])
+    a = decode.generate(params["lm"], CFG, tok, lengths, jax.random.PRNGKey(0), max_new_tokens=6)
+    b = decode.generate(
+        params, CFG, tok, lengths, jax.random.PRNGKey(0), max_new_tokens=6,
+        apply_fn=vm.make_apply_fn(VC), context=vm.encode_images(params, VC, img),
+    )  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(a.tokens), np.asarray(b.tokens))
+
+
+def test_open_gates_make_the_image_matter():
+    params = _params()
+    params["vision"] = jax.tree_util.tree_map_with_path(
+        lambda p, x: jnp.full_like(x, 0.5) if "gate" in str(p[-1]) else x, params["vision"]
+    )
+    tok = jnp.zeros((2, 8), jnp.int32)
+    out = np.asarray(vm.forward(params, CFG, VC, tok, _images(2)))
+    assert np.abs(out[0] - out[1]).max() > 1e-4  # same tokens, different images
+
+
+def _batch(colour_bits):
+    """Same prompt in every row; the answer token (at the last position) is 10 + the colour
+    of the row's image, so only the image tells which."""
+    n = len(colour_bits)
+    imgs = np.zeros((n, 16, 16, 3), np.uint8)
+    imgs[np.arange(n), :, :, 0] = np.where(colour_bits, 255, 0)[:, None, None]
+    imgs[np.arange(n), :, :, 2] = np.where(colour_bits, 0, 255)[:, None, None]
+    tokens = np.tile(np.arange(1, 9, dtype=np.int32), (n, 1))
+    targets = np.zeros_like(tokens)
+    targets[:, -1] = 10 + np.asarray(colour_bits)
+    mask = np.zeros_like(tokens)
+    mask[:, -1] = 1
+    return {
+        "tokens": jnp.asarray(tokens), "targets": jnp.asarray(targets),
+        "loss_mask": jnp.asarray(mask), "segment_ids": jnp.ones_like(jnp.asarray(tokens)),
+        "positions": jnp.broadcast_to(jnp.arange(8, dtype=jnp.int32), tokens.shape),
+        "images": jnp.asarray(imgs),
+    }  # fmt: skip
+
+
+def test_frozen_layers_stay_bit_identical_and_the_adapter_learns_the_image():
+    params = _params()
+    lm_before = jax.tree.map(np.array, params["lm"])
+    vision_before = jax.tree.map(np.array, params["vision"])
+    tcfg = VisionTrainConfig(steps=60, learning_rate=1e-2, warmup_ratio=0.05, weight_decay=0.0)
+    tx = vt.make_optimizer(tcfg)
+    state = vt.init_state(params, tx, 0)
+    # no optimiser state is kept for the frozen subtree
+    extra = vm.count_params(state.opt_state) - 2 * vm.count_params(params["vision"])
+    assert 0 <= extra <= 4  # Adam's two moments of the adapter, and step counters
+    step = vt.make_train_step(CFG, VC, tx)
+    batch = _batch([0, 1] * 4)
+    first = None
+    for _ in range(tcfg.steps):
+        state, m = step(state, batch)
+        first = float(m["loss"]) if first is None else first
+    # (a random frozen model with tied 0.02-scale embeddings cannot make confident logits:
+    # the floor here is ~3.48 nats from 4.10)
+    assert float(m["loss"]) < first - 0.5
+    assert float(m["answer_accuracy"]) == 1.0  # above the 0.5 that the text alone allows
+    for a, b in zip(jax.tree.leaves(lm_before), jax.tree.leaves(state.params["lm"]), strict=True):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    changed = [
+        not np.array_equal(a, np.asarray(b))
+        for a, b in zip(jax.tree.leaves(vision_before), jax.tree.leaves(state.params["vision"]))
+    ]
+    assert all(changed)
+    # held-out rows: the colour still decides the answer
+    test = _batch([1, 0, 1, 0])
+    pred = np.argmax(np.asarray(vm.forward(state.params, CFG, VC, test["tokens"], test["images"]))[:, -1], -1)
+    np.testing.assert_array_equal(pred, [11, 10, 11, 10])
+
+
+def test_bad_configs_and_images_are_named():
+    with pytest.raises(ValueError, match="cross_every"):
+        vm.init_vision_params(CFG, VisionConfig(cross_every=3, image_size=16), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="patch_size"):
+        VisionConfig(image_size=20, patch_size=8).validate()
+    params = _params()
+    with pytest.raises(ValueError, match="vision.image_size"):
+        vm.encode_images(params, VC, jnp.zeros((1, 32, 32, 3), jnp.uint8))
