@@ -28,7 +28,8 @@ side of view (+y), row 0 the top.
 Rendering compiles one model holding every object kind once (as mocap bodies) and moves,
 resizes and hides them per scene by editing ``data.mocap_pos``/``mocap_quat`` and
 ``model.geom_size``/``geom_pos``/``geom_rgba``, so one ``mujoco.Renderer`` serves every scene.
-Shadows and reflections are off (CPU rendering speed). Headless machines need an OpenGL
+Shadows, reflections and multisample anti-aliasing are off (CPU rendering speed: MSAA alone
+costs 10 of 16 ms per 96x96 image on llvmpipe). Headless machines need an OpenGL
 backend: :func:`ensure_gl` sets ``MUJOCO_GL=egl`` when unset.
 """
 
@@ -212,15 +213,17 @@ class Layout:
 
 
 # The target of each task (the task names are those of :data:`hvla_jax.vision.tasks.TASKS`).
+# Targets to walk up to are far enough for a walk of >= ~0.7 m at a natural pace (the last
+# stance is 0.4-1.0 m short of the object's centre, by task).
 LAYOUTS: Mapping[str, Layout] = {
     "turn_to": Layout(KINDS, 45.0, (1.2, 3.0)),
-    "hold": Layout(("box",), 45.0, (1.0, 2.4)),
+    "hold": Layout(("box",), 45.0, (1.2, 2.5)),
     "wave": Layout(("person",), 45.0, (1.5, 3.0)),
     "avoid": Layout(("obstacle",), 0.0, (1.3, 2.3), lateral=(0.15, 0.5)),
-    "jump_over": Layout(("hurdle",), 40.0, (1.2, 2.4)),
+    "jump_over": Layout(("hurdle",), 40.0, (1.3, 2.5)),
     "dance": Layout(("person",), 45.0, (1.3, 2.8)),
-    "punch": Layout(("obstacle",), 45.0, (1.2, 2.6)),
-    "kick": Layout(("ball",), 45.0, (0.9, 2.0)),
+    "punch": Layout(("obstacle",), 45.0, (1.7, 2.8)),
+    "kick": Layout(("ball",), 45.0, (1.3, 2.3)),
 }
 
 # Size and height ranges per kind (metres).
@@ -423,6 +426,7 @@ def scene_spec():
 
     spec = g1.load_spec(meshes=False, keypoint_sites=False)
     spec.visual.quality.shadowsize = 0
+    spec.visual.quality.offsamples = 0  # no multisampling: 2.6x faster on llvmpipe, ~same look
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.55, 0.55, 0.55]
     spec.visual.headlight.specular = [0.1, 0.1, 0.1]

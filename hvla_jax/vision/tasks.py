@@ -132,7 +132,7 @@ PHRASINGS: Mapping[str, tuple[str, ...]] = {
         "walk by {obj} without hitting it",
         "dodge {obj}",
         "move past {obj} carefully",
-        "go forward and avoid {obj}",
+        "make your way past {obj}",
     ),
     "jump_over": (
         "jump over {obj}",
@@ -265,16 +265,22 @@ def _seg(name: str, params: dict[str, Any], body: Body, fps: float):
 
 
 def _turn(
-    rng: np.random.Generator, body: Body, fps: float, angle: float, min_deg: float = MIN_TURN_DEG
+    rng: np.random.Generator,
+    body: Body,
+    fps: float,
+    angle: float,
+    min_deg: float = MIN_TURN_DEG,
+    hurry: float = 0.0,
 ) -> Chosen:
-    """A turn in place by ``angle`` radians (+ left); nothing under ``min_deg`` degrees."""
+    """A turn in place by ``angle`` radians (+ left); nothing under ``min_deg`` degrees;
+    quicker steps when hurrying (``hurry`` in [0, 1])."""
     deg = math.degrees(angle)
     if abs(deg) < min_deg:
         return []
     params = {
         "direction": "left" if deg > 0 else "right",
         "angle_deg": abs(deg),
-        "step_time": _uni(rng, 0.4, 0.55),
+        "step_time": _uni(rng, 0.4, 0.55 - 0.15 * hurry),
     }
     return [_seg("turn", params, body, fps)]
 
@@ -284,26 +290,30 @@ def _walk(
 ) -> Chosen:
     """A straight walk of exactly ``distance`` metres (stance centre to stance centre).
 
-    The step count is chosen for a comfortable pace, then the speed is solved for the distance
-    (a walk's length grows as speed ** 0.55 at a fixed step count)."""
+    A nominal speed is drawn from [pace, pace + 0.3] m/s; of the step counts around the one
+    that speed suggests, the one whose solved speed is nearest it wins (a walk's length grows
+    as speed ** 0.55 at a fixed step count, so the speed for a distance is solved for)."""
     if distance < 0.02:
         return []
-    v0 = _uni(rng, 1.1, 1.4)
-    steps = int(np.clip(round(distance / walk_step_length(v0, body) + 1.48), 3, 10))
-    params = {
-        "speed": v0,
-        "steps": steps,
-        "first_foot": "left" if rng.random() < 0.5 else "right",
-        "arm_swing": _uni(rng, 0.7, 1.3),
-    }
+    v0 = _uni(rng, pace, pace + 0.3)
+    first = "left" if rng.random() < 0.5 else "right"
+    swing = _uni(rng, 0.7, 1.3)
     fam = get_family("walk")
-    for _ in range(8):
-        seg = fam.build(params, body, fps)
-        got = seg.end[0]
-        if abs(got - distance) < 1e-4:
-            break
-        params["speed"] = params["speed"] * (distance / got) ** (1.0 / 0.55)
-    return [("walk", params, seg)]
+    guess = distance / walk_step_length(v0, body) + 1.48
+    best = None
+    for steps in sorted(
+        {int(np.clip(math.floor(guess), 3, 10)), int(np.clip(math.ceil(guess), 3, 10))}
+    ):
+        params = {"speed": v0, "steps": steps, "first_foot": first, "arm_swing": swing}
+        for _ in range(8):
+            seg = fam.build(params, body, fps)
+            got = seg.end[0]
+            if abs(got - distance) < 1e-4:
+                break
+            params["speed"] = params["speed"] * (distance / got) ** (1.0 / 0.55)
+        if best is None or abs(params["speed"] - v0) < abs(best[0]["speed"] - v0):
+            best = (params, seg)
+    return [("walk", *best)]
 
 
 def _approach(target: SceneObject, ox: float, oy: float) -> tuple[float, float]:
@@ -378,7 +388,7 @@ def _hold_segment(
 
 def _go(rng: np.random.Generator, body: Body, fps: float, turn: float, walk: float, hurry: float):
     """Turn by ``turn`` radians, then walk ``walk`` metres (faster when hurrying)."""
-    return _turn(rng, body, fps, turn, MIN_APPROACH_TURN_DEG) + _walk(
+    return _turn(rng, body, fps, turn, MIN_APPROACH_TURN_DEG, hurry) + _walk(
         rng, body, fps, walk, 1.1 + 0.4 * hurry
     )
 
@@ -404,7 +414,7 @@ def _plan(scene: Scene, body: Body, rng: np.random.Generator, fps: float, hurry:
             "amplitude_deg": _uni(rng, 15.0, 32.0),
             "raise_deg": _uni(rng, 85.0, 100.0),
         }
-        return _turn(rng, body, fps, tgt.bearing) + [_seg("wave", params, body, fps)]
+        return _turn(rng, body, fps, tgt.bearing, hurry=hurry) + [_seg("wave", params, body, fps)]
     if task == "dance":
         moves = most(2, 5)
         params = {
@@ -414,7 +424,9 @@ def _plan(scene: Scene, body: Body, rng: np.random.Generator, fps: float, hurry:
             "first": "left" if rng.random() < 0.5 else "right",
             "bounce": _uni(rng, 0.015, 0.045),
         }
-        return _turn(rng, body, fps, tgt.bearing) + [_seg("dance_step", params, body, fps)]
+        return _turn(rng, body, fps, tgt.bearing, hurry=hurry) + [
+            _seg("dance_step", params, body, fps)
+        ]
     if task == "kick":
         params = {
             "side": side,
