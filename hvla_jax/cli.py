@@ -10,6 +10,8 @@
     hvla lm data|train|generate|describe|eval the language-motion model
     hvla eval train-evaluator|t2m             the text-motion evaluator and the generation tables
     hvla controller train|eval|rollout        the G1 tracking policy (Brax PPO on MJX)
+    hvla vision data|train                    egocentric scenes and the vision adapter
+    hvla eval vision                          success rates on held-out vision scenes
     hvla generate TEXT [--time 4s] [--state-from CLIP] [--track root:FILE] [--occlude PART:CLIP]
 
 Errors in the user's input are printed as one line naming the file and what was expected,
@@ -184,6 +186,9 @@ def _add_eval_parser(sub) -> None:
     t.add_argument("--temperature", type=float, default=1.0)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, help="folder for t2m.md and t2m.json")
+    from hvla_jax.vision_commands import add_eval_vision_parser
+
+    add_eval_vision_parser(esub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -204,11 +209,17 @@ def build_parser() -> argparse.ArgumentParser:
     from hvla_jax.control_commands import add_controller_parser
 
     add_controller_parser(sub)
+    from hvla_jax.vision_commands import add_vision_parser
+
+    add_vision_parser(sub)
     gen = sub.add_parser("generate", help="text (and conditions) to motion: npz + GIF in --out")
     gen.add_argument(
         "text", nargs="?", default=None, help="e.g. 'a person waves with the right hand'"
     )
-    gen.add_argument("--workdir", required=True, help="the language-motion model's work directory")
+    gen.add_argument("--workdir", required=True,
+                     help="the language-motion model's work directory (with --image: the "
+                          "vision adapter's, hvla vision train)")  # fmt: skip
+    gen.add_argument("--image", help="an egocentric RGB image (.png/.jpg/.npy) to condition on")
     gen.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
     gen.add_argument("--out", required=True, help="folder for motion_NN.npz / .gif")
     gen.add_argument("--time", help="duration, e.g. 4s or 80f (the motion is exactly this long)")
@@ -259,6 +270,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import control_commands
 
             return getattr(control_commands, args.controller_command)(args)
+        if args.command == "vision":
+            from hvla_jax import vision_commands
+
+            return getattr(vision_commands, args.vision_command)(args)
+        if args.command == "eval" and args.eval_command == "vision":
+            from hvla_jax import vision_commands
+
+            return vision_commands.eval_vision(args)
         if args.command == "eval":
             from hvla_jax import eval_commands
 

@@ -153,7 +153,15 @@ def generate_cli(args: argparse.Namespace) -> int:
     from hvla_jax.lm.generation import answer_to_motion, generate_answers
     from hvla_jax.tokenizer import api
 
-    lm, tok = _load_pair(args)
+    context = None
+    if getattr(args, "image", None):
+        from hvla_jax.vision_commands import load_image, load_pair
+
+        lm, tok = load_pair(args.workdir, args.tokenizer)
+        image = load_image(args.image, lm.vcfg.image_size)
+        context = lm.visual_tokens(np.repeat(image[None], args.num, axis=0))
+    else:
+        lm, tok = _load_pair(args)
     fpt = tok.frames_per_token
     seconds = frames = None
     if args.time:
@@ -197,7 +205,7 @@ def generate_cli(args: argparse.Namespace) -> int:
     answers = generate_answers(
         lm, [segments] * args.num, jax.random.PRNGKey(args.seed), kind="motion",
         max_steps=max_steps, min_steps=min_steps, temperature=args.temperature,
-        top_k=args.top_k, top_p=args.top_p,
+        top_k=args.top_k, top_p=args.top_p, context=context,
     )  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     print(f"task {subtask}: {tasks.segments_to_string(segments)}")

@@ -349,6 +349,27 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
         raise CheckpointError(
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
+    base = read_vocab_and_text(workdir)
+    tcfg = cfg.lm_train
+    tx = make_optimizer(tcfg)
+    rng = jax.random.PRNGKey(0)
+    abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))
+    abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
+    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+    try:
+        if ckpt.latest_step() is None:
+            raise CheckpointError("holds no checkpoint", path=workdir)
+        state, _ = ckpt.restore(abstract, step=step)
+    finally:
+        ckpt.close()
+    return LanguageMotionModel(
+        state.params, cfg.lm, base["vocab"], base["text"], base["fpt"], base["fps"]
+    )
+
+
+def read_vocab_and_text(workdir: str) -> dict[str, Any]:
+    """{vocab, text, fpt, fps} from a model directory's ``vocab.json`` and
+    ``text_tokenizer.json`` (or ``text_tokenizer.ref``, the pretrained file it came from)."""
     vpath = os.path.join(workdir, "vocab.json")
     try:
         with open(vpath) as f:
@@ -367,16 +388,4 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
         from third_party_models import text_tokenizer as tt
 
         text = tt.load_gguf_tokenizer(ref)
-    tcfg = cfg.lm_train
-    tx = make_optimizer(tcfg)
-    rng = jax.random.PRNGKey(0)
-    abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))
-    abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
-    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
-    try:
-        if ckpt.latest_step() is None:
-            raise CheckpointError("holds no checkpoint", path=workdir)
-        state, _ = ckpt.restore(abstract, step=step)
-    finally:
-        ckpt.close()
-    return LanguageMotionModel(state.params, cfg.lm, vocab, text, int(fpt), float(fps))
+    return {"vocab": vocab, "text": text, "fpt": int(fpt), "fps": float(fps)}

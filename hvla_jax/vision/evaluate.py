@@ -1,0 +1,130 @@
+"""Success rates on the egocentric vision tasks: the seed's vision table, regenerated in simulation.
+
+For every held-out scene of the vision dataset, the model generates a motion from the scene's
+instruction and head-camera image; the motion is decoded by the motion tokenizer and judged by
+the task's success criterion (:func:`hvla_jax.vision.tasks.success`, computed from the motion
+and the scene). Columns, per task:
+
+* ``scripted``: the scripted motion itself (the criterion's ceiling on this data);
+* ``scripted_tokenized``: the scripted motion after a tokenizer round trip (the ceiling for any
+  model that speaks in these tokens);
+* ``vision``: the adapted model given the image;
+* ``no_image``: the same model given a blank image (the text-only model: it knows the task
+  but not where the object is, so it should fail where the position matters).
+
+Each rate comes with its number of trials and a 95% Wilson interval. Free of I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from hvla_jax.vision import tasks as vtasks
+
+COLUMNS = ("scripted", "scripted_tokenized", "vision", "no_image")
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if n == 0:
+        return (0.0, 0.0)
+    p = successes / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _judge(scene, joints, fps) -> bool:
+    ok, _ = vtasks.success(scene, np.asarray(joints), fps)
+    return bool(ok)
+
+
+def evaluate(
+    vlm,
+    tokenizer,
+    examples: Sequence[dict[str, Any]],
+    rng: jax.Array,
+    *,
+    batch_size: int = 32,
+    max_steps: int = 50,
+    temperature: float = 1.0,
+    top_k: int = 0,
+    top_p: float = 1.0,
+    progress=None,
+) -> dict[str, Any]:
+    """{'per_task': {task: {column: {rate, successes, n, ci95}}}, 'overall': {...}, 'trials': [...]}.
+
+    examples: dicts with 'scene' (a Scene), 'instruction', 'image' [H, W, 3] uint8 and 'joints'
+    (the scripted motion). progress: an optional callable(n_done) for a progress bar.
+    """
+    from hvla_jax.tokenizer import api
+    from hvla_jax.vision.runner import blank_images, generate_motions
+
+    fps = float(tokenizer.fps)
+    trials: list[dict[str, Any]] = []
+    size = int(np.asarray(examples[0]["image"]).shape[0])
+    for lo in range(0, len(examples), batch_size):
+        chunk = list(examples[lo : lo + batch_size])
+        n = len(chunk)
+        pad = chunk + [chunk[-1]] * (batch_size - n)  # one batch shape: one compilation
+        texts = [e["instruction"] for e in pad]
+        images = np.stack([np.asarray(e["image"], np.uint8) for e in pad])
+        rng, k1, k2 = jax.random.split(rng, 3)
+        opts = dict(max_steps=max_steps, temperature=temperature, top_k=top_k, top_p=top_p)
+        with_image = generate_motions(vlm, texts, images, k1, **opts)
+        blank = generate_motions(vlm, texts, blank_images(batch_size, size), k2, **opts)
+        scripted_tok = api.encode_many(tokenizer, [e["joints"] for e in chunk])
+        for i, e in enumerate(chunk):
+            scene = e["scene"]
+            row = {
+                "task": scene.task,
+                "seed": int(scene.seed),
+                "instruction": e["instruction"],
+                "scripted": _judge(scene, e["joints"], fps),
+                "scripted_tokenized": _judge(scene, api.decode(tokenizer, scripted_tok[i]), fps),
+                "vision": _judge(scene, api.decode(tokenizer, with_image[i]), fps),
+                "no_image": _judge(scene, api.decode(tokenizer, blank[i]), fps),
+            }
+            trials.append(row)
+        if progress is not None:
+            progress(n)
+    return summarize(trials)
+
+
+def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    def rates(rows):
+        out = {}
+        for c in COLUMNS:
+            s = int(sum(bool(r[c]) for r in rows))
+            out[c] = {"rate": s / max(len(rows), 1), "successes": s, "n": len(rows),
+                      "ci95": list(wilson(s, len(rows)))}  # fmt: skip
+        return out
+
+    per_task = {}
+    for task in vtasks.TASKS:
+        rows = [r for r in trials if r["task"] == task]
+        if rows:
+            per_task[task] = rates(rows)
+    return {"per_task": per_task, "overall": rates(trials), "trials": list(trials)}
+
+
+def markdown(result: dict[str, Any], title: str = "Vision tasks: success rate") -> str:
+    """The seed's vision table (tasks as rows here), rates in % with trials and 95% CI."""
+    head = ["task", "trials", *COLUMNS]
+    lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+
+    def cells(r):
+        return [f"{100 * r[c]['rate']:.0f}% ({100 * r[c]['ci95'][0]:.0f}–{100 * r[c]['ci95'][1]:.0f})"
+                for c in COLUMNS]  # fmt: skip
+
+    for task, r in result["per_task"].items():
+        lines.append(f"| {task} | {r['vision']['n']} | " + " | ".join(cells(r)) + " |")
+    o = result["overall"]
+    lines.append(f"| **all** | {o['vision']['n']} | " + " | ".join(cells(o)) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,360 @@
+"""Vision-conditioned fine-tuning runs and loading: where the vision dataset, the pre-aligned
+language model, the motion tokenizer and checkpoints meet.
+
+    state, ev = train(cfg, data="data/vision", tokenizer="runs/tok", workdir="runs/vision")
+    vlm = load_vision_lm("runs/vision")
+    tokens = generate_motions(vlm, ["kick the ball"], images, rng)   # [T', 5] each
+
+``cfg.vision_train.lm`` names the language model's work directory; its latest checkpoint is
+copied into the adapted model (the frozen ``lm`` subtree) and saved with it, so a vision work
+directory is self-contained: ``config.json`` (the effective config), ``vocab.json`` and the
+text tokenizer (copied from the language model's directory), ``checkpoints/`` (orbax: the whole
+state, frozen copy included), ``tensorboard/`` and ``eval.json``.
+
+Examples are one per row (an image belongs to one sequence), padded to ``seq_len``: the prompt
+is the language model's caption-to-motion request with the instruction as the caption, the
+answer the motion span of the scripted motion's tokens, loss on the answer only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from hvla_jax import config as cfg_lib
+from hvla_jax import tasks
+from hvla_jax.checkpoint import Checkpointer, load_config_json
+from hvla_jax.errors import CheckpointError
+from hvla_jax.lm import flops as lm_flops
+from hvla_jax.lm import generation
+from hvla_jax.lm.runner import PEAK_FLOPS, LanguageMotionModel, load_lm
+from hvla_jax.progress import make_progress_fn
+from hvla_jax.vision import model as vision_model
+from hvla_jax.vision import training as vt
+
+MUST_MATCH = (
+    "lm",
+    "vision",
+    "vision_train.lm",
+    "vision_train.batch_size",
+    "vision_train.seq_len",
+    "vision_train.learning_rate",
+    "vision_train.warmup_ratio",
+    "vision_train.weight_decay",
+    "vision_train.blank_image_p",
+    "vision_train.seed",
+)
+CONSOLE_KEYS = ("train/loss", "train/answer_accuracy", "eval/loss", "eval/answer_accuracy",
+                "train/examples_per_s")  # fmt: skip
+_LM_FILES = ("vocab.json", "text_tokenizer.json", "text_tokenizer.ref")
+
+
+@dataclasses.dataclass
+class VisionLM(LanguageMotionModel):
+    """A language-motion model with the vision adapter: what generation needs, plus vcfg."""
+
+    vcfg: cfg_lib.VisionConfig = cfg_lib.VisionConfig()
+
+    @property
+    def apply_fn(self):
+        return vision_model.make_apply_fn(self.vcfg)
+
+    def visual_tokens(self, images) -> jax.Array:
+        """[B, H, W, 3] uint8 -> [B, N, Dv]."""
+        return _encode(self.params, self.vcfg, jnp.asarray(images))
+
+
+_encode = jax.jit(vision_model.encode_images, static_argnums=1)
+
+
+def blank_images(n: int, size: int) -> np.ndarray:
+    """The "no image" input: mid-grey frames."""
+    return np.full((n, size, size, 3), 128, np.uint8)
+
+
+def tokenize_examples(
+    lm: LanguageMotionModel, motion_tokens: Sequence[np.ndarray], instructions: Sequence[str],
+    seq_len: int = 0,
+) -> dict[str, np.ndarray]:
+    """One padded row per example: tokens, targets, loss_mask, segment_ids, positions [N, L]
+    int32 (L = seq_len, or the longest example rounded up to 32)."""
+    if len(motion_tokens) != len(instructions):
+        raise ValueError("tokenize_examples: one instruction per motion")
+    rows = []
+    for tok, text in zip(motion_tokens, instructions, strict=True):
+        ex = tasks.Example(
+            "vision", generation.caption_prompt(text), (tasks.motion_span(tok),)
+        )
+        rows.append(tasks.tokenize_example(ex, lm.vocab, lm.text))
+    longest = max(len(p) + len(a) for p, a in rows)
+    length = seq_len or -(-longest // 32) * 32
+    if longest > length:
+        raise ValueError(f"vision_train.seq_len {seq_len}: an example has {longest} tokens")
+    n = len(rows)
+    out = {k: np.zeros((n, length), np.int32) for k in ("tokens", "targets", "loss_mask")}
+    out["segment_ids"] = np.zeros((n, length), np.int32)
+    for i, (p, a) in enumerate(rows):
+        seq = np.concatenate([p, a])
+        m = len(seq)
+        out["tokens"][i, : m - 1] = seq[:-1]
+        out["targets"][i, : m - 1] = seq[1:]
+        out["loss_mask"][i, len(p) - 1 : m - 1] = 1  # predicting the answer tokens
+        out["segment_ids"][i, : m - 1] = 1
+        out["tokens"][i, m - 1 :] = lm.vocab.pad_id
+    out["positions"] = np.broadcast_to(np.arange(length, dtype=np.int32), (n, length)).copy()
+    return out
+
+
+def _take(arrays: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: v[idx] for k, v in arrays.items()}
+
+
+def make_batch(data: dict[str, np.ndarray], step: int, batch_size: int, seed: int,
+               blank_p: float) -> dict[str, np.ndarray]:
+    """Training batch ``step``: a function of (seed, step) only, so a resumed run sees the same
+    batches. A ``blank_p`` fraction of rows get a blank image."""
+    n = len(data["tokens"])
+    rng = np.random.default_rng([seed, step, 0x715])
+    idx = rng.choice(n, batch_size, replace=n < batch_size)
+    b = _take(data, idx)
+    if blank_p > 0:
+        blank = rng.random(batch_size) < blank_p
+        b["images"] = np.where(
+            blank[:, None, None, None], blank_images(1, b["images"].shape[1]), b["images"]
+        )
+    return b
+
+
+def _copy_lm_files(lm_dir: str, workdir: str) -> None:
+    for name in _LM_FILES:
+        src = os.path.join(lm_dir, name)
+        if os.path.exists(src):
+            shutil.copy(src, os.path.join(workdir, name))
+
+
+def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarray]:
+    """Tokenised rows + images of a vision dataset split (``dataset``: a sequence of examples
+    with 'image', 'instruction' and 'joints')."""
+    from hvla_jax.tokenizer import api
+
+    items = [dataset[i] for i in range(len(dataset))]
+    if not items:
+        raise ValueError("vision dataset split is empty")
+    motion = api.encode_many(tokenizer, [it["joints"] for it in items])
+    rows = tokenize_examples(lm, motion, [it["instruction"] for it in items], seq_len)
+    rows["images"] = np.stack([np.asarray(it["image"], np.uint8) for it in items])
+    return rows
+
+
+def open_split(data: str, split: str, image_size: int):
+    """The ``split`` folder of a vision data root (``hvla vision data`` writes train/ and
+    test/), checked against the model's image size."""
+    from data_pipelines.vision_data import VisionDataset
+
+    path = os.path.join(data, split)
+    ds = VisionDataset(path)
+    hw = tuple(int(v) for v in ds.info["image_size"])
+    if hw != (image_size, image_size):
+        raise ValueError(
+            f"{path}: images are {hw[0]} x {hw[1]} px, but vision.image_size is {image_size}"
+        )
+    return ds
+
+
+def evaluate(params, lm_cfg, vcfg, data, batch_size: int) -> dict[str, float]:
+    """Answer loss / accuracy over every row of ``data`` (token-weighted)."""
+    tot = {"loss": 0.0, "answer_accuracy": 0.0}
+    w_sum = 0.0
+    n = len(data["tokens"])
+    for lo in range(0, n, batch_size):
+        idx = np.arange(lo, min(lo + batch_size, n))
+        idx = np.concatenate([idx, np.full(batch_size - len(idx), idx[-1])])  # one shape
+        b = {k: jnp.asarray(v) for k, v in _take(data, idx).items()}
+        keep = np.zeros(batch_size, np.float32)
+        keep[: min(batch_size, n - lo)] = 1
+        b["loss_mask"] = b["loss_mask"] * jnp.asarray(keep)[:, None].astype(jnp.int32)
+        m = jax.device_get(vt.eval_step(params, lm_cfg, vcfg, b))
+        w = float(m["answer_tokens"])
+        tot["loss"] += float(m["loss"]) * w
+        tot["answer_accuracy"] += float(m["answer_accuracy"]) * w
+        w_sum += w
+    return {k: v / max(w_sum, 1.0) for k, v in tot.items()}
+
+
+def train(
+    cfg: cfg_lib.Config,
+    data: str,
+    tokenizer: str,
+    workdir: str,
+    *,
+    progress: bool = True,
+    stop_at: int | None = None,
+    tensorboard: bool = True,
+):
+    """Fine-tune (or resume) the vision adapter; returns (state, last eval metrics).
+
+    data: a vision data root with ``train/`` (and optionally ``test/``) dataset folders
+    (:mod:`data_pipelines.vision_data`, ``hvla vision data``); tokenizer: the motion
+    tokenizer's work directory (the one the language model's token data was made with).
+    stop_at: leave after this step without a final save, as a killed run would (tests).
+    """
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    tcfg, vcfg = cfg.vision_train, cfg.vision
+    if not tcfg.lm:
+        raise ValueError("vision_train.lm: the pre-aligned language model's work directory")
+    lm = load_lm(tcfg.lm)
+    tok = load_tokenizer(tokenizer)
+    if tok.codebook.shape[:2] != (lm.vocab.num_parts, lm.vocab.num_codes):
+        raise ValueError(
+            f"--tokenizer {tokenizer}: {tok.codebook.shape[0]} parts x {tok.codebook.shape[1]} "
+            f"codes, but {tcfg.lm} has {lm.vocab.num_parts} x {lm.vocab.num_codes}"
+        )
+    vcfg.validate(lm.cfg)
+    cfg = dataclasses.replace(cfg, lm=lm.cfg)
+    os.makedirs(workdir, exist_ok=True)
+    _copy_lm_files(tcfg.lm, workdir)
+    ckpt = Checkpointer(
+        workdir, cfg_lib.to_dict(cfg), must_match=MUST_MATCH, max_to_keep=tcfg.keep_checkpoints,
+        defaults=cfg_lib.to_dict(cfg_lib.Config()),
+    )  # fmt: skip
+    train_ds = open_split(data, "train", vcfg.image_size)
+    rows = prepare_data(lm, tok, train_ds, tcfg.seq_len)
+    seq_len = rows["tokens"].shape[1]
+    test_dir = os.path.join(data, "test")
+    evals = None
+    if os.path.isdir(test_dir):
+        evals = prepare_data(lm, tok, open_split(data, "test", vcfg.image_size), seq_len)
+
+    tx = vt.make_optimizer(tcfg)
+    rng = jax.random.PRNGKey(tcfg.seed)
+
+    def fresh():
+        params = {"lm": lm.params, "vision": vision_model.init_vision_params(lm.cfg, vcfg, rng)}
+        return vt.init_state(params, tx, tcfg.seed)
+
+    if ckpt.latest_step() is not None:
+        state, _ = ckpt.restore(jax.eval_shape(fresh))
+        print(f"resumed from step {int(state.step)} in {workdir}")
+    else:
+        state = fresh()
+    step_fn = vt.make_train_step(lm.cfg, vcfg, tx)
+    logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
+    progress_fn, close_log = make_progress_fn(logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write)
+    kind = jax.devices()[0].device_kind
+    peak = next((v for k, v in PEAK_FLOPS.items() if k in kind), None)
+    flops_tok = lm_flops.train_flops_per_token(lm.cfg, seq_len, causal=True)
+    start = int(state.step)
+    last_eval = None
+    bar = tqdm(total=tcfg.steps, initial=start, desc="vision", unit="step", disable=not progress)
+    t_last, s_last = time.perf_counter(), start
+    try:
+        for step in range(start, tcfg.steps):
+            host = make_batch(rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p)
+            state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
+            done = step + 1
+            bar.update(1)
+            if done % tcfg.log_every == 0 or done == tcfg.steps:
+                logged = {f"train/{k}": float(v) for k, v in jax.device_get(m).items()}
+                now = time.perf_counter()
+                eps = (done - s_last) * tcfg.batch_size / (now - t_last)
+                logged["train/examples_per_s"] = eps
+                logged["train/tokens_per_s"] = eps * seq_len
+                if peak:  # the frozen model's forward + backward-to-activations, adapter aside
+                    logged["train/lm_mfu"] = eps * seq_len * flops_tok / peak
+                t_last, s_last = now, done
+                progress_fn(done, logged)
+            if done % tcfg.checkpoint_every == 0:
+                ckpt.save(done, state, {"step": done})
+            if evals is not None and (done % tcfg.eval_every == 0 or done == tcfg.steps):
+                last_eval = evaluate(state.params, lm.cfg, vcfg, evals, tcfg.batch_size)
+                progress_fn(done, {f"eval/{k}": v for k, v in last_eval.items()})
+            if stop_at is not None and done >= stop_at:
+                return state, last_eval
+        if ckpt.latest_step() != int(state.step):
+            ckpt.save(int(state.step), state, {"step": int(state.step)})
+        if last_eval is not None:
+            with open(os.path.join(workdir, "eval.json"), "w") as f:
+                json.dump({"step": int(state.step), **last_eval}, f, indent=2)
+    finally:
+        bar.close()
+        ckpt.close()
+        close_log()
+    return state, last_eval
+
+
+def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
+    """The fine-tuned adapted model of a vision work directory (latest checkpoint)."""
+    saved = load_config_json(workdir)
+    try:
+        cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"config.json does not describe a Config: {e}", path=workdir) from None
+    base = _lm_files(workdir)
+    tx = vt.make_optimizer(cfg.vision_train)
+    rng = jax.random.PRNGKey(0)
+
+    def abstract():
+        from hvla_jax.lm import model as lm_model
+
+        params = {
+            "lm": lm_model.init_params(cfg.lm, rng),
+            "vision": vision_model.init_vision_params(cfg.lm, cfg.vision, rng),
+        }
+        return vt.init_state(params, tx, 0)
+
+    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+    try:
+        if ckpt.latest_step() is None:
+            raise CheckpointError("holds no checkpoint", path=workdir)
+        state, _ = ckpt.restore(jax.eval_shape(abstract), step=step)
+    finally:
+        ckpt.close()
+    return VisionLM(
+        state.params, cfg.lm, base["vocab"], base["text"], base["fpt"], base["fps"], cfg.vision
+    )
+
+
+def _lm_files(workdir: str) -> dict[str, Any]:
+    """vocab + text tokenizer saved beside a model (the language model's reader)."""
+    from hvla_jax.lm import runner as lm_runner
+
+    return lm_runner.read_vocab_and_text(workdir)
+
+
+def generate_motions(
+    vlm: VisionLM,
+    instructions: Sequence[str],
+    images: np.ndarray,
+    rng: jax.Array,
+    *,
+    max_steps: int = 50,
+    min_steps: int = 1,
+    temperature: float = 1.0,
+    top_k: int = 0,
+    top_p: float = 1.0,
+) -> list[np.ndarray]:
+    """Motion tokens [T', P] for each (instruction, image) pair, grammar-constrained."""
+    images = np.asarray(images)
+    if images.ndim != 4 or len(images) != len(instructions):
+        raise ValueError(
+            f"images: expected [{len(instructions)}, H, W, 3] (one per instruction), "
+            f"got {list(images.shape)}"
+        )
+    visual = vlm.visual_tokens(images)
+    prompts = [generation.caption_prompt(t) for t in instructions]
+    answers = generation.generate_answers(
+        vlm, prompts, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
+        temperature=temperature, top_k=top_k, top_p=top_p, context=visual,
+    )  # fmt: skip
+    return [generation.answer_to_motion(vlm, a) for a in answers]

@@ -1,0 +1,177 @@
+"""What ``hvla vision data|train`` and ``hvla eval vision`` do (parsing in :mod:`hvla_jax.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+
+
+def add_vision_parser(sub) -> None:
+    v = sub.add_parser("vision", help="egocentric vision tasks: scenes, data, fine-tuning")
+    vsub = v.add_subparsers(dest="vision_command", required=True)
+    d = vsub.add_parser("data", help="render scenes and script motions: OUT/train and OUT/test")
+    d.add_argument("--out", required=True, help="data root to write (train/ and test/ inside)")
+    d.add_argument("--train-scenes", type=int, default=200, help="training scenes per task")
+    d.add_argument("--test-scenes", type=int, default=20, help="held-out scenes per task")
+    d.add_argument("--image-size", type=int, default=96)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--tasks", default="", help="comma list (default: all eight)")
+    d.add_argument("--workers", type=int, default=0, help="render processes (0: one per CPU)")
+    d.add_argument("--no-progress", action="store_true")
+
+    t = vsub.add_parser("train", help="fine-tune the vision adapter over a frozen language model")
+    t.add_argument("--config", help="experiment file (experiments/vision_*.py)")
+    t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    t.add_argument("--data", required=True, help="vision data root (hvla vision data)")
+    t.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
+    t.add_argument("--lm", help="the language model's work directory (= --set vision_train.lm=DIR)")
+    t.add_argument("--workdir", required=True)
+    t.add_argument("--no-progress", action="store_true")
+
+
+def add_eval_vision_parser(esub) -> None:
+    e = esub.add_parser("vision", help="success rates on held-out vision scenes (the seed's table)")
+    e.add_argument("--workdir", required=True, help="the vision adapter's work directory")
+    e.add_argument("--data", required=True, help="vision data root (its test/ split is used)")
+    e.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
+    e.add_argument("--out", required=True, help="folder for vision.md and vision.json")
+    e.add_argument("--max-trials", type=int, default=0, help="first N held-out scenes (0: all)")
+    e.add_argument("--batch-size", type=int, default=32)
+    e.add_argument("--temperature", type=float, default=1.0)
+    e.add_argument("--top-k", type=int, default=0)
+    e.add_argument("--top-p", type=float, default=1.0)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--no-progress", action="store_true")
+
+
+def data(args: argparse.Namespace) -> int:
+    from data_pipelines.vision_data import build_vision_dataset
+    from hvla_jax.vision import tasks as vtasks
+
+    chosen = tuple(t for t in args.tasks.split(",") if t) or vtasks.TASKS
+    for split, n in (("train", args.train_scenes), ("test", args.test_scenes)):
+        if n <= 0:
+            continue
+        info = build_vision_dataset(
+            os.path.join(args.out, split), n, args.seed, split, image_size=args.image_size,
+            tasks=chosen, workers=args.workers, progress=not args.no_progress,
+        )  # fmt: skip
+        print(f"wrote {os.path.join(args.out, split)}: {info['num_items']} scenes")
+    return 0
+
+
+def _config(args):
+    from hvla_jax import config as cfg_lib
+
+    cfg = cfg_lib.load_config_file(args.config) if args.config else cfg_lib.Config()
+    sets = list(args.set)
+    if args.lm:
+        sets.append(f"vision_train.lm={os.path.abspath(args.lm)}")
+    return cfg_lib.override(cfg, sets)
+
+
+def train(args: argparse.Namespace) -> int:
+    from hvla_jax.vision import runner
+
+    cfg = _config(args)
+    state, ev = runner.train(cfg, args.data, args.tokenizer, args.workdir,
+                             progress=not args.no_progress)  # fmt: skip
+    msg = f"trained {int(state.step)} steps; checkpoints in {args.workdir}/checkpoints"
+    if ev:
+        msg += f"; held-out answer loss {ev['loss']:.3f}, accuracy {ev['answer_accuracy']:.3f}"
+    print(msg)
+    return 0
+
+
+def load_pair(workdir: str, tokenizer: str):
+    """(vision model, motion tokenizer), checked to speak the same tokens."""
+    from hvla_jax.tokenizer.runner import load_tokenizer
+    from hvla_jax.vision.runner import load_vision_lm
+
+    vlm = load_vision_lm(workdir)
+    tok = load_tokenizer(tokenizer)
+    if tok.codebook.shape[:2] != (vlm.vocab.num_parts, vlm.vocab.num_codes):
+        raise ValueError(
+            f"--tokenizer {tokenizer}: {tok.codebook.shape[0]} parts x {tok.codebook.shape[1]} "
+            f"codes, but the model in {workdir} speaks {vlm.vocab.num_parts} x "
+            f"{vlm.vocab.num_codes}"
+        )
+    return vlm, tok
+
+
+def load_image(path: str, size: int):
+    """An RGB image file (.png / .jpg via Pillow or matplotlib, or a uint8 [H, W, 3] .npy) as
+    uint8 [size, size, 3]; resized (nearest) when it is square but of another size."""
+    import numpy as np
+
+    if not os.path.isfile(path):
+        raise ValueError(f"--image {path}: no such file")
+    if path.endswith(".npy"):
+        img = np.load(path)
+    else:
+        try:
+            from PIL import Image
+
+            img = np.asarray(Image.open(path).convert("RGB"))
+        except ImportError:
+            import matplotlib.image as mpimg
+
+            img = mpimg.imread(path)
+        except OSError as e:
+            raise ValueError(f"--image {path}: not a readable image ({e})") from None
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        img = np.clip(np.asarray(img, np.float32) * (255.0 if img.max() <= 1.0 else 1.0), 0, 255)
+        img = img.astype(np.uint8)
+    if img.ndim == 3 and img.shape[-1] == 4:
+        img = img[..., :3]
+    if img.ndim != 3 or img.shape[-1] != 3 or img.shape[0] != img.shape[1]:
+        raise ValueError(f"--image {path}: expected a square RGB image, got {list(img.shape)}")
+    if img.shape[0] != size:
+        idx = (np.arange(size) * img.shape[0] / size).astype(int)
+        img = img[idx][:, idx]
+    return img
+
+
+def eval_vision(args: argparse.Namespace) -> int:
+    import datetime
+
+    import jax
+    from tqdm.auto import tqdm
+
+    from hvla_jax.vision import evaluate as ve
+    from hvla_jax.vision.runner import open_split
+
+    vlm, tok = load_pair(args.workdir, args.tokenizer)
+    ds = open_split(args.data, "test", vlm.vcfg.image_size)
+    n = len(ds) if args.max_trials <= 0 else min(args.max_trials, len(ds))
+    # spread a limited number of trials over the tasks (the folder is ordered by task)
+    by_task: dict[str, list[int]] = {}
+    for i, r in enumerate(ds.rows):
+        by_task.setdefault(r["task"], []).append(i)
+    order = [i for group in itertools.zip_longest(*by_task.values()) for i in group if i is not None]
+    examples = [ds[i] for i in sorted(order[:n])]
+    bar = tqdm(total=n, desc="vision eval", unit="scene", disable=args.no_progress)
+    result = ve.evaluate(
+        vlm, tok, examples, jax.random.PRNGKey(args.seed), batch_size=args.batch_size,
+        temperature=args.temperature, top_k=args.top_k, top_p=args.top_p, progress=bar.update,
+    )  # fmt: skip
+    bar.close()
+    dev = jax.devices()[0]
+    result["meta"] = {
+        "date": datetime.date.today().isoformat(), "device": f"{dev.platform}: {dev.device_kind}",
+        "workdir": args.workdir, "tokenizer": args.tokenizer, "data": args.data,
+        "temperature": args.temperature, "top_k": args.top_k, "top_p": args.top_p,
+        "seed": args.seed,
+    }  # fmt: skip
+    os.makedirs(args.out, exist_ok=True)
+    md = ve.markdown(result)
+    with open(os.path.join(args.out, "vision.md"), "w") as f:
+        f.write(md)
+    with open(os.path.join(args.out, "vision.json"), "w") as f:
+        json.dump(result, f, indent=2)
+    print(md)
+    print(f"wrote {args.out}/vision.md and vision.json")
+    return 0

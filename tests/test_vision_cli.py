@@ -1,0 +1,101 @@
+"""Vision fine-tuning end to end on a tiny real pipeline: synthetic clips -> tokenizer -> language
+model -> rendered scenes -> adapter training (killed and resumed) -> held-out success table ->
+``hvla generate --image``."""
+
+import dataclasses
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from experiments.vision_ci_tiny import get_config  # noqa: E402
+from hvla_jax.cli import main  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    root = tmp_path_factory.mktemp("visioncli")
+    ds, tok, tokens, lm, vis = (str(root / n) for n in ("ds", "tok", "tokens", "lm", "vis"))
+    assert main(["data", "synth", "--num-clips", "30", "--seed", "3", "--out", ds,
+                 "--workers", "1"]) == 0  # fmt: skip
+    assert main(["tokenizer", "train", "--config", "experiments/tokenizer_ci_tiny.py", "--data", ds,
+                 "--workdir", tok, "--no-progress", "--steps", "30"]) == 0  # fmt: skip
+    assert main(["lm", "data", "--data", ds, "--tokenizer", tok, "--out", tokens,
+                 "--no-progress"]) == 0  # fmt: skip
+    assert main(["lm", "train", "--config", "experiments/lm_ci_tiny.py", "--tokens", tokens,
+                 "--workdir", lm, "--no-progress", "--set", "lm_train.low_quality_steps=10",
+                 "--set", "lm_train.high_quality_steps=5"]) == 0  # fmt: skip
+    assert main(["vision", "data", "--out", vis, "--train-scenes", "2", "--test-scenes", "1",
+                 "--image-size", "32", "--workers", "1", "--no-progress"]) == 0  # fmt: skip
+    return root, tok, lm, vis
+
+
+def _cfg(lm, **train):
+    cfg = get_config()
+    return dataclasses.replace(
+        cfg, vision_train=dataclasses.replace(cfg.vision_train, lm=lm, **train)
+    )
+
+
+def test_killed_run_resumes_to_the_same_state_and_keeps_the_lm_frozen(pipeline):
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.vision import runner
+
+    root, tok, lm, vis = pipeline
+    cfg = _cfg(lm)
+    full, _ = runner.train(cfg, vis, tok, str(root / "v_full"), progress=False, tensorboard=False)
+    killed = str(root / "v_killed")
+    runner.train(cfg, vis, tok, killed, progress=False, stop_at=10, tensorboard=False)
+    resumed, ev = runner.train(cfg, vis, tok, killed, progress=False, tensorboard=False)
+    assert int(resumed.step) == int(full.step) == cfg.vision_train.steps
+    for a, b in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert ev is not None and np.isfinite(ev["loss"])
+    base = load_lm(lm).params
+    for a, b in zip(jax.tree.leaves(base), jax.tree.leaves(resumed.params["lm"]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # another adapter config in the same work directory is refused
+    other = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, d_model=48))
+    with pytest.raises(ValueError, match="vision.d_model"):
+        runner.train(other, vis, tok, killed, progress=False, tensorboard=False)
+
+
+def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
+    root, tok, lm, vis = pipeline
+    work = str(root / "v_cli")
+    assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data", vis,
+                 "--tokenizer", tok, "--lm", lm, "--workdir", work, "--no-progress"]) == 0  # fmt: skip
+    out = str(tmp_path / "table")
+    assert main(["eval", "vision", "--workdir", work, "--data", vis, "--tokenizer", tok,
+                 "--out", out, "--batch-size", "8", "--no-progress"]) == 0  # fmt: skip
+    with open(os.path.join(out, "vision.json")) as f:
+        res = json.load(f)
+    from hvla_jax.vision.tasks import TASKS
+
+    assert set(res["per_task"]) == set(TASKS)
+    assert res["overall"]["vision"]["n"] == len(TASKS)
+    # the scripted motions pass their own criteria (the table's ceiling column)
+    assert res["overall"]["scripted"]["rate"] >= 0.85
+    assert "| kick |" in open(os.path.join(out, "vision.md")).read()
+
+    img = np.load(os.path.join(vis, "test", "images.npy"))[0]
+    np.save(tmp_path / "view.npy", img)
+    gen = str(tmp_path / "gen")
+    assert main(["generate", "kick the ball", "--workdir", work, "--tokenizer", tok, "--image",
+                 str(tmp_path / "view.npy"), "--out", gen, "--time", "2s"]) == 0  # fmt: skip
+    z = np.load(os.path.join(gen, "motion_00.npz"))
+    assert z["joints"].shape == (40, 15, 3) and np.isfinite(z["joints"]).all()
+
+    capsys.readouterr()
+    np.save(tmp_path / "bad.npy", np.zeros((32, 20, 3), np.uint8))
+    assert main(["generate", "kick", "--workdir", work, "--tokenizer", tok, "--image",
+                 str(tmp_path / "bad.npy"), "--out", gen]) == 2  # fmt: skip
+    assert "square RGB image" in capsys.readouterr().err
+    assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data",
+                 str(tmp_path / "nowhere"), "--tokenizer", tok, "--lm", lm, "--workdir",
+                 str(tmp_path / "w2"), "--no-progress"]) == 2  # fmt: skip
+    assert "nowhere" in capsys.readouterr().err
