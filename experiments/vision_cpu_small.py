@@ -8,7 +8,7 @@
 
 A 4-layer ViT (96 px images in 12 px patches: 64 visual tokens, width 128) and one gated
 cross-attention layer before each of the language model's 3 layers; the language model is
-frozen. 1,500 steps of 16 examples.
+frozen. 800 steps of 8 examples (about 1 s a step on the 2-core CPU).
 """
 
 import dataclasses
@@ -22,8 +22,8 @@ def get_config():
         _lm(),
         vision=VisionConfig(image_size=96, patch_size=12, d_model=128, n_layers=4, n_heads=4,
                             d_ff=384, cross_every=1, cross_heads=4),
-        vision_train=VisionTrainConfig(lm="runs/lm_cpu_small", steps=1500, batch_size=16,
+        vision_train=VisionTrainConfig(lm="runs/lm_cpu_small", steps=800, batch_size=8,
                                        learning_rate=1e-3, warmup_ratio=0.05,
-                                       weight_decay=0.01, log_every=50, eval_every=500,
-                                       checkpoint_every=250),
+                                       weight_decay=0.01, log_every=50, eval_every=400,
+                                       checkpoint_every=200),
     )  # fmt: skip

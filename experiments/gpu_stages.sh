@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The controller's GPU work for one device call, logged to $OUT/log.txt as it goes.
-#   bash experiments/gpu_controller.sh STAGES TRAIN_SECONDS
-# STAGES: comma list of bench (env steps/s, ours vs Playground's G1 joystick at 1024/4096/8192),
+# GPU work for one device call, by stage, logged to $OUT/log.txt as it goes.
+#   bash experiments/gpu_stages.sh STAGES TRAIN_SECONDS
+# STAGES: comma list of vision (fine-tuning throughput, experiments/bench_vision.py, SmolLM2
+# shape, bf16), bench (env steps/s, ours vs Playground's G1 joystick at 1024/4096/8192),
 # train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS, then stopped;
 # it resumes from its last checkpoint next call), eval (held-out MJX + CPU-MuJoCo metrics).
 # The work directory travels between calls as one tar file: it is read from
@@ -26,6 +27,11 @@ mkdir -p $wd
 [ -f runs/gpu/controller.tar ] && tar -xf runs/gpu/controller.tar -C $wd && stamp "restored workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
 snapshot() { tar -cf /tmp/controller.tar -C $wd --exclude=tb . && mv /tmp/controller.tar "$out/controller.tar"; }
 sets=(--set motions.retarget_batch=256)
+if [[ $stages == *vision* ]]; then
+  stamp "vision fine-tuning throughput"
+  timeout 150 python3 experiments/bench_vision.py --shape smollm2 --batch-size 32 --seq-len 256 \
+    --dtype bfloat16 --impls xla,cudnn --cross-every 3 --out "$out/bench_vision_gpu.json"
+fi
 if [[ $stages == *bench* ]]; then
   stamp bench
   timeout 330 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 100 --repeats 3 \
