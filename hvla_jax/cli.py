@@ -11,6 +11,7 @@
     hvla eval train-evaluator|t2m             the text-motion evaluator and the generation tables
     hvla controller train|eval|rollout        the G1 tracking policy (Brax PPO on MJX)
     hvla vision data|train                    egocentric scenes and the vision adapter
+    hvla run TEXT [--image FILE | --scene SEED]   words (+ image) to a G1 physics rollout + report
     hvla eval vision                          success rates on held-out vision scenes
     hvla generate TEXT [--time 4s] [--state-from CLIP] [--track root:FILE] [--occlude PART:CLIP]
 
@@ -212,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     from hvla_jax.vision_commands import add_vision_parser
 
     add_vision_parser(sub)
+    from hvla_jax.run_commands import add_run_parser
+
+    add_run_parser(sub)
     gen = sub.add_parser("generate", help="text (and conditions) to motion: npz + GIF in --out")
     gen.add_argument(
         "text", nargs="?", default=None, help="e.g. 'a person waves with the right hand'"
@@ -270,6 +274,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import control_commands
 
             return getattr(control_commands, args.controller_command)(args)
+        if args.command == "run":
+            from hvla_jax import run_commands
+
+            return run_commands.run(args)
         if args.command == "vision":
             from hvla_jax import vision_commands
 

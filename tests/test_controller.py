@@ -305,3 +305,23 @@ def test_cli_arguments():
     a.timesteps = a.num_envs = a.data = a.cache_dir = None
     cfg = control_commands._config(a, saved=False)
     assert cfg.ppo.num_envs == 64 and cfg.env.lookahead == (1, 2)
+
+
+def test_run_tracks_a_new_motion_with_the_trained_policy(runs, tmp_path):
+    """``hvla run``'s physics stage: a retargeted motion the policy never saw, in CPU MuJoCo,
+    with the metrics, the video and the error plot."""
+    import argparse
+
+    from hvla_jax import run_commands
+
+    qpos = walking_qpos(20, speed=0.15)
+    args = argparse.Namespace(controller=runs["workdir"], sim="mujoco", seed=0)
+    roll, references, metrics = run_commands._track(args, qpos, 20.0)
+    assert references.num_clips == 1
+    assert roll["keypoints"].shape[0] == 1 and np.isfinite(roll["keypoints"]).all()
+    for k in ("mpjpe_mm", "pa_mpjpe_mm", "tracked_fraction", "fall_rate"):
+        assert np.isfinite(metrics[k])
+    assert metrics["sim"] == "mujoco" and metrics["policy_env_steps"] == 2 * STEPS
+    plot = str(tmp_path / "err.png")
+    run_commands._error_plot(plot, roll, references)
+    assert os.path.getsize(plot) > 0

@@ -99,3 +99,31 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
                  str(tmp_path / "nowhere"), "--tokenizer", tok, "--lm", lm, "--workdir",
                  str(tmp_path / "w2"), "--no-progress"]) == 2  # fmt: skip
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_hvla_run_from_a_scene_writes_the_report(pipeline, tmp_path):
+    from hvla_jax.run_commands import infer_task
+
+    assert infer_task("kick the ball") == "kick"
+    assert infer_task("please wave to the person over there") == "wave"
+    root, tok, lm, vis = pipeline
+    work = str(root / "v_cli")  # trained by the test above, or now
+    if not os.path.isdir(os.path.join(work, "checkpoints")):
+        assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data",
+                     vis, "--tokenizer", tok, "--lm", lm, "--workdir", work,
+                     "--no-progress"]) == 0  # fmt: skip
+    out = str(tmp_path / "run")
+    assert main(["run", "kick the ball", "--scene", "5", "--model", work, "--tokenizer", tok,
+                 "--out", out, "--time", "2s"]) == 0  # fmt: skip
+    with open(os.path.join(out, "report.json")) as f:
+        rep = json.load(f)
+    assert rep["scene"]["task"] == "kick" and rep["motion"]["frames"] == 40
+    assert rep["motion"]["model"] == "vision"
+    assert np.isfinite(rep["retarget"]["keypoint_error_mm_mean"])
+    assert isinstance(rep["task_success_motion"]["success"], bool)
+    for name in ("index.html", "image.png", "motion.gif", "motion.npz"):
+        assert os.path.getsize(os.path.join(out, name)) > 0
+    assert "kick the ball" in open(os.path.join(out, "index.html")).read()
+    # a text-only model refuses an image
+    assert main(["run", "kick the ball", "--scene", "5", "--model", lm, "--tokenizer", tok,
+                 "--out", out]) == 2  # fmt: skip

@@ -115,6 +115,19 @@ def tokenize_examples(
     return out
 
 
+def pad_rows(rows: dict[str, np.ndarray], length: int, pad_id: int) -> dict[str, np.ndarray]:
+    """Right-pad tokenised rows (:func:`tokenize_examples`) to ``length`` columns."""
+    n, cur = rows["tokens"].shape
+    if cur == length:
+        return rows
+    out = dict(rows)
+    for k in ("tokens", "targets", "loss_mask", "segment_ids"):
+        fill = pad_id if k == "tokens" else 0
+        out[k] = np.concatenate([rows[k], np.full((n, length - cur), fill, np.int32)], axis=1)
+    out["positions"] = np.broadcast_to(np.arange(length, dtype=np.int32), (n, length)).copy()
+    return out
+
+
 def _take(arrays: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, np.ndarray]:
     return {k: v[idx] for k, v in arrays.items()}
 
@@ -228,13 +241,14 @@ def train(
         workdir, cfg_lib.to_dict(cfg), must_match=MUST_MATCH, max_to_keep=tcfg.keep_checkpoints,
         defaults=cfg_lib.to_dict(cfg_lib.Config()),
     )  # fmt: skip
-    train_ds = open_split(data, "train", vcfg.image_size)
-    rows = prepare_data(lm, tok, train_ds, tcfg.seq_len)
-    seq_len = rows["tokens"].shape[1]
-    test_dir = os.path.join(data, "test")
+    rows = prepare_data(lm, tok, open_split(data, "train", vcfg.image_size), tcfg.seq_len)
     evals = None
-    if os.path.isdir(test_dir):
-        evals = prepare_data(lm, tok, open_split(data, "test", vcfg.image_size), seq_len)
+    if os.path.isdir(os.path.join(data, "test")):
+        evals = prepare_data(lm, tok, open_split(data, "test", vcfg.image_size), tcfg.seq_len)
+        # one row length for both (the longest example of either, unless seq_len is set)
+        seq_len = max(rows["tokens"].shape[1], evals["tokens"].shape[1])
+        rows, evals = pad_rows(rows, seq_len, lm.vocab.pad_id), pad_rows(evals, seq_len, lm.vocab.pad_id)
+    seq_len = rows["tokens"].shape[1]
 
     tx = vt.make_optimizer(tcfg)
     rng = jax.random.PRNGKey(tcfg.seed)

@@ -1,0 +1,331 @@
+"""``hvla run``: words (and an egocentric image) to a G1 physics rollout, with a report.
+
+    hvla run "kick the ball" --scene 3 --model runs/vision --tokenizer runs/tok \
+        --controller runs/ctl --out out/run
+
+Stages, each timed:
+
+1. the condition: ``--image FILE``, or ``--scene SEED`` (a vision-task scene, rendered from the
+   G1's head camera; its task from ``--task`` or inferred from the instruction's words), or
+   none (text only);
+2. motion tokens from the model (a vision adapter's work directory when there is an image,
+   else a language-motion model's; grammar-constrained, ``--time`` fixes the length), decoded
+   by the motion tokenizer to 15-joint motion;
+3. retargeting to the G1 (Adam IK; keypoint error and limit violations);
+4. the tracking controller in physics (CPU MuJoCo by default, ``--sim mjx``), from the first
+   retargeted frame (``--controller``; skipped without one);
+5. the report in ``--out``: ``index.html`` (the image, the generated motion, the physics
+   rollout beside its reference, the metrics, a tracking-error plot) and ``report.json``.
+
+With a scene, the task's success criterion is applied to the generated motion and to the
+robot's simulated keypoints (mapped back to human scale by the retargeting's trajectory scale,
+since the scene is laid out for the human-scale motion the model speaks).
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+
+def add_run_parser(sub) -> None:
+    r = sub.add_parser("run", help="instruction (+ image) -> motion -> G1 physics rollout -> report")
+    r.add_argument("text", help='what the robot should do, e.g. "kick the ball"')
+    cond = r.add_mutually_exclusive_group()
+    cond.add_argument("--image", help="an egocentric RGB image (.png/.jpg/.npy)")
+    cond.add_argument("--scene", type=int, help="render vision-task scene SEED from the head camera")
+    r.add_argument("--task", help="the scene's task (default: inferred from the instruction)")
+    r.add_argument("--model", required=True,
+                   help="a vision adapter's work directory (with an image) or a language-motion "
+                        "model's (text only)")  # fmt: skip
+    r.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
+    r.add_argument("--controller", help="the tracking controller's work directory")
+    r.add_argument("--out", required=True, help="folder for index.html, report.json and media")
+    r.add_argument("--time", help="duration, e.g. 4s or 80f")
+    r.add_argument("--sim", choices=["mujoco", "mjx"], default="mujoco")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--temperature", type=float, default=1.0)
+    r.add_argument("--top-k", type=int, default=0)
+    r.add_argument("--top-p", type=float, default=1.0)
+    r.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
+    r.add_argument("--no-video", action="store_true", help="skip the rendered media")
+
+
+def infer_task(text: str) -> str:
+    """The vision task whose phrasings share the most words with ``text``."""
+    import re
+
+    from hvla_jax.vision import tasks as vtasks
+
+    words = set(re.findall(r"[a-z]+", text.lower()))
+    best, score = None, 0.0
+    for task in vtasks.TASKS:
+        for p in vtasks.PHRASINGS[task]:
+            pw = set(re.findall(r"[a-z]+", p.replace("{obj}", "").lower())) - {"the", "a", "to"}
+            s = len(words & pw) / max(len(pw), 1)
+            if s > score:
+                best, score = task, s
+    if best is None:
+        raise ValueError(
+            f"--task: cannot tell the task of {text!r}; pass one of {', '.join(vtasks.TASKS)}"
+        )
+    return best
+
+
+def _is_vision_dir(workdir: str) -> bool:
+    from hvla_jax.checkpoint import load_config_json
+
+    return bool(load_config_json(workdir).get("vision_train", {}).get("lm"))
+
+
+def _generate(args, image, rng):
+    """(motion tokens [T', P], joints [T, 15, 3], tokenizer, model kind)."""
+    from hvla_jax.lm import conditions as C
+    from hvla_jax.lm import generation
+    from hvla_jax.tokenizer import api
+
+    vision = _is_vision_dir(args.model)
+    if image is not None and not vision:
+        raise ValueError(
+            f"--model {args.model}: a language-motion model cannot see an image; pass a vision "
+            "adapter's work directory (hvla vision train) or drop --image/--scene"
+        )
+    if vision:
+        from hvla_jax.vision_commands import load_pair
+
+        lm, tok = load_pair(args.model, args.tokenizer)
+    else:
+        from hvla_jax.lm_commands import _load_pair
+
+        lm, tok = _load_pair(argparse.Namespace(workdir=args.model, tokenizer=args.tokenizer))
+    steps = None
+    if args.time:
+        seconds, frames = C.parse_duration(args.time)
+        n = frames if frames is not None else int(round(seconds * tok.fps))
+        steps = max(1, -(-n // tok.frames_per_token))
+    context = None
+    if vision:
+        img = image
+        if img is None:
+            from hvla_jax.vision.runner import blank_images
+
+            img = blank_images(1, lm.vcfg.image_size)[0]
+        context = lm.visual_tokens(img[None])
+    (answer,) = generation.generate_answers(
+        lm, [generation.caption_prompt(args.text)], rng, kind="motion",
+        max_steps=steps or args.max_steps, min_steps=steps or 1, temperature=args.temperature,
+        top_k=args.top_k, top_p=args.top_p, context=context,
+    )  # fmt: skip
+    tokens = generation.answer_to_motion(lm, answer)
+    return tokens, api.decode(tok, tokens), tok, ("vision" if vision else "text")
+
+
+def run(args: argparse.Namespace) -> int:
+    import jax
+
+    from hvla_jax import viz
+    from hvla_jax.robot import retarget
+
+    os.makedirs(args.out, exist_ok=True)
+    times: dict[str, float] = {}
+    report: dict[str, Any] = {"instruction": args.text, "seed": args.seed}
+    t = time.perf_counter()
+
+    scene, image = None, None
+    if args.scene is not None:
+        from hvla_jax.vision import scenes
+
+        task = args.task or infer_task(args.text)
+        scene = scenes.sample_scene(task, args.scene)
+        size = _image_size(args.model)
+        with scenes.Renderer(size, size) as r:
+            image = r.render(scene)
+        report["scene"] = {"task": task, "seed": args.scene, **scene.to_dict()}
+    elif args.image:
+        from hvla_jax.vision_commands import load_image
+
+        image = load_image(args.image, _image_size(args.model))
+    if image is not None:
+        _save_png(os.path.join(args.out, "image.png"), image)
+    times["condition_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    tokens, joints, tok, kind = _generate(args, image, jax.random.PRNGKey(args.seed))
+    times["generate_s"] = time.perf_counter() - t
+    fps = float(tok.fps)
+    np.savez(os.path.join(args.out, "motion.npz"), joints=joints, tokens=tokens, fps=fps,
+             text=args.text)  # fmt: skip
+    report["motion"] = {"model": kind, "token_steps": int(len(tokens)),
+                        "frames": int(len(joints)), "seconds": len(joints) / fps}  # fmt: skip
+
+    t = time.perf_counter()
+    res = retarget.retarget(joints, fps)
+    report["retarget"] = retarget.summarize(res)
+    scale = float(np.asarray(res.scale))
+    report["retarget"]["trajectory_scale"] = scale
+    times["retarget_s"] = time.perf_counter() - t
+
+    if scene is not None:
+        from hvla_jax.vision import tasks as vtasks
+
+        ok, details = vtasks.success(scene, joints, fps)
+        report["task_success_motion"] = {"success": bool(ok), **_floats(details)}
+
+    rollout = refs = None
+    if args.controller:
+        t = time.perf_counter()
+        rollout, refs, metrics = _track(args, np.asarray(res.qpos), fps)
+        report["tracking"] = metrics
+        times["physics_s"] = time.perf_counter() - t
+        if scene is not None:
+            kp = np.asarray(rollout["keypoints"][0][: int(rollout["lengths"][0])])
+            kp = kp / np.array([scale, scale, 1.0], np.float32)  # back to the scene's scale
+            ok, details = vtasks.success(scene, kp, 1.0 / refs.dt)
+            report["task_success_physics"] = {"success": bool(ok), **_floats(details)}
+
+    if not args.no_video:
+        t = time.perf_counter()
+        viz.render_clip([joints], os.path.join(args.out, "motion.gif"), fps=fps,
+                        titles=[args.text])  # fmt: skip
+        if rollout is not None:
+            from hvla_jax.control.rollout import save_rollout_video
+
+            save_rollout_video(os.path.join(args.out, "rollout.mp4"), rollout, refs, 0)
+            _error_plot(os.path.join(args.out, "tracking_error.png"), rollout, refs)
+        times["render_s"] = time.perf_counter() - t
+    report["timings_s"] = times
+    dev = jax.devices()[0]
+    report["device"] = f"{dev.platform}: {dev.device_kind}"
+    with open(os.path.join(args.out, "report.json"), "w") as f:
+        json.dump(report, f, indent=2)
+    with open(os.path.join(args.out, "index.html"), "w") as f:
+        f.write(render_html(report, args.out))
+    print(_summary(report))
+    print(f"wrote {os.path.join(args.out, 'index.html')} and report.json")
+    return 0
+
+
+def _track(args, qpos: np.ndarray, fps: float):
+    from hvla_jax.control import evaluate as ev
+    from hvla_jax.control import ppo
+    from hvla_jax.control import references as R
+    from hvla_jax.checkpoint import load_config_json
+
+    cfg = ppo.as_config(load_config_json(args.controller))
+    refs = R.make_reference_set([qpos], fps, dt=cfg.env.ctrl_dt,
+                                min_frames=int(max(cfg.env.lookahead)) + 2)  # fmt: skip
+    env, policy, info = ev.load_for_eval(args.controller, references=refs)
+    roll = (ev.rollout_mujoco if args.sim == "mujoco" else ev.rollout_mjx)(
+        env, policy, seed=args.seed
+    )
+    metrics = ev.tracking_metrics(roll, env.references, 1.0 / refs.dt)
+    metrics["sim"] = args.sim
+    metrics["policy_env_steps"] = int(info["step"])
+    return roll, env.references, metrics
+
+
+def _image_size(workdir: str) -> int:
+    from hvla_jax.checkpoint import load_config_json
+
+    return int(load_config_json(workdir).get("vision", {}).get("image_size", 96))
+
+
+def _floats(d: dict) -> dict:
+    return {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
+            for k, v in d.items()}  # fmt: skip
+
+
+def _save_png(path: str, image: np.ndarray) -> None:
+    import matplotlib.image as mpimg
+
+    mpimg.imsave(path, np.asarray(image, np.uint8))
+
+
+def _error_plot(path: str, rollout, refs) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = int(rollout["lengths"][0])
+    kp = np.asarray(rollout["keypoints"][0][:n])
+    ref = np.asarray(refs.keypoints)[int(rollout["clips"][0]), :n]
+    err = np.linalg.norm(kp - ref, axis=-1).mean(-1) * 1000.0
+    t = np.arange(n) * refs.dt
+    fig, ax = plt.subplots(figsize=(6, 2.6))
+    ax.plot(t, err)
+    failed = np.flatnonzero((rollout["fall"][0] | rollout["lost"][0])[:n])
+    if len(failed):
+        ax.axvline(t[failed[0]], color="r", ls="--", label="terminated")
+        ax.legend()
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("keypoint error (mm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _summary(report: dict) -> str:
+    lines = [f"instruction: {report['instruction']!r} ({report['motion']['model']} model)"]
+    if "scene" in report:
+        lines.append(f"scene: {report['scene']['task']} #{report['scene']['seed']}")
+    m = report["motion"]
+    lines.append(f"motion: {m['token_steps']} token steps, {m['seconds']:.1f} s")
+    r = report["retarget"]
+    lines.append(f"retarget: {r['keypoint_error_mm_mean']:.1f} mm mean keypoint error, "
+                 f"{r['limit_violations']} limit violations")  # fmt: skip
+    if "tracking" in report:
+        k = report["tracking"]
+        lines.append(f"physics ({k['sim']}): MPJPE {k['mpjpe_mm']:.0f} mm, tracked "
+                     f"{100 * k['tracked_fraction']:.0f}% of frames, "
+                     f"{'no fall' if k['fall_rate'] == 0 else 'fell'}")  # fmt: skip
+    for key in ("task_success_motion", "task_success_physics"):
+        if key in report:
+            lines.append(f"{key}: {report[key]['success']}")
+    lines.append("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in report["timings_s"].items()))
+    return "\n".join(lines)
+
+
+def render_html(report: dict, out_dir: str) -> str:
+    """A self-contained page (media by relative path) for a run's report."""
+
+    def media(name, tag):
+        if not os.path.exists(os.path.join(out_dir, name)):
+            return ""
+        if tag == "video":
+            return f'<figure><video src="{name}" controls loop autoplay muted width="480"></video><figcaption>{name}</figcaption></figure>'
+        return f'<figure><img src="{name}" style="max-width:480px;image-rendering:pixelated" width="240"><figcaption>{name}</figcaption></figure>'
+
+    def table(d):
+        rows = "".join(
+            f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(_fmt(v))}</td></tr>"
+            for k, v in d.items() if not isinstance(v, (dict, list))
+        )
+        return f"<table>{rows}</table>"
+
+    sections = []
+    for key, title in (("scene", "Scene"), ("motion", "Generated motion"),
+                       ("retarget", "Retargeting to the G1"), ("tracking", "Physics rollout"),
+                       ("task_success_motion", "Task success: generated motion"),
+                       ("task_success_physics", "Task success: physics"),
+                       ("timings_s", "Timings (s)")):  # fmt: skip
+        if key in report:
+            sections.append(f"<h2>{title}</h2>{table(report[key])}")
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>hvla run</title>
+<style>body{{font-family:sans-serif;margin:2em}}td{{padding:2px 12px}}figure{{display:inline-block}}</style>
+</head><body><h1>{html.escape(report['instruction'])}</h1><p>{html.escape(report['device'])}</p>
+{media('image.png', 'img')}{media('motion.gif', 'img')}{media('rollout.mp4', 'video')}
+{media('tracking_error.png', 'img')}
+{''.join(sections)}
+<p>Data: <a href="report.json">report.json</a>, <a href="motion.npz">motion.npz</a></p></body></html>
+"""
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
