@@ -43,6 +43,8 @@ def add_eval_vision_parser(esub) -> None:
     e.add_argument("--top-k", type=int, default=0)
     e.add_argument("--top-p", type=float, default=1.0)
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--controller", help="also track each motion with this controller in "
+                   "physics (CPU MuJoCo) and judge the robot (column vision_physics)")  # fmt: skip
     e.add_argument("--no-progress", action="store_true")
 
 
@@ -135,6 +137,37 @@ def load_image(path: str, size: int):
     return img
 
 
+def _physics_tracker(controller: str, fps: float):
+    """[joints] -> ([the G1's simulated keypoints at human scale], control rate): batched
+    retargeting, then the controller in CPU MuJoCo over every clip (as ``hvla run``)."""
+    import numpy as np
+
+    from hvla_jax.control import evaluate as cev
+    from hvla_jax.control import ppo
+    from hvla_jax.control import references as R
+    from hvla_jax.checkpoint import load_config_json
+    from hvla_jax.robot import retarget
+
+    cfg = ppo.as_config(load_config_json(controller))
+
+    def track(motions):
+        joints, lengths = retarget.pad_clips(motions, max(len(m) for m in motions))
+        res = retarget.unbatch(retarget.retarget_batch(joints, lengths, fps))
+        qpos = [np.asarray(r.qpos)[: int(n)] for r, n in zip(res, lengths, strict=True)]
+        refs = R.make_reference_set(qpos, fps, dt=cfg.env.ctrl_dt,
+                                    min_frames=int(max(cfg.env.lookahead)) + 2)  # fmt: skip
+        env, policy, _ = cev.load_for_eval(controller, references=refs)
+        roll = cev.rollout_mujoco(env, policy)
+        out = []
+        for i, r in enumerate(res):
+            s = float(np.asarray(r.scale))
+            kp = np.asarray(roll["keypoints"][i][: int(roll["lengths"][i])])
+            out.append(kp / np.array([s, s, 1.0], np.float32))
+        return out, 1.0 / env.references.dt
+
+    return track
+
+
 def eval_vision(args: argparse.Namespace) -> int:
     import datetime
 
@@ -153,10 +186,12 @@ def eval_vision(args: argparse.Namespace) -> int:
         by_task.setdefault(r["task"], []).append(i)
     order = [i for group in itertools.zip_longest(*by_task.values()) for i in group if i is not None]
     examples = [ds[i] for i in sorted(order[:n])]
+    track_fn = _physics_tracker(args.controller, tok.fps) if args.controller else None
     bar = tqdm(total=n, desc="vision eval", unit="scene", disable=args.no_progress)
     result = ve.evaluate(
         vlm, tok, examples, jax.random.PRNGKey(args.seed), batch_size=args.batch_size,
         temperature=args.temperature, top_k=args.top_k, top_p=args.top_p, progress=bar.update,
+        track_fn=track_fn,
     )  # fmt: skip
     bar.close()
     dev = jax.devices()[0]

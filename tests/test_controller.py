@@ -325,3 +325,18 @@ def test_run_tracks_a_new_motion_with_the_trained_policy(runs, tmp_path):
     plot = str(tmp_path / "err.png")
     run_commands._error_plot(plot, roll, references)
     assert os.path.getsize(plot) > 0
+
+
+def test_vision_physics_tracker_judges_the_robot(runs):
+    """``hvla eval vision --controller``: motions retargeted in one batch and tracked in CPU
+    MuJoCo, the robot's keypoints returned at the human scale."""
+    from data_pipelines.synthetic import generate_clip
+    from hvla_jax.clip import canonicalize
+    from hvla_jax.vision_commands import _physics_tracker
+
+    motions = [canonicalize(generate_clip(i, seed=1).joints[:40]) for i in range(2)]
+    kps, fps = _physics_tracker(runs["workdir"], 20.0)(motions)
+    assert fps == 50.0 and len(kps) == 2
+    for kp in kps:
+        assert kp.ndim == 3 and kp.shape[1:] == (15, 3) and np.isfinite(kp).all()
+        assert len(kp) > 50  # 2 s at the 50 Hz control rate, minus the lookahead frames

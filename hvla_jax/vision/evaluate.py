@@ -10,7 +10,10 @@ and the scene). Columns, per task:
   model that speaks in these tokens);
 * ``vision``: the adapted model given the image;
 * ``no_image``: the same model given a blank image (the text-only model: it knows the task
-  but not where the object is, so it should fail where the position matters).
+  but not where the object is, so it should fail where the position matters);
+* ``vision_physics`` (with a ``track_fn``, i.e. a tracking controller): the criterion on the
+  G1's simulated keypoints while it tracks the ``vision`` motion (retargeted), mapped back to
+  the scene's human scale.
 
 Each rate comes with its number of trials and a 95% Wilson interval. Free of I/O.
 """
@@ -27,6 +30,7 @@ import numpy as np
 from hvla_jax.vision import tasks as vtasks
 
 COLUMNS = ("scripted", "scripted_tokenized", "vision", "no_image")
+PHYSICS = "vision_physics"
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -57,17 +61,21 @@ def evaluate(
     top_k: int = 0,
     top_p: float = 1.0,
     progress=None,
+    track_fn=None,
 ) -> dict[str, Any]:
     """{'per_task': {task: {column: {rate, successes, n, ci95}}}, 'overall': {...}, 'trials': [...]}.
 
     examples: dicts with 'scene' (a Scene), 'instruction', 'image' [H, W, 3] uint8 and 'joints'
     (the scripted motion). progress: an optional callable(n_done) for a progress bar.
+    track_fn: optional ``[joints [T_i, 15, 3]] -> ([keypoints [T'_i, 15, 3] at human scale],
+    fps)`` of the robot in physics, for all motions at once (adds the ``vision_physics`` column).
     """
     from hvla_jax.tokenizer import api
     from hvla_jax.vision.runner import blank_images, generate_motions
 
     fps = float(tokenizer.fps)
     trials: list[dict[str, Any]] = []
+    generated: list[tuple[int, np.ndarray]] = []
     size = int(np.asarray(examples[0]["image"]).shape[0])
     for lo in range(0, len(examples), batch_size):
         chunk = list(examples[lo : lo + batch_size])
@@ -91,16 +99,28 @@ def evaluate(
                 "vision": _judge(scene, api.decode(tokenizer, with_image[i]), fps),
                 "no_image": _judge(scene, api.decode(tokenizer, blank[i]), fps),
             }
+            if track_fn is not None:
+                generated.append((len(trials), api.decode(tokenizer, with_image[i])))
             trials.append(row)
         if progress is not None:
             progress(n)
+    if track_fn is not None:
+        kps, kp_fps = track_fn([j for _, j in generated])
+        for (row, _), kp in zip(generated, kps, strict=True):
+            trials[row][PHYSICS] = _judge(examples[row]["scene"], kp, kp_fps)
     return summarize(trials)
 
 
+def _columns(trials) -> tuple[str, ...]:
+    return COLUMNS + ((PHYSICS,) if trials and PHYSICS in trials[0] else ())
+
+
 def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    cols = _columns(trials)
+
     def rates(rows):
         out = {}
-        for c in COLUMNS:
+        for c in cols:
             s = int(sum(bool(r[c]) for r in rows))
             out[c] = {"rate": s / max(len(rows), 1), "successes": s, "n": len(rows),
                       "ci95": list(wilson(s, len(rows)))}  # fmt: skip
@@ -116,12 +136,13 @@ def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 def markdown(result: dict[str, Any], title: str = "Vision tasks: success rate") -> str:
     """The seed's vision table (tasks as rows here), rates in % with trials and 95% CI."""
-    head = ["task", "trials", *COLUMNS]
+    cols = _columns(result["trials"])
+    head = ["task", "trials", *cols]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
 
     def cells(r):
         return [f"{100 * r[c]['rate']:.0f}% ({100 * r[c]['ci95'][0]:.0f}–{100 * r[c]['ci95'][1]:.0f})"
-                for c in COLUMNS]  # fmt: skip
+                for c in cols]  # fmt: skip
 
     for task, r in result["per_task"].items():
         lines.append(f"| {task} | {r['vision']['n']} | " + " | ".join(cells(r)) + " |")
