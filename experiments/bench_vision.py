@@ -9,7 +9,7 @@ on the ViT and the gated cross-attention layers) on random tokens and random 96 
 compile excluded, median of timed blocks each ended by a device sync. Model FLOPs are
 analytic: the frozen language model costs 4 x its matmul parameters per token (forward, and
 the backward pass to the activations only: ``stop_gradient`` leaves its weight gradients
-uncomputed) plus its causal attention; the adapter 6 x its matmul parameters per token it
+uncomputed) plus 3 x its causal attention's forward; the adapter 6 x its matmul parameters per token it
 touches (cross-attention queries/outputs and feed-forward per sequence token, keys/values per
 visual token per layer, the ViT per visual token). MFU = that over the device's dense bf16 peak.
 """
@@ -59,9 +59,8 @@ def adapter_flops_per_example(cfg: LMConfig, vcfg: VisionConfig, seq_len: int) -
 
 
 def frozen_lm_flops_per_example(cfg: LMConfig, seq_len: int) -> float:
-    """Forward (2N) + backward to activations (2N) per token, attention likewise (x2)."""
-    train = lm_flops.train_flops_per_token(cfg, seq_len, causal=True)  # 6N + attention (x3)
-    return train * 2.0 / 3.0 * seq_len
+    """Forward (2N) + backward to activations (2N) per token; attention 3 x forward."""
+    return lm_flops.frozen_train_flops_per_token(cfg, seq_len, causal=True) * seq_len
 
 
 def bench(cfg: LMConfig, vcfg: VisionConfig, args) -> dict:

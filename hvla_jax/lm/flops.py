@@ -54,6 +54,15 @@ def train_flops_per_token(cfg: LMConfig, seq_len: int, causal: bool = False) -> 
     return 3.0 * forward_flops_per_token(cfg, seq_len, causal)
 
 
+def frozen_train_flops_per_token(cfg: LMConfig, seq_len: int, causal: bool = False) -> float:
+    """A frozen model inside a trained one (the vision adapter's copy): forward, and backward
+    to the activations only (``stop_gradient`` leaves the weight gradients uncomputed), so
+    4 x the weight products; attention's backward still takes all its products (Q, K and V are
+    activations), 3 x forward."""
+    context = (seq_len + 1) / 2 if causal else seq_len
+    return 4.0 * matmul_params(cfg) + 3.0 * attention_flops_per_token(cfg, context)
+
+
 def decode_flops_per_token(cfg: LMConfig, context: int) -> float:
     """FLOPs of one cached decode step attending to ``context`` keys."""
     return 2.0 * matmul_params(cfg) + attention_flops_per_token(cfg, context)

@@ -46,6 +46,7 @@ MUST_MATCH = (
     "lm",
     "vision",
     "vision_train.lm",
+    "vision_train.steps",  # the cosine schedule runs over it
     "vision_train.batch_size",
     "vision_train.seq_len",
     "vision_train.learning_rate",
@@ -96,10 +97,12 @@ def tokenize_examples(
             "vision", generation.caption_prompt(text), (tasks.motion_span(tok),)
         )
         rows.append(tasks.tokenize_example(ex, lm.vocab, lm.text))
-    longest = max(len(p) + len(a) for p, a in rows)
+    longest = max(len(p) + len(a) for p, a in rows) - 1  # inputs: every token but the last
     length = seq_len or -(-longest // 32) * 32
     if longest > length:
-        raise ValueError(f"vision_train.seq_len {seq_len}: an example has {longest} tokens")
+        raise ValueError(
+            f"vision_train.seq_len {seq_len}: an example needs {longest} input tokens"
+        )
     n = len(rows)
     out = {k: np.zeros((n, length), np.int32) for k in ("tokens", "targets", "loss_mask")}
     out["segment_ids"] = np.zeros((n, length), np.int32)
@@ -233,14 +236,22 @@ def train(
             f"--tokenizer {tokenizer}: {tok.codebook.shape[0]} parts x {tok.codebook.shape[1]} "
             f"codes, but {tcfg.lm} has {lm.vocab.num_parts} x {lm.vocab.num_codes}"
         )
-    vcfg.validate(lm.cfg)
-    cfg = dataclasses.replace(cfg, lm=lm.cfg)
+    # the language model's shape and stored weights; how it computes (activation dtype,
+    # attention kernel) from this run's config
+    lm_cfg = dataclasses.replace(
+        lm.cfg, dtype=cfg.lm.dtype, attention_impl=cfg.lm.attention_impl
+    )
+    lm_cfg.validate()
+    vcfg.validate(lm_cfg)
+    lm = dataclasses.replace(lm, cfg=lm_cfg)
+    cfg = dataclasses.replace(cfg, lm=lm_cfg)
     os.makedirs(workdir, exist_ok=True)
-    _copy_lm_files(tcfg.lm, workdir)
     ckpt = Checkpointer(
         workdir, cfg_lib.to_dict(cfg), must_match=MUST_MATCH, max_to_keep=tcfg.keep_checkpoints,
         defaults=cfg_lib.to_dict(cfg_lib.Config()),
     )  # fmt: skip
+    if ckpt.latest_step() is None:  # a resumed run keeps the vocabulary it started with
+        _copy_lm_files(tcfg.lm, workdir)
     rows = prepare_data(lm, tok, open_split(data, "train", vcfg.image_size), tcfg.seq_len)
     evals = None
     if os.path.isdir(os.path.join(data, "test")):
@@ -267,26 +278,26 @@ def train(
     progress_fn, close_log = make_progress_fn(logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write)
     kind = jax.devices()[0].device_kind
     peak = next((v for k, v in PEAK_FLOPS.items() if k in kind), None)
-    flops_tok = lm_flops.train_flops_per_token(lm.cfg, seq_len, causal=True)
+    flops_tok = lm_flops.frozen_train_flops_per_token(lm.cfg, seq_len, causal=True)
     start = int(state.step)
     last_eval = None
     bar = tqdm(total=tcfg.steps, initial=start, desc="vision", unit="step", disable=not progress)
-    t_last, s_last = time.perf_counter(), start
+    t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
             host = make_batch(rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p)
             state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
+            tok_acc += float((host["segment_ids"] > 0).sum())  # real tokens, padding aside
             done = step + 1
             bar.update(1)
             if done % tcfg.log_every == 0 or done == tcfg.steps:
                 logged = {f"train/{k}": float(v) for k, v in jax.device_get(m).items()}
                 now = time.perf_counter()
-                eps = (done - s_last) * tcfg.batch_size / (now - t_last)
-                logged["train/examples_per_s"] = eps
-                logged["train/tokens_per_s"] = eps * seq_len
-                if peak:  # the frozen model's forward + backward-to-activations, adapter aside
-                    logged["train/lm_mfu"] = eps * seq_len * flops_tok / peak
-                t_last, s_last = now, done
+                logged["train/examples_per_s"] = (done - s_last) * tcfg.batch_size / (now - t_last)
+                logged["train/tokens_per_s"] = tok_acc / (now - t_last)
+                if peak:  # the frozen model's share of the work only (the adapter aside)
+                    logged["train/lm_mfu"] = logged["train/tokens_per_s"] * flops_tok / peak
+                t_last, s_last, tok_acc = now, done, 0.0
                 progress_fn(done, logged)
             if done % tcfg.checkpoint_every == 0:
                 ckpt.save(done, state, {"step": done})

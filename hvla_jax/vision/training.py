@@ -10,12 +10,13 @@ the adapter trains. The loss is the language model's answer-token cross-entropy.
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import jax
 import optax
 
 from hvla_jax.config import LMConfig, VisionConfig, VisionTrainConfig
-from hvla_jax.lm.training import LMTrainState, answer_loss, decay_mask, init_state
+from hvla_jax.lm.training import LMTrainState, answer_loss, init_state
 from hvla_jax.vision import model as vision_model
 
 __all__ = ["LMTrainState", "init_state", "make_optimizer", "loss_fn", "make_train_step"]
@@ -26,6 +27,19 @@ def make_schedule(tcfg: VisionTrainConfig) -> optax.Schedule:
     return optax.warmup_cosine_decay_schedule(
         0.0, tcfg.learning_rate, warmup, max(tcfg.steps, warmup + 1), 0.0
     )
+
+
+_NO_DECAY_LEAVES = ("attn_gate", "mlp_gate", "bias", "pos")
+
+
+def decay_mask(params) -> Any:
+    """Weight decay on the adapter's projection kernels only: not on norms, biases, the
+    learned positions or the tanh gates (decay would pull the gates shut)."""
+    def decays(path, _):
+        names = [str(getattr(k, "key", k)) for k in path]
+        return names[-1] not in _NO_DECAY_LEAVES and not any("norm" in n for n in names)
+
+    return jax.tree_util.tree_map_with_path(decays, params)
 
 
 def make_optimizer(tcfg: VisionTrainConfig) -> optax.GradientTransformation:
