@@ -161,6 +161,13 @@ def generate_cli(args: argparse.Namespace) -> int:
         image = load_image(args.image, lm.vcfg.image_size)
         context = lm.visual_tokens(np.repeat(image[None], args.num, axis=0))
     else:
+        from hvla_jax.run_commands import is_vision_dir
+
+        if is_vision_dir(args.workdir):
+            raise ValueError(
+                f"--workdir {args.workdir} is a vision adapter (hvla vision train): pass the "
+                "image it should see with --image, or a language-motion model's directory"
+            )
         lm, tok = _load_pair(args)
     fpt = tok.frames_per_token
     seconds = frames = None

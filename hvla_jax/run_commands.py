@@ -78,7 +78,8 @@ def infer_task(text: str) -> str:
     return best
 
 
-def _is_vision_dir(workdir: str) -> bool:
+def is_vision_dir(workdir: str) -> bool:
+    """Whether a work directory holds a vision adapter (its config names the language model)."""
     from hvla_jax.checkpoint import load_config_json
 
     return bool(load_config_json(workdir).get("vision_train", {}).get("lm"))
@@ -90,7 +91,7 @@ def _generate(args, image, rng):
     from hvla_jax.lm import generation
     from hvla_jax.tokenizer import api
 
-    vision = _is_vision_dir(args.model)
+    vision = is_vision_dir(args.model)
     if image is not None and not vision:
         raise ValueError(
             f"--model {args.model}: a language-motion model cannot see an image; pass a vision "
@@ -184,10 +185,12 @@ def run(args: argparse.Namespace) -> int:
         report["tracking"] = metrics
         times["physics_s"] = time.perf_counter() - t
         if scene is not None:
-            kp = np.asarray(rollout["keypoints"][0][: int(rollout["lengths"][0])])
-            kp = kp / np.array([scale, scale, 1.0], np.float32)  # back to the scene's scale
-            ok, details = vtasks.success(scene, kp, 1.0 / refs.dt)
-            report["task_success_physics"] = {"success": bool(ok), **_floats(details)}
+            kp = tracked_keypoints(rollout, 0, scale, joints)
+            if kp is None:
+                report["task_success_physics"] = {"success": False, "terminated": True}
+            else:
+                ok, details = vtasks.success(scene, kp, 1.0 / refs.dt)
+                report["task_success_physics"] = {"success": bool(ok), **_floats(details)}
 
     if not args.no_video:
         t = time.perf_counter()
@@ -209,6 +212,30 @@ def run(args: argparse.Namespace) -> int:
     print(_summary(report))
     print(f"wrote {os.path.join(args.out, 'index.html')} and report.json")
     return 0
+
+
+def to_human_scale(keypoints: np.ndarray, scale: float, human_joints: np.ndarray) -> np.ndarray:
+    """The G1's keypoints in the human motion's frame and size: the inverse of the
+    retargeting's normalisation (:func:`hvla_jax.robot.retarget.scale_to_g1`: planar root
+    trajectory times ``scale``, the lowest ankle put at the G1's ankle height)."""
+    from hvla_jax import skeleton
+    from hvla_jax.robot import g1
+
+    low = float(np.asarray(human_joints)[:, list(skeleton.FEET), 2].min())
+    kp = np.asarray(keypoints, np.float32)
+    return np.concatenate(
+        [kp[..., :2] / scale, (kp[..., 2:] - g1.ANKLE_HEIGHT) / scale + low], axis=-1
+    )
+
+
+def tracked_keypoints(rollout, index: int, scale: float, human_joints) -> np.ndarray | None:
+    """Clip ``index``'s simulated keypoints at human scale, or None when the robot fell, lost
+    track or went NaN before the clip's end (then the task was not done in physics)."""
+    n = int(rollout["lengths"][index])
+    failed = (rollout["fall"][index] | rollout["lost"][index] | rollout["nan"][index])[:n]
+    if failed.any():
+        return None
+    return to_human_scale(rollout["keypoints"][index][:n], scale, human_joints)
 
 
 def _track(args, qpos: np.ndarray, fps: float):

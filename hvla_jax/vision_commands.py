@@ -138,31 +138,36 @@ def load_image(path: str, size: int):
 
 
 def _physics_tracker(controller: str, fps: float):
-    """[joints] -> ([the G1's simulated keypoints at human scale], control rate): batched
-    retargeting, then the controller in CPU MuJoCo over every clip (as ``hvla run``)."""
+    """[joints] -> ([the G1's simulated keypoints at human scale, or None where the robot fell,
+    lost track or the motion is too short to track], control rate): batched retargeting, then
+    the controller in CPU MuJoCo over every clip (as ``hvla run``)."""
     import numpy as np
 
+    from hvla_jax.checkpoint import load_config_json
     from hvla_jax.control import evaluate as cev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
-    from hvla_jax.checkpoint import load_config_json
     from hvla_jax.robot import retarget
+    from hvla_jax.run_commands import tracked_keypoints
 
     cfg = ppo.as_config(load_config_json(controller))
+    dt = cfg.env.ctrl_dt
+    min_frames = int(max(cfg.env.lookahead)) + 2
 
     def track(motions):
-        joints, lengths = retarget.pad_clips(motions, max(len(m) for m in motions))
+        out: list = [None] * len(motions)
+        # too short to track once resampled to the control rate: a failure, not a crash
+        keep = [i for i, m in enumerate(motions) if int(len(m) / fps / dt) >= min_frames + 1]
+        if not keep:
+            return out, 1.0 / dt
+        joints, lengths = retarget.pad_clips([motions[i] for i in keep])
         res = retarget.unbatch(retarget.retarget_batch(joints, lengths, fps))
-        qpos = [np.asarray(r.qpos)[: int(n)] for r, n in zip(res, lengths, strict=True)]
-        refs = R.make_reference_set(qpos, fps, dt=cfg.env.ctrl_dt,
-                                    min_frames=int(max(cfg.env.lookahead)) + 2)  # fmt: skip
+        refs = R.make_reference_set([np.asarray(r.qpos) for r in res], fps, dt=dt,
+                                    min_frames=min_frames)  # fmt: skip
         env, policy, _ = cev.load_for_eval(controller, references=refs)
         roll = cev.rollout_mujoco(env, policy)
-        out = []
-        for i, r in enumerate(res):
-            s = float(np.asarray(r.scale))
-            kp = np.asarray(roll["keypoints"][i][: int(roll["lengths"][i])])
-            out.append(kp / np.array([s, s, 1.0], np.float32))
+        for j, (i, r) in enumerate(zip(keep, res, strict=True)):
+            out[i] = tracked_keypoints(roll, j, float(np.asarray(r.scale)), motions[i])
         return out, 1.0 / env.references.dt
 
     return track
@@ -179,6 +184,10 @@ def eval_vision(args: argparse.Namespace) -> int:
 
     vlm, tok = load_pair(args.workdir, args.tokenizer)
     ds = open_split(args.data, "test", vlm.vcfg.image_size)
+    if abs(float(ds.info["fps"]) - float(tok.fps)) > 1e-6:
+        raise ValueError(
+            f"{ds.path}: motions at {ds.info['fps']} fps, but --tokenizer reads {tok.fps} fps"
+        )
     n = len(ds) if args.max_trials <= 0 else min(args.max_trials, len(ds))
     # spread a limited number of trials over the tasks (the folder is ordered by task)
     by_task: dict[str, list[int]] = {}

@@ -17,6 +17,7 @@ import os
 import shutil
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -329,14 +330,31 @@ def test_run_tracks_a_new_motion_with_the_trained_policy(runs, tmp_path):
 
 def test_vision_physics_tracker_judges_the_robot(runs):
     """``hvla eval vision --controller``: motions retargeted in one batch and tracked in CPU
-    MuJoCo, the robot's keypoints returned at the human scale."""
+    MuJoCo; the robot's keypoints at the human scale, or None where it did not finish (a fall,
+    lost track, or a motion too short to track)."""
     from data_pipelines.synthetic import generate_clip
     from hvla_jax.clip import canonicalize
     from hvla_jax.vision_commands import _physics_tracker
 
     motions = [canonicalize(generate_clip(i, seed=1).joints[:40]) for i in range(2)]
+    motions.append(motions[0][:3])  # 0.15 s: shorter than the controller's lookahead
     kps, fps = _physics_tracker(runs["workdir"], 20.0)(motions)
-    assert fps == 50.0 and len(kps) == 2
-    for kp in kps:
-        assert kp.ndim == 3 and kp.shape[1:] == (15, 3) and np.isfinite(kp).all()
-        assert len(kp) > 50  # 2 s at the 50 Hz control rate, minus the lookahead frames
+    assert fps == 50.0 and len(kps) == 3 and kps[2] is None
+    for kp in kps[:2]:
+        assert kp is None or (kp.shape[1:] == (15, 3) and np.isfinite(kp).all() and len(kp) > 50)
+
+
+def test_robot_keypoints_go_back_to_the_human_scale():
+    from data_pipelines.synthetic import generate_clip
+    from hvla_jax import skeleton
+    from hvla_jax.clip import canonicalize
+    from hvla_jax.robot import retarget
+    from hvla_jax.run_commands import to_human_scale
+
+    joints = canonicalize(generate_clip(3, seed=1).joints[:60])
+    targets, _, scale = retarget.scale_to_g1(jnp.asarray(joints), jnp.ones(60, bool), 20.0)
+    back = to_human_scale(np.asarray(targets), float(scale), joints)
+    root = skeleton.ROOT
+    np.testing.assert_allclose(back[:, root, :2], joints[:, root, :2], atol=1e-5)
+    feet = list(skeleton.FEET)
+    assert abs(back[:, feet, 2].min() - joints[:, feet, 2].min()) < 1e-5

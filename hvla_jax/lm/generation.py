@@ -62,6 +62,13 @@ def generate_answers(
     A model with an extra input (the vision adapter's :class:`~hvla_jax.vision.runner.VisionLM`)
     carries its ``apply_fn``; ``context`` is that input for each prompt (e.g. visual tokens
     [B, N, D], one row per prompt)."""
+    needs = getattr(lm, "apply_fn", None) is not None
+    if needs != (context is not None):
+        raise ValueError(
+            "context: a vision-adapted model needs its visual tokens (an image)"
+            if needs
+            else "context: this language model takes no image; use a vision adapter"
+        )
     ids = [prompt_ids(lm, p) for p in prompts]
     t = _bucket(max(len(x) for x in ids))
     batch = np.full((len(ids), t), lm.vocab.pad_id, np.int32)

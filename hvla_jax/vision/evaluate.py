@@ -67,8 +67,9 @@ def evaluate(
 
     examples: dicts with 'scene' (a Scene), 'instruction', 'image' [H, W, 3] uint8 and 'joints'
     (the scripted motion). progress: an optional callable(n_done) for a progress bar.
-    track_fn: optional ``[joints [T_i, 15, 3]] -> ([keypoints [T'_i, 15, 3] at human scale],
-    fps)`` of the robot in physics, for all motions at once (adds the ``vision_physics`` column).
+    track_fn: optional ``[joints [T_i, 15, 3]] -> ([keypoints [T'_i, 15, 3] at human scale, or
+    None where the robot did not finish], fps)`` of the robot in physics, for all motions at
+    once (adds the ``vision_physics`` column).
     """
     from hvla_jax.tokenizer import api
     from hvla_jax.vision.runner import blank_images, generate_motions
@@ -107,7 +108,8 @@ def evaluate(
     if track_fn is not None:
         kps, kp_fps = track_fn([j for _, j in generated])
         for (row, _), kp in zip(generated, kps, strict=True):
-            trials[row][PHYSICS] = _judge(examples[row]["scene"], kp, kp_fps)
+            # None: the robot fell / lost track / could not track it: not done in physics
+            trials[row][PHYSICS] = kp is not None and _judge(examples[row]["scene"], kp, kp_fps)
     return summarize(trials)
 
 

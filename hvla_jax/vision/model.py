@@ -5,7 +5,9 @@ frozen; before every ``cross_every``-th of its layers a gated cross-attention la
 sequence (text and motion tokens, as queries) read the visual tokens (keys and values) of a
 small ViT, then a gated feed-forward follows (Flamingo's gated xattn-dense). Each gate is
 ``tanh(alpha)`` with alpha initialised to ``VisionConfig.gate_init`` (0 by default), so the
-adapted model starts exactly as the language model and learns how much to look.
+adapted model starts as the language model (bit for bit in float32; in bfloat16 XLA's excess
+precision may round the two programs differently, by ~1e-3 in the logits) and learns how much
+to look.
 
 Parameter tree (two subtrees: ``lm`` is frozen, ``vision`` trains)::
 

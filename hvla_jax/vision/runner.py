@@ -166,6 +166,11 @@ def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarr
     items = [dataset[i] for i in range(len(dataset))]
     if not items:
         raise ValueError("vision dataset split is empty")
+    if abs(float(dataset.info["fps"]) - float(tokenizer.fps)) > 1e-6:
+        raise ValueError(
+            f"{dataset.path}: motions at {dataset.info['fps']} fps, but the tokenizer reads "
+            f"{tokenizer.fps} fps"
+        )
     motion = api.encode_many(tokenizer, [it["joints"] for it in items])
     rows = tokenize_examples(lm, motion, [it["instruction"] for it in items], seq_len)
     rows["images"] = np.stack([np.asarray(it["image"], np.uint8) for it in items])
