@@ -259,7 +259,7 @@ class VisionConfig:
     def num_patches(self) -> int:
         return (self.image_size // self.patch_size) ** 2
 
-    def validate(self, lm: "LMConfig | None" = None) -> None:
+    def validate(self, lm: LMConfig | None = None) -> None:
         if self.image_size % self.patch_size:
             raise ValueError(
                 f"vision.image_size {self.image_size} is not a multiple of vision.patch_size "

@@ -35,11 +35,15 @@ import numpy as np
 
 
 def add_run_parser(sub) -> None:
-    r = sub.add_parser("run", help="instruction (+ image) -> motion -> G1 physics rollout -> report")
+    r = sub.add_parser(
+        "run", help="instruction (+ image) -> motion -> G1 physics rollout -> report"
+    )
     r.add_argument("text", help='what the robot should do, e.g. "kick the ball"')
     cond = r.add_mutually_exclusive_group()
     cond.add_argument("--image", help="an egocentric RGB image (.png/.jpg/.npy)")
-    cond.add_argument("--scene", type=int, help="render vision-task scene SEED from the head camera")
+    cond.add_argument(
+        "--scene", type=int, help="render vision-task scene SEED from the head camera"
+    )
     r.add_argument("--task", help="the scene's task (default: inferred from the instruction)")
     r.add_argument("--model", required=True,
                    help="a vision adapter's work directory (with an image) or a language-motion "
@@ -239,10 +243,10 @@ def tracked_keypoints(rollout, index: int, scale: float, human_joints) -> np.nda
 
 
 def _track(args, qpos: np.ndarray, fps: float):
+    from hvla_jax.checkpoint import load_config_json
     from hvla_jax.control import evaluate as ev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
-    from hvla_jax.checkpoint import load_config_json
 
     cfg = ppo.as_config(load_config_json(args.controller))
     refs = R.make_reference_set([qpos], fps, dt=cfg.env.ctrl_dt,
@@ -332,7 +336,8 @@ def render_html(report: dict, out_dir: str) -> str:
     def table(d):
         rows = "".join(
             f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(_fmt(v))}</td></tr>"
-            for k, v in d.items() if not isinstance(v, (dict, list))
+            for k, v in d.items()
+            if not isinstance(v, (dict, list))
         )
         return f"<table>{rows}</table>"
 
@@ -346,10 +351,10 @@ def render_html(report: dict, out_dir: str) -> str:
             sections.append(f"<h2>{title}</h2>{table(report[key])}")
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>hvla run</title>
 <style>body{{font-family:sans-serif;margin:2em}}td{{padding:2px 12px}}figure{{display:inline-block}}</style>
-</head><body><h1>{html.escape(report['instruction'])}</h1><p>{html.escape(report['device'])}</p>
-{media('image.png', 'img')}{media('motion.gif', 'img')}{media('rollout.mp4', 'video')}
-{media('tracking_error.png', 'img')}
-{''.join(sections)}
+</head><body><h1>{html.escape(report["instruction"])}</h1><p>{html.escape(report["device"])}</p>
+{media("image.png", "img")}{media("motion.gif", "img")}{media("rollout.mp4", "video")}
+{media("tracking_error.png", "img")}
+{"".join(sections)}
 <p>Data: <a href="report.json">report.json</a>, <a href="motion.npz">motion.npz</a></p></body></html>
 """
 

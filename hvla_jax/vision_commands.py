@@ -193,7 +193,9 @@ def eval_vision(args: argparse.Namespace) -> int:
     by_task: dict[str, list[int]] = {}
     for i, r in enumerate(ds.rows):
         by_task.setdefault(r["task"], []).append(i)
-    order = [i for group in itertools.zip_longest(*by_task.values()) for i in group if i is not None]
+    order = [
+        i for group in itertools.zip_longest(*by_task.values()) for i in group if i is not None
+    ]
     examples = [ds[i] for i in sorted(order[:n])]
     track_fn = _physics_tracker(args.controller, tok.fps) if args.controller else None
     bar = tqdm(total=n, desc="vision eval", unit="scene", disable=args.no_progress)

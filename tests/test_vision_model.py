@@ -47,6 +47,35 @@ def test_starts_as_the_language_model():
     np.testing.assert_array_equal(np.asarray(a.tokens), np.asarray(b.tokens))
 
 
+def test_precomputed_keys_values_decode_like_visual_tokens():
+    params = _params()
+    params["vision"] = jax.tree_util.tree_map_with_path(  # open gates: the image matters
+        lambda p, x: jnp.full_like(x, 0.7) if "gate" in str(p[-1]) else x, params["vision"]
+    )
+    tok = jax.random.randint(jax.random.PRNGKey(4), (2, 10), 0, CFG.vocab_size)
+    visual = vm.encode_images(params, VC, _images(2, seed=5))
+    kv = vm.cross_keys_values(params, CFG, visual)
+    assert kv["k"].shape == (CFG.n_layers // VC.cross_every, 2, VC.num_patches, 4, 8)
+    la, _ = vm.apply(params, CFG, VC, tok, visual)
+    lb, _ = vm.apply(params, CFG, VC, tok, kv)
+    np.testing.assert_allclose(np.asarray(la), np.asarray(lb), atol=1e-5)
+    lengths = jnp.array([10, 6])
+    outs = [
+        decode.generate(
+            params,
+            CFG,
+            tok,
+            lengths,
+            jax.random.PRNGKey(0),
+            max_new_tokens=6,
+            apply_fn=vm.make_apply_fn(VC),
+            context=c,
+        )  # fmt: skip
+        for c in (visual, kv)
+    ]
+    np.testing.assert_array_equal(np.asarray(outs[0].tokens), np.asarray(outs[1].tokens))
+
+
 def test_open_gates_make_the_image_matter():
     params = _params()
     params["vision"] = jax.tree_util.tree_map_with_path(
@@ -101,18 +130,24 @@ def test_frozen_layers_stay_bit_identical_and_the_adapter_learns_the_image():
         np.testing.assert_array_equal(a, np.asarray(b))
     changed = [
         not np.array_equal(a, np.asarray(b))
-        for a, b in zip(jax.tree.leaves(vision_before), jax.tree.leaves(state.params["vision"]))
+        for a, b in zip(
+            jax.tree.leaves(vision_before), jax.tree.leaves(state.params["vision"]), strict=True
+        )
     ]
     assert all(changed)
     # held-out rows: the colour still decides the answer
     test = _batch([1, 0, 1, 0])
-    pred = np.argmax(np.asarray(vm.forward(state.params, CFG, VC, test["tokens"], test["images"]))[:, -1], -1)
+    pred = np.argmax(
+        np.asarray(vm.forward(state.params, CFG, VC, test["tokens"], test["images"]))[:, -1], -1
+    )
     np.testing.assert_array_equal(pred, [11, 10, 11, 10])
 
 
 def test_bad_configs_and_images_are_named():
     with pytest.raises(ValueError, match="cross_every"):
-        vm.init_vision_params(CFG, VisionConfig(cross_every=3, image_size=16), jax.random.PRNGKey(0))
+        vm.init_vision_params(
+            CFG, VisionConfig(cross_every=3, image_size=16), jax.random.PRNGKey(0)
+        )
     with pytest.raises(ValueError, match="patch_size"):
         VisionConfig(image_size=20, patch_size=8).validate()
     params = _params()

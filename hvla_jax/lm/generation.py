@@ -146,10 +146,9 @@ def generate_motion(
     context=None,
 ) -> np.ndarray | list[np.ndarray]:
     """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1).
-    context: the model's extra input for one prompt (repeated ``num`` times)."""
+    context: the model's extra input for the ``num`` rows (e.g. a vision model's
+    ``visual_tokens`` of ``num`` images)."""
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
-    if context is not None:
-        context = jax.tree.map(lambda a: jnp.repeat(jnp.asarray(a)[:1], num, axis=0), context)
     answers = generate_answers(
         lm, [segments] * num, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
         temperature=temperature, top_k=top_k, top_p=top_p, context=context,

@@ -19,9 +19,10 @@ Parameter tree (two subtrees: ``lm`` is frozen, ``vision`` trains)::
     vision/xattn/...                       [G, ...] one cross-attention layer per group of
                                            ``cross_every`` language-model layers (G = L / k)
 
-Visual tokens are computed once per image (:func:`encode_images`) and passed to
-:func:`apply` as ``context``, so decoding (:func:`hvla_jax.lm.decode.generate` with
-``apply_fn=make_apply_fn(vcfg)``) does not re-run the encoder at every step. Free of I/O.
+Visual tokens are computed once per image (:func:`encode_images`), and for decoding so are
+every cross-attention layer's keys and values (:func:`cross_keys_values`), passed to
+:func:`hvla_jax.lm.decode.generate` as ``context`` with ``apply_fn=make_apply_fn(vcfg)``: a
+decode step runs neither the encoder nor the visual projections. Free of I/O.
 """
 
 from __future__ import annotations
@@ -99,7 +100,9 @@ class GatedCrossAttention(nn.Module):
     vcfg: VisionConfig
 
     @nn.compact
-    def __call__(self, x, visual):
+    def __call__(self, x, visual=None, kv=None):
+        """visual [B, N, Dv], or kv: this layer's keys and values from :meth:`keys_values`
+        (computed once per image for decoding)."""
         c, v = self.cfg, self.vcfg
         dt = jnp.dtype(c.dtype)
         heads = v.cross_heads
@@ -107,10 +110,15 @@ class GatedCrossAttention(nn.Module):
         gate_init = nn.initializers.constant(v.gate_init)
         h = lm_model.RMSNorm(c.norm_eps, dt, jnp.float32, name="attn_norm")(x)
         q = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="q")(h)
-        k = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="k")(visual.astype(dt))
-        val = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="v")(
-            visual.astype(dt)
-        )
+        if kv is None:
+            k = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="k")(
+                visual.astype(dt)
+            )
+            val = nn.DenseGeneral((heads, hd), dtype=dt, kernel_init=_INIT, name="v")(
+                visual.astype(dt)
+            )
+        else:
+            k, val = kv
         a = jax.nn.dot_product_attention(q, k, val, implementation="xla")
         a = nn.DenseGeneral(c.d_model, axis=(-2, -1), dtype=dt, kernel_init=_INIT, name="o")(a)
         x = x + jnp.tanh(self.param("attn_gate", gate_init, ())).astype(dt) * a
@@ -122,6 +130,20 @@ class GatedCrossAttention(nn.Module):
             nn.silu(g) * u
         )
         return x + jnp.tanh(self.param("mlp_gate", gate_init, ())).astype(dt) * m
+
+
+def cross_keys_values(params: dict, cfg: LMConfig, visual: jax.Array) -> dict:
+    """Every cross-attention layer's keys and values of the visual tokens, computed once per
+    image for decoding: {'k', 'v': [G, B, N, heads, head_dim]} (``params``: the full tree).
+    The same products as :class:`GatedCrossAttention`'s "k" and "v" DenseGeneral layers."""
+    dt = jnp.dtype(cfg.dtype)
+    x = visual.astype(dt)
+
+    def proj(p):
+        return jnp.einsum("bnd,dhk->bnhk", x, p["kernel"].astype(dt)) + p["bias"].astype(dt)
+
+    xattn = params["vision"]["xattn"]
+    return {"k": jax.vmap(proj)(xattn["k"]), "v": jax.vmap(proj)(xattn["v"])}
 
 
 def num_groups(cfg: LMConfig, vcfg: VisionConfig) -> int:
@@ -174,7 +196,8 @@ def apply(
     """Next-token logits of the adapted model: the language model's :class:`Transformer`
     computation with a gated cross-attention layer before each group of ``cross_every`` layers.
 
-    tokens [B, T], visual [B, N, Dv] (:func:`encode_images`); positions, segment_ids, cache and
+    tokens [B, T], visual [B, N, Dv] (:func:`encode_images`) or the per-layer keys and values
+    of :func:`cross_keys_values` (what decoding passes); positions, segment_ids, cache and
     prefill as :class:`hvla_jax.lm.model.Transformer`. The ``lm`` subtree is wrapped in
     ``stop_gradient``: no gradient reaches it. Returns (logits [B, T, V] float32, cache).
     """
@@ -192,13 +215,16 @@ def apply(
     cross = GatedCrossAttention(c, vcfg)
 
     def group(x, xs):
-        lp, xp, cg = xs
-        x = cross.apply({"params": xp}, x, visual)
+        lp, xp, cg, kv = xs
+        if kv is None:
+            x = cross.apply({"params": xp}, x, visual)
+        else:
+            x = cross.apply({"params": xp}, x, kv=(kv["k"], kv["v"]))
         new = []
         for j in range(k):
-            cj = None if cg is None else jax.tree.map(lambda a: a[j], cg)
+            cj = None if cg is None else jax.tree.map(lambda a, j=j: a[j], cg)
             x, cj = block.apply(
-                {"params": jax.tree.map(lambda a: a[j], lp)}, x, positions, segment_ids, cj
+                {"params": jax.tree.map(lambda a, j=j: a[j], lp)}, x, positions, segment_ids, cj
             )
             new.append(cj)
         out = None if cg is None else jax.tree.map(lambda *a: jnp.stack(a), *new)
@@ -206,7 +232,8 @@ def apply(
 
     if remat:
         group = jax.checkpoint(group, prevent_cse=False)
-    x, new_cache = jax.lax.scan(group, x, (layers, xattn, cache_g))
+    kv = visual if isinstance(visual, dict) else None  # precomputed (cross_keys_values)
+    x, new_cache = jax.lax.scan(group, x, (layers, xattn, cache_g, kv))
     if new_cache is not None:
         new_cache = jax.tree.map(lambda a: a.reshape(c.n_layers, *a.shape[2:]), new_cache)
     x = lm_model.RMSNorm(c.norm_eps, dt, pdt).apply({"params": lm["final_norm"]}, x)
@@ -219,8 +246,9 @@ def apply(
 
 @functools.lru_cache(maxsize=16)
 def make_apply_fn(vcfg: VisionConfig):
-    """:func:`hvla_jax.lm.decode.generate`'s ``apply_fn`` for this adapter (context = visual
-    tokens). One function object per config, so decoding compiles once."""
+    """:func:`hvla_jax.lm.decode.generate`'s ``apply_fn`` for this adapter (context: visual
+    tokens [B, N, Dv] or, cheaper per step, :func:`cross_keys_values` of them). One function
+    object per config, so decoding compiles once."""
 
     def apply_fn(params, cfg, tokens, cache, prefill, context):
         return apply(params, cfg, vcfg, tokens, context, cache=cache, prefill=prefill)

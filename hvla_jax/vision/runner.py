@@ -19,6 +19,7 @@ answer the motion span of the scripted motion's tokens, loss on the answer only.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -70,12 +71,16 @@ class VisionLM(LanguageMotionModel):
     def apply_fn(self):
         return vision_model.make_apply_fn(self.vcfg)
 
-    def visual_tokens(self, images) -> jax.Array:
-        """[B, H, W, 3] uint8 -> [B, N, Dv]."""
-        return _encode(self.params, self.vcfg, jnp.asarray(images))
+    def visual_tokens(self, images) -> dict:
+        """[B, H, W, 3] uint8 -> decoding's context: every cross-attention layer's keys and
+        values of the images' visual tokens ({'k', 'v': [G, B, N, heads, head_dim]})."""
+        return _context(self.params, self.cfg, self.vcfg, jnp.asarray(images))
 
 
-_encode = jax.jit(vision_model.encode_images, static_argnums=1)
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _context(params, cfg, vcfg, images):
+    visual = vision_model.encode_images(params, vcfg, images)
+    return vision_model.cross_keys_values(params, cfg, visual)
 
 
 def blank_images(n: int, size: int) -> np.ndarray:
@@ -84,7 +89,9 @@ def blank_images(n: int, size: int) -> np.ndarray:
 
 
 def tokenize_examples(
-    lm: LanguageMotionModel, motion_tokens: Sequence[np.ndarray], instructions: Sequence[str],
+    lm: LanguageMotionModel,
+    motion_tokens: Sequence[np.ndarray],
+    instructions: Sequence[str],
     seq_len: int = 0,
 ) -> dict[str, np.ndarray]:
     """One padded row per example: tokens, targets, loss_mask, segment_ids, positions [N, L]
@@ -93,16 +100,12 @@ def tokenize_examples(
         raise ValueError("tokenize_examples: one instruction per motion")
     rows = []
     for tok, text in zip(motion_tokens, instructions, strict=True):
-        ex = tasks.Example(
-            "vision", generation.caption_prompt(text), (tasks.motion_span(tok),)
-        )
+        ex = tasks.Example("vision", generation.caption_prompt(text), (tasks.motion_span(tok),))
         rows.append(tasks.tokenize_example(ex, lm.vocab, lm.text))
     longest = max(len(p) + len(a) for p, a in rows) - 1  # inputs: every token but the last
     length = seq_len or -(-longest // 32) * 32
     if longest > length:
-        raise ValueError(
-            f"vision_train.seq_len {seq_len}: an example needs {longest} input tokens"
-        )
+        raise ValueError(f"vision_train.seq_len {seq_len}: an example needs {longest} input tokens")
     n = len(rows)
     out = {k: np.zeros((n, length), np.int32) for k in ("tokens", "targets", "loss_mask")}
     out["segment_ids"] = np.zeros((n, length), np.int32)
@@ -135,8 +138,9 @@ def _take(arrays: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, np.ndarra
     return {k: v[idx] for k, v in arrays.items()}
 
 
-def make_batch(data: dict[str, np.ndarray], step: int, batch_size: int, seed: int,
-               blank_p: float) -> dict[str, np.ndarray]:
+def make_batch(
+    data: dict[str, np.ndarray], step: int, batch_size: int, seed: int, blank_p: float
+) -> dict[str, np.ndarray]:
     """Training batch ``step``: a function of (seed, step) only, so a resumed run sees the same
     batches. A ``blank_p`` fraction of rows get a blank image."""
     n = len(data["tokens"])
@@ -243,9 +247,7 @@ def train(
         )
     # the language model's shape and stored weights; how it computes (activation dtype,
     # attention kernel) from this run's config
-    lm_cfg = dataclasses.replace(
-        lm.cfg, dtype=cfg.lm.dtype, attention_impl=cfg.lm.attention_impl
-    )
+    lm_cfg = dataclasses.replace(lm.cfg, dtype=cfg.lm.dtype, attention_impl=cfg.lm.attention_impl)
     lm_cfg.validate()
     vcfg.validate(lm_cfg)
     lm = dataclasses.replace(lm, cfg=lm_cfg)
@@ -263,7 +265,10 @@ def train(
         evals = prepare_data(lm, tok, open_split(data, "test", vcfg.image_size), tcfg.seq_len)
         # one row length for both (the longest example of either, unless seq_len is set)
         seq_len = max(rows["tokens"].shape[1], evals["tokens"].shape[1])
-        rows, evals = pad_rows(rows, seq_len, lm.vocab.pad_id), pad_rows(evals, seq_len, lm.vocab.pad_id)
+        rows, evals = (
+            pad_rows(rows, seq_len, lm.vocab.pad_id),
+            pad_rows(evals, seq_len, lm.vocab.pad_id),
+        )
     seq_len = rows["tokens"].shape[1]
 
     tx = vt.make_optimizer(tcfg)
@@ -280,7 +285,9 @@ def train(
         state = fresh()
     step_fn = vt.make_train_step(lm.cfg, vcfg, tx)
     logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
-    progress_fn, close_log = make_progress_fn(logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write)
+    progress_fn, close_log = make_progress_fn(
+        logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write
+    )
     kind = jax.devices()[0].device_kind
     peak = next((v for k, v in PEAK_FLOPS.items() if k in kind), None)
     flops_tok = lm_flops.frozen_train_flops_per_token(lm.cfg, seq_len, causal=True)
@@ -329,7 +336,9 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
     try:
         cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
     except (TypeError, ValueError) as e:
-        raise CheckpointError(f"config.json does not describe a Config: {e}", path=workdir) from None
+        raise CheckpointError(
+            f"config.json does not describe a Config: {e}", path=workdir
+        ) from None
     base = _lm_files(workdir)
     tx = vt.make_optimizer(cfg.vision_train)
     rng = jax.random.PRNGKey(0)

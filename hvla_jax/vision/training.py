@@ -35,6 +35,7 @@ _NO_DECAY_LEAVES = ("attn_gate", "mlp_gate", "bias", "pos")
 def decay_mask(params) -> Any:
     """Weight decay on the adapter's projection kernels only: not on norms, biases, the
     learned positions or the tanh gates (decay would pull the gates shut)."""
+
     def decays(path, _):
         names = [str(getattr(k, "key", k)) for k in path]
         return names[-1] not in _NO_DECAY_LEAVES and not any("norm" in n for n in names)
@@ -69,7 +70,9 @@ def train_step(state: LMTrainState, batch: dict, *, cfg, vcfg, tx, remat=False):
     )
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
     # the frozen subtree is passed through as it is (its update is zero by construction)
-    params = dict(state.params, vision=optax.apply_updates(state.params["vision"], updates["vision"]))
+    params = dict(
+        state.params, vision=optax.apply_updates(state.params["vision"], updates["vision"])
+    )
     metrics["grad_norm"] = optax.global_norm(grads["vision"])
     return state.replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
 
