@@ -84,3 +84,26 @@ def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
         == 2
     )
     assert "was trained on 5 x 32" in capsys.readouterr().err
+
+
+def test_streamed_motion_equals_one_shot_generation(pipeline):
+    import jax
+
+    from hvla_jax.lm.generation import generate_motion, stream_joints, stream_motion
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.tokenizer import api
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    _, _, tok_dir, _, lm_dir = pipeline
+    lm, tok = load_lm(lm_dir), load_tokenizer(tok_dir)
+    key = jax.random.PRNGKey(3)
+    whole = generate_motion(lm, "a person walks", key, min_steps=12, max_steps=12)
+    chunks = list(stream_motion(lm, "a person walks", key, chunk_steps=5, min_steps=12,
+                                max_steps=12))  # fmt: skip
+    assert [len(c) for c in chunks] == [5, 5, 2]
+    np.testing.assert_array_equal(np.concatenate(chunks), whole)
+    frames = list(stream_joints(tok, chunks, margin_steps=2))
+    joined = np.concatenate(frames)
+    assert joined.shape == (48, 15, 3) and np.isfinite(joined).all()
+    assert len(frames[0]) == 3 * tok.frames_per_token  # 5 steps in, 2 held back
+    np.testing.assert_allclose(joined[-8:], api.decode(tok, whole)[-8:], atol=1e-5)

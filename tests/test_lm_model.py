@@ -255,3 +255,18 @@ def test_cudnn_attention_matches_xla_on_gpu():
         scale = float(jnp.abs(xla).max())
         assert float(jnp.abs(cud - xla).max()) < 0.05 * scale
         assert float((jnp.argmax(cud, -1) == jnp.argmax(xla, -1)).mean()) > 0.95
+
+
+def test_chunked_decoding_gives_the_one_shot_tokens():
+    """decode.start + advance in chunks of any size = one generate call (same key)."""
+    params = model.init_params(TINY, jax.random.key(0))
+    prompt = jnp.array([[1, 2, 3, 4], [5, 6, 0, 0]], jnp.int32)
+    lengths = jnp.array([4, 2])
+    opts = dict(max_new_tokens=9, temperature=1.0)
+    whole = decode.generate(params, TINY, prompt, lengths, jax.random.key(7), **opts)
+    state = decode.start(params, TINY, prompt, lengths, jax.random.key(7), **opts)
+    for until in (2, 3, 7, 9):
+        state = decode.advance(params, TINY, state, jnp.int32(until), **opts)
+        assert int(state.step) == until
+    out = decode.finish(state)
+    np.testing.assert_array_equal(np.asarray(out.tokens), np.asarray(whole.tokens))

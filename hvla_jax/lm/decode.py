@@ -153,21 +153,126 @@ def sample_logits(
 LogitsFn = Callable[[jax.Array, StepState], jax.Array]
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=(
-        "cfg",
-        "max_new_tokens",
-        "eos_ids",
-        "temperature",
-        "top_k",
-        "top_p",
-        "logits_fn",
-        "cache_len",
-        "pad_id",
-        "apply_fn",
-    ),
-)
+_STATIC = ("cfg", "max_new_tokens", "eos_ids", "temperature", "top_k", "top_p", "logits_fn",
+           "cache_len", "pad_id", "apply_fn")  # fmt: skip
+
+
+@struct.dataclass
+class DecodeState:
+    """Where a generation stands between calls of :func:`advance` (a pytree of arrays).
+
+    step: tokens sampled so far; logits [B, V]: the next token's; cache: the KV cache;
+    last [B]: the last token; tokens [B, max_new_tokens]; done [B]; rng; aux: logits_aux;
+    context: the model's extra input.
+    """
+
+    step: jax.Array
+    logits: jax.Array
+    cache: Any
+    last: jax.Array
+    tokens: jax.Array
+    done: jax.Array
+    rng: jax.Array
+    aux: Any = None
+    context: Any = None
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def start(
+    params: Any,
+    cfg: LMConfig,
+    prompt: jax.Array,
+    lengths: jax.Array,
+    rng: jax.Array,
+    *,
+    max_new_tokens: int,
+    eos_ids: Sequence[int] = (),
+    temperature: float = 0.0,
+    top_k: int = 0,
+    top_p: float = 1.0,
+    logits_fn: LogitsFn | None = None,
+    cache_len: int | None = None,
+    pad_id: int = 0,
+    logits_aux: Any = None,
+    apply_fn: ApplyFn | None = None,
+    context: Any = None,
+) -> DecodeState:
+    """Prefill the prompts: the state :func:`advance` continues from (arguments as
+    :func:`generate`; the sampling ones only fix the signature :func:`advance` must repeat)."""
+    del eos_ids, temperature, top_k, top_p, logits_fn
+    apply_fn = apply_fn or lm_apply
+    b, t = prompt.shape
+    s = cache_len or t + max_new_tokens
+    if s < t + max_new_tokens:
+        raise ValueError(f"cache_len {s} < prompt length {t} + max_new_tokens {max_new_tokens}")
+    lengths = lengths.astype(jnp.int32)
+    logits, cache = prefill(
+        params, cfg, prompt, lengths, init_cache(cfg, b, s), apply_fn, context
+    )
+    last = jnp.take_along_axis(prompt, (lengths - 1)[:, None], axis=1)[:, 0].astype(jnp.int32)
+    return DecodeState(
+        step=jnp.int32(0), logits=logits, cache=cache, last=last,
+        tokens=jnp.full((b, max_new_tokens), pad_id, jnp.int32), done=jnp.zeros((b,), bool),
+        rng=rng, aux=logits_aux, context=context,
+    )  # fmt: skip
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def advance(
+    params: Any,
+    cfg: LMConfig,
+    state: DecodeState,
+    until: jax.Array,
+    *,
+    max_new_tokens: int,
+    eos_ids: Sequence[int] = (),
+    temperature: float = 0.0,
+    top_k: int = 0,
+    top_p: float = 1.0,
+    logits_fn: LogitsFn | None = None,
+    cache_len: int | None = None,
+    pad_id: int = 0,
+    apply_fn: ApplyFn | None = None,
+) -> DecodeState:
+    """Sample until ``state.step`` reaches ``until`` (a traced int: one compilation serves
+    every chunk size), ``max_new_tokens`` or every row's EOS. Chunks of :func:`advance` from
+    :func:`start` give exactly the tokens of one :func:`generate` call."""
+    del cache_len
+    apply_fn = apply_fn or lm_apply
+    eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
+    stop = jnp.minimum(jnp.asarray(until, jnp.int32), max_new_tokens)
+
+    def cond(st):
+        return (st.step < stop) & ~jnp.all(st.done)
+
+    def body(st):
+        rng, key = jax.random.split(st.rng)
+        logits = st.logits
+        if logits_fn is not None:
+            view = StepState(st.step, st.cache["end_index"][0], st.last, st.tokens, st.done, st.aux)
+            logits = logits_fn(logits, view)
+        tok = jnp.where(st.done, pad_id, sample_logits(logits, key, temperature, top_k, top_p))
+        tokens = st.tokens.at[:, st.step].set(tok)
+        done = st.done | jnp.any(tok[:, None] == eos[None, :], axis=-1)
+        # One step past the last sampled token is wasted work, but keeps the loop body uniform.
+        logits, cache = decode_step(params, cfg, tok, st.cache, apply_fn, st.context)
+        return st.replace(step=st.step + 1, logits=logits, cache=cache, last=tok, tokens=tokens,
+                          done=done, rng=rng)  # fmt: skip
+
+    return jax.lax.while_loop(cond, body, state)
+
+
+def finish(state: DecodeState, eos_ids: Sequence[int] = ()) -> GenerateOutput:
+    """The output of a (finished or partial) generation."""
+    eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
+    tokens, done = state.tokens, state.done
+    is_eos = jnp.any(tokens[..., None] == eos, axis=-1)
+    first_eos = jnp.argmax(is_eos, axis=-1)
+    num = jnp.where(done, first_eos + 1, jnp.minimum(state.step, tokens.shape[1])).astype(jnp.int32)
+    return GenerateOutput(tokens=tokens, num_tokens=num, done=done)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
 def generate(
     params: Any,
     cfg: LMConfig,
@@ -197,41 +302,14 @@ def generate(
       compilation.
     apply_fn / context: the model and its extra input (module docstring; default: the
       language model alone). apply_fn is static: pass the same function object.
+    For output as it is produced, call :func:`start`, then :func:`advance` chunk by chunk.
     """
-    apply_fn = apply_fn or lm_apply
-    b, t = prompt.shape
-    s = cache_len or t + max_new_tokens
-    if s < t + max_new_tokens:
-        raise ValueError(f"cache_len {s} < prompt length {t} + max_new_tokens {max_new_tokens}")
-    lengths = lengths.astype(jnp.int32)
-    logits, cache = prefill(
-        params, cfg, prompt, lengths, init_cache(cfg, b, s), apply_fn, context
-    )
-    eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
-    last = jnp.take_along_axis(prompt, (lengths - 1)[:, None], axis=1)[:, 0].astype(jnp.int32)
-
-    def cond(carry):
-        step, _, _, _, _, done, _ = carry
-        return (step < max_new_tokens) & ~jnp.all(done)
-
-    def body(carry):
-        step, logits, cache, last, tokens, done, rng = carry
-        rng, key = jax.random.split(rng)
-        if logits_fn is not None:
-            state = StepState(step, cache["end_index"][0], last, tokens, done, logits_aux)
-            logits = logits_fn(logits, state)
-        tok = jnp.where(done, pad_id, sample_logits(logits, key, temperature, top_k, top_p))
-        tokens = tokens.at[:, step].set(tok)
-        done = done | jnp.any(tok[:, None] == eos[None, :], axis=-1)
-        # One step past the last sampled token is wasted work, but keeps the loop body uniform.
-        logits, cache = decode_step(params, cfg, tok, cache, apply_fn, context)
-        return step + 1, logits, cache, tok, tokens, done, rng
-
-    tokens = jnp.full((b, max_new_tokens), pad_id, jnp.int32)
-    done = jnp.zeros((b,), bool)
-    carry = (jnp.int32(0), logits, cache, last, tokens, done, rng)
-    _, _, _, _, tokens, done, _ = jax.lax.while_loop(cond, body, carry)
-    is_eos = jnp.any(tokens[..., None] == eos, axis=-1)
-    first_eos = jnp.argmax(is_eos, axis=-1)
-    num = jnp.where(done, first_eos + 1, max_new_tokens).astype(jnp.int32)
-    return GenerateOutput(tokens=tokens, num_tokens=num, done=done)
+    opts = dict(max_new_tokens=max_new_tokens, eos_ids=eos_ids, temperature=temperature,
+                top_k=top_k, top_p=top_p, logits_fn=logits_fn, cache_len=cache_len,
+                pad_id=pad_id, apply_fn=apply_fn)  # fmt: skip
+    state = start(params, cfg, prompt, lengths, rng, logits_aux=logits_aux, context=context,
+                  **opts)  # fmt: skip
+    state = advance(params, cfg, state, jnp.int32(max_new_tokens), **opts)
+    out = finish(state, eos_ids)
+    # a row that never emitted an EOS ran the whole budget
+    return out.replace(num_tokens=jnp.where(out.done, out.num_tokens, max_new_tokens))

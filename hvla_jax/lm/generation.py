@@ -162,3 +162,86 @@ def answer_to_text(lm, answer: np.ndarray) -> str:
     v = lm.vocab
     a = [int(i) for i in answer if i < v.text_size]
     return lm.text.decode(a)
+
+
+def stream_motion(
+    lm,
+    prompt: str | Sequence,
+    rng: jax.Array,
+    *,
+    chunk_steps: int = 5,
+    max_steps: int = 50,
+    min_steps: int = 1,
+    temperature: float = 1.0,
+    top_k: int = 0,
+    top_p: float = 1.0,
+    context=None,
+):
+    """Motion tokens as they are generated: yields [n, P] arrays of newly completed token
+    steps, ``chunk_steps`` at a time (the last chunk may be shorter), for one prompt.
+
+    The same tokens as :func:`generate_motion` with the same key (one KV cache carried from
+    chunk to chunk, :func:`hvla_jax.lm.decode.start` / ``advance``); each chunk is one call of
+    a program compiled once.
+    """
+    segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
+    needs = getattr(lm, "apply_fn", None) is not None
+    if needs != (context is not None):
+        raise ValueError("context: give it exactly when the model takes an image")
+    ids = prompt_ids(lm, segments)
+    t = _bucket(len(ids))
+    batch = np.full((1, t), lm.vocab.pad_id, np.int32)
+    batch[0, : len(ids)] = ids
+    P = lm.vocab.num_parts
+    max_new = P * max_steps + 3
+    if t + max_new > lm.cfg.max_len:
+        raise ValueError(f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}")
+    fn = grammar.make_logits_fn(
+        lm.vocab, "motion", unit="frames", min_steps=min_steps, max_steps=max_steps, max_text=46,
+        vocab_rows=lm.cfg.vocab_size,
+    )  # fmt: skip
+    opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
+                top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
+                apply_fn=getattr(lm, "apply_fn", None))  # fmt: skip
+    state = decode.start(lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray([len(ids)]), rng,
+                         context=context, **opts)  # fmt: skip
+    sent = 0
+    until = 1 + P * chunk_steps  # the open tag, then whole token steps
+    while True:
+        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(until), **opts)
+        step, done = int(state.step), bool(state.done[0])
+        toks = np.asarray(state.tokens[0, :step])
+        body = toks[1:]
+        if done or step >= max_new:  # close tag and eos, or the budget
+            body = body[np.isin(body, [lm.vocab.close("Motion"), lm.vocab.eos_id], invert=True)]
+        full = len(body) // P
+        if full > sent:
+            yield lm.vocab.ids_to_motion(body[: full * P])[sent:full]
+            sent = full
+        if done or step >= max_new:
+            return
+        until = step + P * chunk_steps
+
+
+def stream_joints(tokenizer, chunks, *, margin_steps: int = 2):
+    """15-joint frames from streamed motion tokens: yields [n, 15, 3] arrays of frames that
+    later tokens will not change (the decoder looks ``margin_steps`` token steps ahead: each
+    chunk re-decodes every token so far and hands out the frames older than that margin; the
+    rest follows at the end). Concatenated, the frames equal a decode of the whole answer up
+    to the decoder's look-ahead at chunk edges."""
+    from hvla_jax.tokenizer import api
+
+    fpt = tokenizer.frames_per_token
+    tokens = np.zeros((0, tokenizer.codebook.shape[0]), np.int32)
+    sent = 0
+    for chunk in chunks:
+        tokens = np.concatenate([tokens, np.asarray(chunk, np.int32)])
+        final = max(0, (len(tokens) - margin_steps) * fpt)
+        if final > sent:
+            frames = api.decode(tokenizer, tokens)
+            yield frames[sent:final]
+            sent = final
+    if len(tokens):
+        frames = api.decode(tokenizer, tokens)
+        if len(frames) > sent:
+            yield frames[sent:]
