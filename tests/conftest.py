@@ -6,6 +6,8 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# before anything imports mujoco (its import picks the GL backend): headless rendering
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 import pytest

@@ -294,3 +294,24 @@ def test_dataset_errors(tiny_dataset, tmp_path):
 
     with pytest.raises(ValueError, match=r"instructions\.jsonl: instruction"):
         vision_data.VisionDataset(broken("field", no_field))
+
+
+def test_renders_headless_when_mujoco_was_imported_first():
+    """``import mujoco`` picks the GL backend; a process that imported it with MUJOCO_GL unset
+    (GLFW, no display) and set the variable only later (as a test module's setdefault does
+    after another module imported mujoco) still renders: ensure_gl switches to EGL."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, mujoco\n"
+        "os.environ['MUJOCO_GL'] = 'egl'\n"
+        "from hvla_jax.vision import scenes\n"
+        "with scenes.Renderer(16, 16) as r:\n"
+        "    print(r.render(scenes.sample_scene('kick', 0)).shape)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "(16, 16, 3)" in out.stdout

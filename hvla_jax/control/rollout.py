@@ -20,19 +20,9 @@ ROBOT_KP_RGBA = (0.95, 0.6, 0.1, 0.9)
 
 
 def _ensure_gl() -> None:
-    """MUJOCO_GL=egl when unset. MuJoCo picks its GL backend when ``gl_context`` is first
-    imported; if that already happened with the default (GLFW, which needs a display), switch
-    the Renderer to EGL."""
-    import sys
+    from hvla_jax.robot import g1
 
-    if os.environ.get("MUJOCO_GL"):
-        return
-    os.environ["MUJOCO_GL"] = "egl"
-    ctx = sys.modules.get("mujoco.rendering.classic.gl_context")
-    if ctx is not None and not os.environ.get("DISPLAY"):
-        from mujoco.egl import GLContext
-
-        ctx.GLContext = GLContext
+    g1.ensure_gl()
 
 
 def _add_skeleton(scene, points: np.ndarray, rgba, radius: float = 0.025) -> None:

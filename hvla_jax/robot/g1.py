@@ -372,6 +372,25 @@ def pair_ids(names, model: mujoco.MjModel | None = None) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
+def ensure_gl() -> None:
+    """Headless OpenGL for MuJoCo's renderer. ``MUJOCO_GL=egl`` unless it is set. MuJoCo picks
+    its GL backend when ``import mujoco`` runs (``mujoco.rendering.classic.gl_context``), so a
+    process that imported it before the variable was set holds GLFW, which needs a display:
+    without one, switch the renderer's context class to EGL."""
+    import sys
+
+    if not os.environ.get("MUJOCO_GL"):
+        os.environ["MUJOCO_GL"] = "egl"
+    if os.environ["MUJOCO_GL"] != "egl" or os.environ.get("DISPLAY"):
+        return
+    ctx = sys.modules.get("mujoco.rendering.classic.gl_context")
+    if ctx is not None:
+        from mujoco.egl import GLContext
+
+        if ctx.GLContext is not GLContext:
+            ctx.GLContext = GLContext
+
+
 # Rendering (host side: MuJoCo's OpenGL renderer; set MUJOCO_GL=egl or osmesa when headless)
 
 
@@ -400,6 +419,7 @@ def render(
     option = mujoco.MjvOption()
     option.sitegroup[KEYPOINT_GROUP] = int(show_keypoints)
     frames = []
+    ensure_gl()
     with mujoco.Renderer(model, height=height, width=width) as renderer:
         for q in qpos:
             data.qpos[:] = q

@@ -37,8 +37,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import sys
 import zlib
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -387,17 +385,10 @@ def _default_object(kind: str) -> SceneObject:
 
 
 def ensure_gl() -> None:
-    """``MUJOCO_GL=egl`` when unset (headless rendering). MuJoCo reads it when its GL context
-    module is first imported; if that already happened with the default (GLFW, which needs a
-    display), switch the renderer's context class to EGL."""
-    if os.environ.get("MUJOCO_GL"):
-        return
-    os.environ["MUJOCO_GL"] = "egl"
-    ctx = sys.modules.get("mujoco.rendering.classic.gl_context")
-    if ctx is not None and not os.environ.get("DISPLAY"):
-        from mujoco.egl import GLContext
+    """Headless OpenGL (EGL) for the renderer: :func:`hvla_jax.robot.g1.ensure_gl`."""
+    from hvla_jax.robot import g1
 
-        ctx.GLContext = GLContext
+    g1.ensure_gl()
 
 
 def camera_quat(pitch_deg: float = CAMERA_PITCH_DEG) -> np.ndarray:
