@@ -60,8 +60,8 @@ def generate_answers(
     most ``max_steps``, which sizes the program); one compilation serves any mix of them.
 
     A model with an extra input (the vision adapter's :class:`~hvla_jax.vision.runner.VisionLM`)
-    carries its ``apply_fn``; ``context`` is that input for each prompt (e.g. visual tokens
-    [B, N, D], one row per prompt)."""
+    carries its ``apply_fn``; ``context`` is that input, one row per prompt (its
+    ``visual_tokens(images)``)."""
     needs = getattr(lm, "apply_fn", None) is not None
     if needs != (context is not None):
         raise ValueError(
