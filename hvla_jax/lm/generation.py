@@ -37,6 +37,25 @@ def _bucket(n: int, size: int = 32) -> int:
     return -(-n // size) * size
 
 
+def _check_context(lm, context) -> None:
+    needs = getattr(lm, "apply_fn", None) is not None
+    if needs != (context is not None):
+        raise ValueError(
+            "context: a vision-adapted model needs its visual tokens (an image)"
+            if needs
+            else "context: this language model takes no image; use a vision adapter"
+        )
+
+
+def _padded(lm, ids: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Prompts right-padded to a bucketed common length: (batch [B, T], lengths [B])."""
+    t = _bucket(max(len(x) for x in ids))
+    batch = np.full((len(ids), t), lm.vocab.pad_id, np.int32)
+    for i, x in enumerate(ids):
+        batch[i, : len(x)] = x
+    return batch, np.asarray([len(x) for x in ids], np.int32)
+
+
 def generate_answers(
     lm,
     prompts: Sequence[Sequence],
@@ -62,19 +81,10 @@ def generate_answers(
     A model with an extra input (the vision adapter's :class:`~hvla_jax.vision.runner.VisionLM`)
     carries its ``apply_fn``; ``context`` is that input, one row per prompt (its
     ``visual_tokens(images)``)."""
-    needs = getattr(lm, "apply_fn", None) is not None
-    if needs != (context is not None):
-        raise ValueError(
-            "context: a vision-adapted model needs its visual tokens (an image)"
-            if needs
-            else "context: this language model takes no image; use a vision adapter"
-        )
+    _check_context(lm, context)
     ids = [prompt_ids(lm, p) for p in prompts]
-    t = _bucket(max(len(x) for x in ids))
-    batch = np.full((len(ids), t), lm.vocab.pad_id, np.int32)
-    for i, x in enumerate(ids):
-        batch[i, : len(x)] = x
-    lengths = np.asarray([len(x) for x in ids], np.int32)
+    batch, lengths = _padded(lm, ids)
+    t = batch.shape[1]
     P = lm.vocab.num_parts
     body = {"motion": P * max_steps + 1, "state": P + 1, "track": 3 * max_steps + 1, "time": 2,
             "caption": 47}[kind]  # fmt: skip
@@ -185,13 +195,9 @@ def stream_motion(
     a program compiled once.
     """
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
-    needs = getattr(lm, "apply_fn", None) is not None
-    if needs != (context is not None):
-        raise ValueError("context: give it exactly when the model takes an image")
-    ids = prompt_ids(lm, segments)
-    t = _bucket(len(ids))
-    batch = np.full((1, t), lm.vocab.pad_id, np.int32)
-    batch[0, : len(ids)] = ids
+    _check_context(lm, context)
+    batch, lengths = _padded(lm, [prompt_ids(lm, segments)])
+    t = batch.shape[1]
     P = lm.vocab.num_parts
     max_new = P * max_steps + 3
     if t + max_new > lm.cfg.max_len:
@@ -203,7 +209,7 @@ def stream_motion(
     opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
                 top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
                 apply_fn=getattr(lm, "apply_fn", None))  # fmt: skip
-    state = decode.start(lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray([len(ids)]), rng,
+    state = decode.start(lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
                          context=context, **opts)  # fmt: skip
     sent = 0
     until = 1 + P * chunk_steps  # the open tag, then whole token steps
