@@ -26,7 +26,8 @@ wd=/tmp/controller
 mkdir -p $wd
 [ -f runs/gpu/controller.tar ] && tar -xf runs/gpu/controller.tar -C $wd && stamp "restored workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
 snapshot() { tar -cf /tmp/controller.tar -C $wd --exclude=tb . && mv /tmp/controller.tar "$out/controller.tar"; }
-sets=(--set motions.retarget_batch=256)
+# Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls.
+sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50)
 if [[ $stages == *vision* ]]; then
   stamp "vision fine-tuning throughput"
   timeout 150 python3 experiments/bench_vision.py --shape smollm2 --batch-size 32 --seq-len 256 \
@@ -36,8 +37,13 @@ if [[ $stages == *bench* ]]; then
   stamp bench
   timeout 330 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 100 --repeats 3 \
     --out "$out/bench_env_gpu.json"
+  stamp "retargeting throughput"
+  timeout 120 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
+    --out "$out/retarget_gpu.json"
 fi
 if [[ $stages == *train* ]]; then
+  # DEADLINE (seconds since the script started) caps the train stage, e.g. DEADLINE=540.
+  [ -n "${DEADLINE:-}" ] && train_s=$(( DEADLINE - SECONDS < train_s ? DEADLINE - SECONDS : train_s ))
   stamp "train (at most $train_s s)"
   (while sleep 60; do snapshot; done) &
   snap=$!
