@@ -15,7 +15,7 @@ termination, so one clip can count in both), ``tracked_fraction`` (frames tracke
 * :func:`rollout_mjx`: every clip in parallel, ``vmap`` over clips, ``lax.scan`` over steps of
   the env's own ``reset_at``/``step``.
 * :func:`rollout_mujoco`: plain ``mujoco.mj_step`` on the env's ``mj_model`` (the same
-  ``sim_dt``, ``ctrl_dt / sim_dt`` substeps, the same PD targets); the observation is the env's
+  ``sim_dt``, ``ctrl_dt / sim_dt`` substeps, the same PD targets, ``env.motor_targets``); the observation is the env's
   own ``_get_obs`` on ``mjx.put_data`` of the CPU state, so only the physics engine differs.
 """
 
@@ -110,8 +110,6 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
     clips = np.arange(ref.num_clips) if clips is None else np.asarray(clips)
     model = env.mj_model
     data = mujoco.MjData(model)
-    lo, hi = g1.joint_limits(model)
-    default = np.asarray(g1.default_pose())
     pelvis = int(g1.body_ids([g1.ROOT_BODY], model)[0])
     ref_q = np.asarray(ref.qpos)
     ref_v = np.asarray(ref.qvel)
@@ -125,7 +123,7 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
         info = dict(info)
         obs = env._get_obs(dx, info)
         action, _ = policy(obs, key)
-        return action, kin.keypoints_from_frames(tree, dx.xpos, dx.xmat)
+        return action, env.motor_targets(action, info)
 
     key = jax.random.PRNGKey(seed)
     out = {k: [] for k in ("qpos", "fall", "lost", "nan")}
@@ -146,9 +144,9 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
         qs, falls, losts, nans = [data.qpos.copy()], [False], [False], [False]
         for t in range(1, L):
             key, k = jax.random.split(key)
-            action, _ = act(mjx.put_data(model, data, impl="jax"), info, k)
+            action, targets = act(mjx.put_data(model, data, impl="jax"), info, k)
             action = np.asarray(action, np.float64)
-            data.ctrl[:] = np.clip(default + cfg.action_scale * action, lo, hi)
+            data.ctrl[:] = np.asarray(targets, np.float64)
             for _ in range(env.n_substeps):
                 mujoco.mj_step(model, data)
             info["step"] = jnp.int32(t)

@@ -66,7 +66,10 @@ class EnvConfig:
 
     ctrl_dt: float = 0.02
     sim_dt: float = 0.004
-    action_scale: float = 0.5
+    action_scale: float = 0.25
+    # "reference": PD targets = reference joint angles + action_scale * action (residual);
+    # "default": the standing pose + action_scale * action (Playground's G1 tasks, scale 0.5).
+    action_mode: str = "reference"
     lookahead: tuple = (1, 2, 5, 10)
     noise_level: float = 1.0  # observation noise (0: none)
     push: bool = True
@@ -181,6 +184,7 @@ def env_config(cfg: EnvConfig, **overrides: Any) -> config_dict.ConfigDict:
     c.ctrl_dt = float(cfg.ctrl_dt)
     c.sim_dt = float(cfg.sim_dt)
     c.action_scale = float(cfg.action_scale)
+    c.action_mode = str(cfg.action_mode)
     c.lookahead = tuple(int(k) for k in cfg.lookahead)
     c.noise_config.level = float(cfg.noise_level)
     c.push_config.enable = bool(cfg.push)
@@ -243,6 +247,7 @@ def observation_layout(cfg: ControllerConfig | EnvConfig, ppo_cfg: PPOConfig | N
         "ctrl_dt": float(c.ctrl_dt),
         "sim_dt": float(c.sim_dt),
         "action_scale": float(c.action_scale),
+        "action_mode": str(c.action_mode),
         "lookahead": [int(k) for k in c.lookahead],
         "policy_hidden_layer_sizes": [int(n) for n in ppo_cfg.policy_hidden_layer_sizes],
         "value_hidden_layer_sizes": [int(n) for n in ppo_cfg.value_hidden_layer_sizes],
@@ -253,7 +258,7 @@ def observation_layout(cfg: ControllerConfig | EnvConfig, ppo_cfg: PPOConfig | N
 # Differences in these make a policy meaningless for an env (the rest is reported too).
 _LAYOUT_KEYS = (
     "version", "env", "observation_size", "action_size", "policy_obs_key", "value_obs_key",
-    "state_segments", "joint_names", "ctrl_dt", "action_scale", "lookahead",
+    "state_segments", "joint_names", "ctrl_dt", "action_scale", "action_mode", "lookahead",
     "policy_hidden_layer_sizes", "value_hidden_layer_sizes", "normalize_observations",
 )  # fmt: skip
 

@@ -5,8 +5,11 @@ with PD position targets, DeepMimic style.
 
 * ``reset(rng)``: a clip and a start frame are sampled; the robot starts in the reference state
   there (reference state initialisation: qpos and qvel of that frame).
-* ``step(state, action)``: PD targets ``default_pose + action_scale * action`` (clipped to the
-  joint ranges) for ``ctrl_dt / sim_dt`` physics steps. Control at 50 Hz (``ctrl_dt`` 0.02);
+* ``step(state, action)``: PD targets ``base + action_scale * action`` (clipped to the joint
+  ranges) for ``ctrl_dt / sim_dt`` physics steps, where ``base`` is, by ``config.action_mode``,
+  the reference's joint angles at the frame the step should reach (``"reference"``: a residual
+  policy; zero action already PD-tracks the clip, so PPO learns the balance corrections) or the
+  G1's default standing pose (``"default"``, as Playground's G1 tasks). Control at 50 Hz (``ctrl_dt`` 0.02);
   physics ``sim_dt`` 0.004, 5 substeps: Playground's G1 joystick task steps at 0.002, but the
   G1's PD gains (kp <= 75, armature >= 0.0036, damping >= 0.2) and the contact time constant
   (0.02 s) are stable at 0.004, and it halves the physics cost.
@@ -53,6 +56,8 @@ from hvla_jax.control import references as refs
 from hvla_jax.robot import g1
 from hvla_jax.robot import kinematics as kin
 
+ACTION_MODES = ("reference", "default")
+
 REWARD_TERMS = (
     "joint_pos",
     "joint_vel",
@@ -73,6 +78,9 @@ def default_config() -> config_dict.ConfigDict:
         episode_length=1000,
         action_repeat=1,
         action_scale=0.5,
+        # PD targets = base + action_scale * action; base: "reference" (the reference joint
+        # angles of the frame the step should reach) or "default" (the standing pose).
+        action_mode="reference",
         # Control steps ahead of the current one whose reference frames the policy sees.
         lookahead=(1, 2, 5, 10),
         impl="jax",
@@ -191,6 +199,10 @@ class TrackingEnv(mjx_env.MjxEnv):
         if not lookahead or min(lookahead) < 1:
             raise ValueError(f"config.lookahead: expected positive step counts, got {lookahead}")
         self._lookahead = np.array(lookahead, np.int32)
+        if cfg.action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"config.action_mode: expected one of {ACTION_MODES}, got {cfg.action_mode!r}"
+            )
         if abs(self.n_substeps * self.sim_dt - self.dt) > 1e-9:
             raise ValueError(
                 f"config.ctrl_dt ({self.dt}) must be a multiple of config.sim_dt ({self.sim_dt})"
@@ -317,7 +329,7 @@ class TrackingEnv(mjx_env.MjxEnv):
         push = push * due * float(cfg.push_config.enable)
         data = state.data.replace(qvel=state.data.qvel.at[:2].add(push))
 
-        targets = jnp.clip(self._default_pose + cfg.action_scale * action, self._lower, self._upper)
+        targets = self.motor_targets(action, info)
         data = mjx_env.step(self.mjx_model, data, targets, self.n_substeps)
 
         info["step"] = info["step"] + 1
@@ -357,6 +369,17 @@ class TrackingEnv(mjx_env.MjxEnv):
             metrics=metrics,
             info=info,
         )
+
+    def motor_targets(self, action: jax.Array, info: dict[str, Any]) -> jax.Array:
+        """PD targets [29] for ``action`` taken at ``info``'s step (before it is advanced)."""
+        cfg = self._config
+        if cfg.action_mode == "reference":
+            last = self._ref.lengths[info["clip"]] - 1
+            frame = jnp.minimum(info["start"] + info["step"] + 1, last)
+            base = self._ref.qpos[info["clip"], frame, g1.ROOT_QPOS :]
+        else:
+            base = self._default_pose
+        return jnp.clip(base + cfg.action_scale * action, self._lower, self._upper)
 
     # ----------------------------------------------------------------------------------------
     # Pieces
