@@ -185,3 +185,24 @@ def test_reference_shape_rate_and_config_errors(reference_set):
         te.TrackingEnv(config_overrides={"ctrl_dt": 0.04}, references=reference_set)
     with pytest.raises(ValueError, match="config.impl"):
         te.TrackingEnv(config_overrides={"impl": "warp"})
+
+
+def test_motor_targets_follow_the_reference_or_the_standing_pose(env, reference_set):
+    """action_mode "reference": zero action PD-tracks the next reference frame (a residual
+    policy); "default": the standing pose, as Playground's G1 tasks. Bad modes are named."""
+    info = {"clip": jnp.int32(1), "start": jnp.int32(5), "step": jnp.int32(2)}
+    q = np.asarray(reference_set.qpos)
+    np.testing.assert_allclose(env.motor_targets(jnp.zeros(g1.NU), info), q[1, 8, 7:], atol=1e-6)
+    a = 0.2 * jnp.ones(g1.NU)
+    lo, hi = g1.joint_limits(env.mj_model)
+    want = np.clip(q[1, 8, 7:] + env._config.action_scale * 0.2, lo, hi)
+    np.testing.assert_allclose(env.motor_targets(a, info), want, atol=1e-6)
+    last = {"clip": jnp.int32(1), "start": jnp.int32(70), "step": jnp.int32(9)}  # past the end
+    n = int(reference_set.lengths[1])
+    np.testing.assert_allclose(env.motor_targets(jnp.zeros(g1.NU), last), q[1, n - 1, 7:], atol=1e-6)
+    default = te.TrackingEnv(config_overrides={"action_mode": "default"})
+    np.testing.assert_allclose(
+        default.motor_targets(jnp.zeros(g1.NU), info), np.clip(g1.default_pose(), lo, hi), atol=1e-6
+    )
+    with pytest.raises(ValueError, match="config.action_mode.*'reference', 'default'.*'absolute'"):
+        te.TrackingEnv(config_overrides={"action_mode": "absolute"})
