@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from typing import Any
 
 import jax
@@ -167,3 +168,106 @@ def load_config_json(workdir: str) -> dict[str, Any]:
         ) from None
     except json.JSONDecodeError as e:
         raise CheckpointError(f"not valid JSON: {e}", path=path) from None
+
+
+# --------------------------------------------------------------------------------------------
+# Exported models: what inference needs (parameters, no optimiser state), for shipping.
+
+EXPORT_FILE = "export.json"
+EXPORT_VERSION = 1
+
+
+def save_export(out_dir: str, tree, meta: dict[str, Any]) -> None:
+    """Write ``tree`` (parameters) under ``out_dir/params`` (orbax) and ``meta`` (its ``kind``
+    and whatever a loader needs beside the config files) as ``out_dir/export.json``."""
+    out_dir = os.path.abspath(out_dir)
+    path = os.path.join(out_dir, "params")
+    if os.path.exists(path):
+        raise CheckpointError("already holds exported parameters (use a new --out)", path=path)
+    os.makedirs(out_dir, exist_ok=True)
+    ckptr = ocp.StandardCheckpointer()
+    ckptr.save(path, jax.device_get(tree))
+    ckptr.wait_until_finished()
+    ckptr.close()
+    with open(os.path.join(out_dir, EXPORT_FILE), "w") as f:
+        json.dump({"version": EXPORT_VERSION, **meta}, f, indent=2, sort_keys=True)
+
+
+def read_export(model_dir: str) -> dict[str, Any] | None:
+    """The export metadata of ``model_dir``, or None when it is a training work directory."""
+    path = os.path.join(model_dir, EXPORT_FILE)
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path) as f:
+            meta = json.load(f)
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"not valid JSON: {e}", path=path) from None
+    if meta.get("version") != EXPORT_VERSION or "kind" not in meta:
+        raise CheckpointError(
+            f"expected an export of version {EXPORT_VERSION} with a 'kind', got "
+            f"version {meta.get('version')!r}, kind {meta.get('kind')!r}",
+            path=path,
+        )
+    return meta
+
+
+def restore_export(model_dir: str, abstract_tree, kind: str):
+    """The exported parameters of ``model_dir`` restored into ``abstract_tree``'s shapes;
+    CheckpointError when the export is of another kind or does not fit."""
+    meta = read_export(model_dir)
+    if meta is None:
+        raise CheckpointError("not an exported model (no export.json)", path=model_dir)
+    if meta["kind"] != kind:
+        raise CheckpointError(f"is an exported {meta['kind']}, expected a {kind}", path=model_dir)
+    default = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    target = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=default), abstract_tree
+    )
+    ckptr = ocp.StandardCheckpointer()
+    try:
+        return ckptr.restore(os.path.join(os.path.abspath(model_dir), "params"), target)
+    except (ValueError, KeyError, TypeError, FileNotFoundError) as e:
+        raise CheckpointError(
+            f"exported parameters do not fit this code's model (another config or version?): "
+            f"{str(e).splitlines()[0][:300]}",
+            path=os.path.join(model_dir, "params"),
+        ) from None
+    finally:
+        ckptr.close()
+
+
+def copy_model_files(src_dir: str, out_dir: str, names: tuple[str, ...]) -> None:
+    """Copy the named files of a work directory that exist (config, vocabulary, statistics...)."""
+    os.makedirs(out_dir, exist_ok=True)
+    for name in names:
+        src = os.path.join(src_dir, name)
+        if os.path.exists(src):
+            shutil.copy(src, os.path.join(out_dir, name))
+
+
+def source_step(workdir: str, step: int | None = None) -> int | None:
+    """The checkpoint step a model is loaded from: ``step``, an export's recorded step, or the
+    latest under ``workdir/checkpoints``."""
+    if step is not None:
+        return int(step)
+    meta = read_export(workdir)
+    if meta is not None:
+        return meta.get("step")
+    ckpt_dir = os.path.join(workdir, "checkpoints")
+    steps = [int(n) for n in os.listdir(ckpt_dir) if n.isdigit()] if os.path.isdir(ckpt_dir) else []
+    return max(steps) if steps else None
+
+
+def params_fingerprint(tree) -> str:
+    """A hash of a parameter pytree's names, shapes, dtypes and values (sha1, hex)."""
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha1()
+    for path, leaf in jax.tree_util.tree_flatten_with_path(jax.device_get(tree))[0]:
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{jax.tree_util.keystr(path)}:{a.shape}:{a.dtype}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()

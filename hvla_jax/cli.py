@@ -13,6 +13,7 @@
     hvla vision data|train                    egocentric scenes and the vision adapter
     hvla run TEXT [--image FILE | --scene SEED]   words (+ image) to a G1 physics rollout + report
     hvla eval vision                          success rates on held-out vision scenes
+    hvla export --workdir W --out DIR [--lm DIR]  a params-only model directory, for shipping
     hvla generate TEXT [--time 4s] [--state-from CLIP] [--track root:FILE] [--occlude PART:CLIP]
 
 Errors in the user's input are printed as one line naming the file and what was expected,
@@ -216,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     from hvla_jax.run_commands import add_run_parser
 
     add_run_parser(sub)
+    from hvla_jax.shipped import add_export_parser
+
+    add_export_parser(sub)
     gen = sub.add_parser("generate", help="text (and conditions) to motion: npz + GIF in --out")
     gen.add_argument(
         "text", nargs="?", default=None, help="e.g. 'a person waves with the right hand'"
@@ -278,6 +282,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hvla_jax import run_commands
 
             return run_commands.run(args)
+        if args.command == "export":
+            from hvla_jax import shipped
+
+            return shipped.export_cli(args)
         if args.command == "vision":
             from hvla_jax import vision_commands
 

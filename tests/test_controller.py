@@ -358,3 +358,23 @@ def test_robot_keypoints_go_back_to_the_human_scale():
     np.testing.assert_allclose(back[:, root, :2], joints[:, root, :2], atol=1e-5)
     feet = list(skeleton.FEET)
     assert abs(back[:, feet, 2].min() - joints[:, feet, 2].min()) < 1e-5
+
+
+def test_exported_policy_acts_like_the_trained_one(runs, tmp_path):
+    """``export_policy``: normaliser + policy network only; the same actions, the same layout
+    check as the work directory."""
+    from hvla_jax import shipped
+
+    out = str(tmp_path / "policy")
+    assert shipped.export_model(runs["workdir"], out) == "policy"
+    cfg, params, layout, step = ppo.load_policy(runs["workdir"])
+    cfg2, params2, layout2, step2 = ppo.load_policy(out, expected_layout=layout)
+    assert step2 == step == 2 * STEPS and layout2 == layout and cfg2 == cfg
+    assert _leaves_equal(params[1], params2[1]) and _leaves_equal(params[0].mean, params2[0].mean)
+    obs = {k: jnp.linspace(-1, 1, n) for k, n in layout["observation_size"].items()}
+    a = ppo.make_policy_fn(cfg.ppo, layout, params)(obs, jax.random.PRNGKey(0))[0]
+    b = ppo.make_policy_fn(cfg.ppo, layout, params2)(obs, jax.random.PRNGKey(0))[0]
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = dict(layout, action_scale=0.9)
+    with pytest.raises(CheckpointError, match="action_scale"):
+        ppo.load_policy(out, expected_layout=other)

@@ -199,7 +199,9 @@ def test_motor_targets_follow_the_reference_or_the_standing_pose(env, reference_
     np.testing.assert_allclose(env.motor_targets(a, info), want, atol=1e-6)
     last = {"clip": jnp.int32(1), "start": jnp.int32(70), "step": jnp.int32(9)}  # past the end
     n = int(reference_set.lengths[1])
-    np.testing.assert_allclose(env.motor_targets(jnp.zeros(g1.NU), last), q[1, n - 1, 7:], atol=1e-6)
+    np.testing.assert_allclose(
+        env.motor_targets(jnp.zeros(g1.NU), last), q[1, n - 1, 7:], atol=1e-6
+    )
     default = te.TrackingEnv(config_overrides={"action_mode": "default"})
     np.testing.assert_allclose(
         default.motor_targets(jnp.zeros(g1.NU), info), np.clip(g1.default_pose(), lo, hi), atol=1e-6

@@ -127,3 +127,45 @@ def test_hvla_run_from_a_scene_writes_the_report(pipeline, tmp_path):
     # a text-only model refuses an image
     assert main(["run", "kick the ball", "--scene", "5", "--model", lm, "--tokenizer", tok,
                  "--out", out]) == 2  # fmt: skip
+
+
+def test_exported_models_load_like_their_work_directories(pipeline, tmp_path):
+    """``hvla export``: params-only copies that every loader reads as it reads the work
+    directory (bit-identical parameters); a vision export refuses another language model."""
+    from hvla_jax import shipped
+    from hvla_jax.checkpoint import params_fingerprint as fp
+    from hvla_jax.errors import CheckpointError
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.tokenizer.runner import load_tokenizer
+    from hvla_jax.vision import runner
+
+    root, tok, lm, vis = pipeline
+    work = str(root / "v_export")
+    runner.train(_cfg(lm), vis, tok, work, progress=False, tensorboard=False)
+    e = {k: str(tmp_path / k) for k in ("tok", "lm", "vision")}
+    assert main(["export", "--workdir", tok, "--out", e["tok"]]) == 0
+    assert main(["export", "--workdir", lm, "--out", e["lm"]]) == 0
+    assert main(["export", "--workdir", work, "--out", e["vision"]]) == 2  # needs --lm
+    assert main(["export", "--workdir", work, "--lm", e["lm"], "--out", e["vision"]]) == 0
+    assert [shipped.model_kind(d) for d in (tok, lm, work)] == ["tokenizer", "lm", "vision"]
+    assert [shipped.model_kind(d) for d in e.values()] == ["tokenizer", "lm", "vision"]
+    a, b = load_tokenizer(tok), load_tokenizer(e["tok"])
+    assert fp((a.params, a.codebook)) == fp((b.params, b.codebook))
+    assert fp(load_lm(lm).params) == fp(load_lm(e["lm"]).params)
+    assert fp(runner.load_vision_lm(work).params) == fp(runner.load_vision_lm(e["vision"]).params)
+    # no optimiser state: the exports are smaller than one checkpoint of the work directory
+    size = lambda d: sum(os.path.getsize(os.path.join(r, f)) for r, _, fs in os.walk(d) for f in fs)  # noqa: E731
+    assert size(e["lm"]) < size(os.path.join(lm, "checkpoints"))
+    # a second export into the same folder is refused; so is an adapter on another LM
+    assert main(["export", "--workdir", lm, "--out", e["lm"]]) == 2
+    meta_path = os.path.join(e["vision"], "export.json")
+    with open(meta_path) as f:
+        meta = json.load(f)
+    with open(meta_path, "w") as f:
+        json.dump({**meta, "lm_fingerprint": "0" * 40}, f)
+    with pytest.raises(CheckpointError, match="another language model"):
+        runner.load_vision_lm(e["vision"])
+    with pytest.raises(CheckpointError, match="exported lm, expected a tokenizer"):
+        from hvla_jax.checkpoint import restore_export
+
+        restore_export(e["lm"], {}, "tokenizer")

@@ -736,24 +736,32 @@ def load_policy(
     expected_layout: Mapping[str, Any] | None = None,
     step: int | None = None,
 ):
-    """(cfg, params, layout, step) of a trained controller in ``workdir``.
+    """(cfg, params, layout, step) of a trained controller in ``workdir`` (a work directory or
+    an :func:`export_policy` directory, whose value network is a fresh one: inference does not
+    use it).
 
     expected_layout: the layout of the env the policy will drive (:func:`observation_layout`);
       a checkpoint with another one raises CheckpointError naming the file and what differs.
     """
-    from hvla_jax.checkpoint import load_config_json
+    from hvla_jax import checkpoint as ck
 
-    saved_cfg = as_config(load_config_json(workdir))
+    saved_cfg = as_config(ck.load_config_json(workdir))
     layout_path = os.path.join(workdir, LAYOUT_FILE)
     saved_layout = read_layout(workdir)
     if expected_layout is not None:
         check_layout(saved_layout, expected_layout, layout_path)
+    template = init_params(saved_cfg.ppo, saved_layout)
+    meta = ck.read_export(workdir)
+    if meta is not None:
+        tree = _params_tree(template)
+        tree = ck.restore_export(workdir, {k: tree[k] for k in ("normalizer", "policy")}, "policy")
+        tree["value"] = template[2]
+        return saved_cfg, _params_from_tree(tree, template), saved_layout, int(meta["step"])
     ckpt = _checkpointer(saved_cfg, workdir)
     try:
         step = ckpt.latest_step() if step is None else step
         if step is None:
             raise CheckpointError("no checkpoint to load", path=workdir)
-        template = init_params(saved_cfg.ppo, saved_layout)
         tree, extra = ckpt.restore(_params_tree(template), step)
     finally:
         ckpt.close()
@@ -761,3 +769,16 @@ def load_policy(
         extra.get("layout", {}), saved_layout, os.path.join(workdir, "checkpoints", str(step))
     )
     return saved_cfg, _params_from_tree(tree, template), saved_layout, int(step)
+
+
+def export_policy(workdir: str, out_dir: str, *, step: int | None = None) -> str:
+    """The trained policy (observation normaliser + policy network; no value network) in
+    ``out_dir`` with its config and observation layout, loadable by :func:`load_policy`."""
+    from hvla_jax import checkpoint as ck
+
+    _, params, _, step = load_policy(workdir, step=step)
+    tree = _params_tree(params)
+    meta = {"kind": "policy", "source": os.path.abspath(workdir), "step": int(step)}
+    ck.save_export(out_dir, {k: tree[k] for k in ("normalizer", "policy")}, meta)
+    ck.copy_model_files(workdir, out_dir, ("config.json", LAYOUT_FILE, "eval.json"))
+    return out_dir

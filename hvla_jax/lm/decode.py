@@ -206,9 +206,7 @@ def start(
     if s < t + max_new_tokens:
         raise ValueError(f"cache_len {s} < prompt length {t} + max_new_tokens {max_new_tokens}")
     lengths = lengths.astype(jnp.int32)
-    logits, cache = prefill(
-        params, cfg, prompt, lengths, init_cache(cfg, b, s), apply_fn, context
-    )
+    logits, cache = prefill(params, cfg, prompt, lengths, init_cache(cfg, b, s), apply_fn, context)
     last = jnp.take_along_axis(prompt, (lengths - 1)[:, None], axis=1)[:, 0].astype(jnp.int32)
     return DecodeState(
         step=jnp.int32(0), logits=logits, cache=cache, last=last,

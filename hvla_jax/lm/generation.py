@@ -201,7 +201,9 @@ def stream_motion(
     P = lm.vocab.num_parts
     max_new = P * max_steps + 3
     if t + max_new > lm.cfg.max_len:
-        raise ValueError(f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}")
+        raise ValueError(
+            f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}"
+        )
     fn = grammar.make_logits_fn(
         lm.vocab, "motion", unit="frames", min_steps=min_steps, max_steps=max_steps, max_text=46,
         vocab_rows=lm.cfg.vocab_size,

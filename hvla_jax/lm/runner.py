@@ -26,7 +26,15 @@ from data_pipelines.instructions import PackedBatches, TokenDataset
 from data_pipelines.windows import prefetch
 from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
-from hvla_jax.checkpoint import Checkpointer, load_config_json
+from hvla_jax.checkpoint import (
+    Checkpointer,
+    copy_model_files,
+    load_config_json,
+    read_export,
+    restore_export,
+    save_export,
+    source_step,
+)
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import flops as lm_flops
 from hvla_jax.lm import model as lm_model
@@ -341,7 +349,8 @@ def evaluate(params, lm_cfg, batches) -> dict[str, float]:
 
 
 def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
-    """The trained model of a work directory (latest checkpoint unless ``step``)."""
+    """The trained model of a work directory (latest checkpoint unless ``step``) or of an
+    exported model directory (:func:`export_lm`)."""
     saved = load_config_json(workdir)
     try:
         cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
@@ -350,21 +359,44 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
     base = read_vocab_and_text(workdir)
-    tcfg = cfg.lm_train
-    tx = make_optimizer(tcfg)
     rng = jax.random.PRNGKey(0)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))
-    abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
-    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
-    try:
-        if ckpt.latest_step() is None:
-            raise CheckpointError("holds no checkpoint", path=workdir)
-        state, _ = ckpt.restore(abstract, step=step)
-    finally:
-        ckpt.close()
+    if read_export(workdir) is not None:
+        params = restore_export(workdir, abstract_params, "lm")
+    else:
+        tcfg = cfg.lm_train
+        tx = make_optimizer(tcfg)
+        abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
+        ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+        try:
+            if ckpt.latest_step() is None:
+                raise CheckpointError("holds no checkpoint", path=workdir)
+            params = ckpt.restore(abstract, step=step)[0].params
+        finally:
+            ckpt.close()
     return LanguageMotionModel(
-        state.params, cfg.lm, base["vocab"], base["text"], base["fpt"], base["fps"]
+        params, cfg.lm, base["vocab"], base["text"], base["fpt"], base["fps"]
     )
+
+
+# What a language model's directory holds beside its parameters.
+MODEL_FILES = (
+    "config.json",
+    "vocab.json",
+    "text_tokenizer.json",
+    "text_tokenizer.ref",
+    "eval.json",
+)
+
+
+def export_lm(workdir: str, out_dir: str, *, step: int | None = None) -> str:
+    """A params-only copy of a trained language model (no optimiser state) in ``out_dir``,
+    loadable by :func:`load_lm` like the work directory itself."""
+    model = load_lm(workdir, step=step)
+    meta = {"kind": "lm", "source": os.path.abspath(workdir), "step": source_step(workdir, step)}
+    save_export(out_dir, model.params, meta)
+    copy_model_files(workdir, out_dir, MODEL_FILES)
+    return out_dir
 
 
 def read_vocab_and_text(workdir: str) -> dict[str, Any]:

@@ -24,7 +24,16 @@ from data_pipelines.dataset import MotionDataset
 from data_pipelines.windows import FeatureWindows, prefetch_batches
 from hvla_jax import config as cfg_lib
 from hvla_jax import features as F
-from hvla_jax.checkpoint import Checkpointer, config_diff, load_config_json
+from hvla_jax.checkpoint import (
+    Checkpointer,
+    config_diff,
+    copy_model_files,
+    load_config_json,
+    read_export,
+    restore_export,
+    save_export,
+    source_step,
+)
 from hvla_jax.errors import CheckpointError, MotionDataError
 from hvla_jax.progress import make_progress_fn
 from hvla_jax.tokenizer import api
@@ -207,14 +216,39 @@ def load_tokenizer(
             )
     stats = _load_stats(workdir)
     tk, tcfg = cfg.tokenizer, cfg.tokenizer_train
+    x0 = jnp.zeros((2, tcfg.window, F.FEATURE_DIM), jnp.float32)
+    abstract = jax.eval_shape(lambda: init_state(tk, tcfg, x0, jax.random.PRNGKey(0)))
+    if read_export(workdir) is not None:
+        tree = restore_export(
+            workdir, {"params": abstract.params, "codebook": abstract.vq.codebook}, "tokenizer"
+        )
+        return api.MotionTokenizer(
+            params=tree["params"], codebook=tree["codebook"], mean=jnp.asarray(stats.mean),
+            std=jnp.asarray(stats.std), cfg=tk, fps=float(cfg.data.fps),
+        )  # fmt: skip
     ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
     try:
-        x0 = jnp.zeros((2, tcfg.window, F.FEATURE_DIM), jnp.float32)
-        abstract = jax.eval_shape(lambda: init_state(tk, tcfg, x0, jax.random.PRNGKey(0)))
         state, _ = ckpt.restore(abstract, step)
     finally:
         ckpt.close()
     return to_tokenizer(state, tk, stats, cfg.data.fps)
+
+
+def export_tokenizer(workdir: str, out_dir: str, *, step: int | None = None) -> str:
+    """A params-only copy of a trained tokenizer (what encoding and decoding need) in
+    ``out_dir``, loadable by :func:`load_tokenizer` like the work directory itself."""
+    tok = load_tokenizer(workdir, step=step)
+    save_export(
+        out_dir,
+        {"params": tok.params, "codebook": tok.codebook},
+        {
+            "kind": "tokenizer",
+            "source": os.path.abspath(workdir),
+            "step": source_step(workdir, step),
+        },
+    )
+    copy_model_files(workdir, out_dir, ("config.json", "stats.npz", "eval.json"))
+    return out_dir
 
 
 def summarize(metrics: dict[str, Any]) -> str:

@@ -34,7 +34,16 @@ from tqdm.auto import tqdm
 
 from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
-from hvla_jax.checkpoint import Checkpointer, load_config_json
+from hvla_jax.checkpoint import (
+    Checkpointer,
+    copy_model_files,
+    load_config_json,
+    params_fingerprint,
+    read_export,
+    restore_export,
+    save_export,
+    source_step,
+)
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import flops as lm_flops
 from hvla_jax.lm import generation
@@ -331,7 +340,9 @@ def train(
 
 
 def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
-    """The fine-tuned adapted model of a vision work directory (latest checkpoint)."""
+    """The fine-tuned adapted model of a vision work directory (latest checkpoint unless
+    ``step``) or of an exported one (:func:`export_vision`: the adapter alone, beside the
+    exported language model it was trained on)."""
     saved = load_config_json(workdir)
     try:
         cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
@@ -340,28 +351,66 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
     base = _lm_files(workdir)
-    tx = vt.make_optimizer(cfg.vision_train)
     rng = jax.random.PRNGKey(0)
+    meta = read_export(workdir)
+    if meta is not None:
+        lm_dir = os.path.normpath(os.path.join(workdir, meta.get("lm", "")))
+        lm = load_lm(lm_dir)
+        if params_fingerprint(lm.params) != meta.get("lm_fingerprint"):
+            raise CheckpointError(
+                f"the adapter was trained on another language model than {lm_dir} "
+                "(parameter fingerprints differ)",
+                path=workdir,
+            )
+        abstract = jax.eval_shape(lambda: vision_model.init_vision_params(cfg.lm, cfg.vision, rng))
+        params = {"lm": lm.params, "vision": restore_export(workdir, abstract, "vision")}
+    else:
+        tx = vt.make_optimizer(cfg.vision_train)
 
-    def abstract():
-        from hvla_jax.lm import model as lm_model
+        def abstract():
+            from hvla_jax.lm import model as lm_model
 
-        params = {
-            "lm": lm_model.init_params(cfg.lm, rng),
-            "vision": vision_model.init_vision_params(cfg.lm, cfg.vision, rng),
-        }
-        return vt.init_state(params, tx, 0)
+            params = {
+                "lm": lm_model.init_params(cfg.lm, rng),
+                "vision": vision_model.init_vision_params(cfg.lm, cfg.vision, rng),
+            }
+            return vt.init_state(params, tx, 0)
 
-    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
-    try:
-        if ckpt.latest_step() is None:
-            raise CheckpointError("holds no checkpoint", path=workdir)
-        state, _ = ckpt.restore(jax.eval_shape(abstract), step=step)
-    finally:
-        ckpt.close()
+        ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+        try:
+            if ckpt.latest_step() is None:
+                raise CheckpointError("holds no checkpoint", path=workdir)
+            params = ckpt.restore(jax.eval_shape(abstract), step=step)[0].params
+        finally:
+            ckpt.close()
     return VisionLM(
-        state.params, cfg.lm, base["vocab"], base["text"], base["fpt"], base["fps"], cfg.vision
+        params, cfg.lm, base["vocab"], base["text"], base["fpt"], base["fps"], cfg.vision
     )
+
+
+def export_vision(workdir: str, out_dir: str, lm_dir: str, *, step: int | None = None) -> str:
+    """The trained adapter (vision encoder + cross-attention, no optimiser state, no frozen
+    copy) in ``out_dir``, pointing at ``lm_dir``: an exported (or work) directory of the
+    language model it was fine-tuned on, whose parameters must equal the frozen copy's."""
+    vlm = load_vision_lm(workdir, step=step)
+    lm = load_lm(lm_dir)
+    fingerprint = params_fingerprint(vlm.params["lm"])
+    if params_fingerprint(lm.params) != fingerprint:
+        raise CheckpointError(
+            "is not the language model this adapter was fine-tuned on (its parameters differ "
+            "from the frozen copy's)",
+            path=lm_dir,
+        )
+    meta = {
+        "kind": "vision",
+        "source": os.path.abspath(workdir),
+        "step": source_step(workdir, step),
+        "lm": os.path.relpath(os.path.abspath(lm_dir), os.path.abspath(out_dir)),
+        "lm_fingerprint": fingerprint,
+    }
+    save_export(out_dir, vlm.params["vision"], meta)
+    copy_model_files(workdir, out_dir, ("config.json", "eval.json") + _LM_FILES)
+    return out_dir
 
 
 def _lm_files(workdir: str) -> dict[str, Any]:
