@@ -16,7 +16,10 @@ termination, so one clip can count in both), ``tracked_fraction`` (frames tracke
   the env's own ``reset_at``/``step``.
 * :func:`rollout_mujoco`: plain ``mujoco.mj_step`` on the env's ``mj_model`` (the same
   ``sim_dt``, ``ctrl_dt / sim_dt`` substeps, the same PD targets, ``env.motor_targets``); the observation is the env's
-  own ``_get_obs`` on ``mjx.put_data`` of the CPU state, so only the physics engine differs.
+  own ``_get_obs`` on the CPU state (qpos and qvel, and body frames from ``mjx.kinematics`` of
+  the qpos before the last substep, where ``mjx.step`` leaves them), so only the physics engine
+  differs. Contacts are not copied: CPU MuJoCo can report more contacts for a geom pair than
+  MJX's fixed contact arrays hold.
 """
 
 from __future__ import annotations
@@ -118,10 +121,13 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
     L = ref.max_length
     tree = env._tree
 
+    template = mjx.make_data(env.mjx_model)
+
     @jax.jit
-    def act(dx, info, key):
+    def act(qpos, qvel, qpos_frames, info, key):
         info = dict(info)
-        obs = env._get_obs(dx, info)
+        dx = mjx.kinematics(env.mjx_model, template.replace(qpos=qpos_frames))
+        obs = env._get_obs(dx.replace(qpos=qpos, qvel=qvel), info)
         action, _ = policy(obs, key)
         return action, env.motor_targets(action, info)
 
@@ -133,6 +139,7 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
         data.qvel[:] = ref_v[clip, 0]
         data.ctrl[:] = ref_q[clip, 0, g1.ROOT_QPOS :]
         mujoco.mj_forward(model, data)
+        frames_q = data.qpos.copy()  # the qpos the body frames were computed from
         key, k_info = jax.random.split(key)
         info = {
             "rng": k_info,
@@ -144,10 +151,11 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
         qs, falls, losts, nans = [data.qpos.copy()], [False], [False], [False]
         for t in range(1, L):
             key, k = jax.random.split(key)
-            action, targets = act(mjx.put_data(model, data, impl="jax"), info, k)
+            action, targets = act(data.qpos, data.qvel, frames_q, info, k)
             action = np.asarray(action, np.float64)
             data.ctrl[:] = np.asarray(targets, np.float64)
             for _ in range(env.n_substeps):
+                frames_q = data.qpos.copy()  # mj_step computes the frames before integrating
                 mujoco.mj_step(model, data)
             info["step"] = jnp.int32(t)
             info["last_act"] = jnp.asarray(action, jnp.float32)
