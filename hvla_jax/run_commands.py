@@ -45,11 +45,13 @@ def add_run_parser(sub) -> None:
         "--scene", type=int, help="render vision-task scene SEED from the head camera"
     )
     r.add_argument("--task", help="the scene's task (default: inferred from the instruction)")
-    r.add_argument("--model", required=True,
-                   help="a vision adapter's work directory (with an image) or a language-motion "
-                        "model's (text only)")  # fmt: skip
-    r.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
-    r.add_argument("--controller", help="the tracking controller's work directory")
+    r.add_argument("--model",
+                   help="a vision adapter's directory (with an image) or a language-motion "
+                        "model's (text only); default: the shipped one "
+                        "(hvla_jax/assets/models/vision or lm)")  # fmt: skip
+    r.add_argument("--tokenizer", help="the motion tokenizer's directory (default: shipped)")
+    r.add_argument("--controller", help="the tracking controller's directory (default: shipped)")
+    r.add_argument("--no-physics", action="store_true", help="stop after retargeting")
     r.add_argument("--out", required=True, help="folder for index.html, report.json and media")
     r.add_argument("--time", help="duration, e.g. 4s or 80f")
     r.add_argument("--sim", choices=["mujoco", "mjx"], default="mujoco")
@@ -83,10 +85,10 @@ def infer_task(text: str) -> str:
 
 
 def is_vision_dir(workdir: str) -> bool:
-    """Whether a work directory holds a vision adapter (its config names the language model)."""
-    from hvla_jax.checkpoint import load_config_json
+    """Whether a work (or exported) directory holds a vision adapter."""
+    from hvla_jax.shipped import model_kind
 
-    return bool(load_config_json(workdir).get("vision_train", {}).get("lm"))
+    return model_kind(workdir) == "vision"
 
 
 def _generate(args, image, rng):
@@ -131,12 +133,28 @@ def _generate(args, image, rng):
     return tokens, api.decode(tok, tokens), tok, ("vision" if vision else "text")
 
 
+def resolve_models(args: argparse.Namespace) -> None:
+    """Fill --model / --tokenizer / --controller left out with the shipped models
+    (:mod:`hvla_jax.shipped`); --no-physics drops the controller."""
+    from hvla_jax import shipped
+
+    if args.model is None:
+        args.model = shipped.path("vision" if (args.image or args.scene is not None) else "lm")
+    if args.tokenizer is None:
+        args.tokenizer = shipped.path("tokenizer")
+    if args.no_physics:
+        args.controller = None
+    elif args.controller is None and shipped.available("controller"):
+        args.controller = shipped.path("controller")
+
+
 def run(args: argparse.Namespace) -> int:
     import jax
 
     from hvla_jax import viz
     from hvla_jax.robot import retarget
 
+    resolve_models(args)
     os.makedirs(args.out, exist_ok=True)
     times: dict[str, float] = {}
     report: dict[str, Any] = {"instruction": args.text, "seed": args.seed}

@@ -778,7 +778,7 @@ def export_policy(workdir: str, out_dir: str, *, step: int | None = None) -> str
 
     _, params, _, step = load_policy(workdir, step=step)
     tree = _params_tree(params)
-    meta = {"kind": "policy", "source": os.path.abspath(workdir), "step": int(step)}
+    meta = {"kind": "policy", "source": workdir, "step": int(step)}
     ck.save_export(out_dir, {k: tree[k] for k in ("normalizer", "policy")}, meta)
     ck.copy_model_files(workdir, out_dir, ("config.json", LAYOUT_FILE, "eval.json"))
     return out_dir

@@ -393,7 +393,7 @@ def export_lm(workdir: str, out_dir: str, *, step: int | None = None) -> str:
     """A params-only copy of a trained language model (no optimiser state) in ``out_dir``,
     loadable by :func:`load_lm` like the work directory itself."""
     model = load_lm(workdir, step=step)
-    meta = {"kind": "lm", "source": os.path.abspath(workdir), "step": source_step(workdir, step)}
+    meta = {"kind": "lm", "source": workdir, "step": source_step(workdir, step)}
     save_export(out_dir, model.params, meta)
     copy_model_files(workdir, out_dir, MODEL_FILES)
     return out_dir

@@ -243,7 +243,7 @@ def export_tokenizer(workdir: str, out_dir: str, *, step: int | None = None) -> 
         {"params": tok.params, "codebook": tok.codebook},
         {
             "kind": "tokenizer",
-            "source": os.path.abspath(workdir),
+            "source": workdir,
             "step": source_step(workdir, step),
         },
     )

@@ -403,7 +403,7 @@ def export_vision(workdir: str, out_dir: str, lm_dir: str, *, step: int | None =
         )
     meta = {
         "kind": "vision",
-        "source": os.path.abspath(workdir),
+        "source": workdir,
         "step": source_step(workdir, step),
         "lm": os.path.relpath(os.path.abspath(lm_dir), os.path.abspath(out_dir)),
         "lm_fingerprint": fingerprint,
