@@ -25,7 +25,14 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 wd=/tmp/controller
 mkdir -p $wd
 [ -f runs/gpu/controller.tar ] && tar -xf runs/gpu/controller.tar -C $wd && stamp "restored workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
-snapshot() { tar -cf /tmp/controller.tar -C $wd --exclude=tb . && mv /tmp/controller.tar "$out/controller.tar"; }
+[ -f runs/gpu/references.tar ] && tar -xf runs/gpu/references.tar -C $wd && stamp "restored references"
+# Two files (each call may return files of at most 16 MiB): the checkpoints, and the
+# retargeted reference clips once they exist.
+snapshot() {
+  tar -cf /tmp/controller.tar -C $wd --exclude=tb --exclude=references . && mv /tmp/controller.tar "$out/controller.tar"
+  [ -d $wd/references ] && [ ! -f "$out/references.tar" ] && tar -cf "$out/references.tar" -C $wd references
+  true
+}
 # Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls.
 sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50)
 if [[ $stages == *vision* ]]; then
@@ -35,10 +42,10 @@ if [[ $stages == *vision* ]]; then
 fi
 if [[ $stages == *bench* ]]; then
   stamp bench
-  timeout 330 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 100 --repeats 3 \
+  timeout 240 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 50 --repeats 2 \
     --out "$out/bench_env_gpu.json"
   stamp "retargeting throughput"
-  timeout 120 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
+  timeout 75 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
     --out "$out/retarget_gpu.json"
 fi
 if [[ $stages == *train* ]]; then
