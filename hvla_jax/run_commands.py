@@ -52,6 +52,10 @@ def add_run_parser(sub) -> None:
     r.add_argument("--tokenizer", help="the motion tokenizer's directory (default: shipped)")
     r.add_argument("--controller", help="the tracking controller's directory (default: shipped)")
     r.add_argument("--no-physics", action="store_true", help="stop after retargeting")
+    r.add_argument("--stream", action="store_true",
+                   help="generate in chunks handed to retargeting and the controller as they "
+                        "arrive (per-frame retargeting, no whole-clip pass)")  # fmt: skip
+    r.add_argument("--chunk-steps", type=int, default=5, help="token steps per streamed chunk")
     r.add_argument("--out", required=True, help="folder for index.html, report.json and media")
     r.add_argument("--time", help="duration, e.g. 4s or 80f")
     r.add_argument("--sim", choices=["mujoco", "mjx"], default="mujoco")
@@ -91,11 +95,9 @@ def is_vision_dir(workdir: str) -> bool:
     return model_kind(workdir) == "vision"
 
 
-def _generate(args, image, rng):
-    """(motion tokens [T', P], joints [T, 15, 3], tokenizer, model kind)."""
+def _load(args, image):
+    """(model, tokenizer, model kind, decoding context, token steps or None)."""
     from hvla_jax.lm import conditions as C
-    from hvla_jax.lm import generation
-    from hvla_jax.tokenizer import api
 
     vision = is_vision_dir(args.model)
     if image is not None and not vision:
@@ -124,13 +126,102 @@ def _generate(args, image, rng):
 
             img = blank_images(1, lm.vcfg.image_size)[0]
         context = lm.visual_tokens(img[None])
+    return lm, tok, ("vision" if vision else "text"), context, steps
+
+
+def _sampling(args, steps) -> dict:
+    return dict(max_steps=steps or args.max_steps, min_steps=steps or 1,
+                temperature=args.temperature, top_k=args.top_k, top_p=args.top_p)  # fmt: skip
+
+
+def _generate(args, image, rng):
+    """(motion tokens [T', P], joints [T, 15, 3], tokenizer, model kind)."""
+    from hvla_jax.lm import generation
+    from hvla_jax.tokenizer import api
+
+    lm, tok, kind, context, steps = _load(args, image)
     (answer,) = generation.generate_answers(
-        lm, [generation.caption_prompt(args.text)], rng, kind="motion",
-        max_steps=steps or args.max_steps, min_steps=steps or 1, temperature=args.temperature,
-        top_k=args.top_k, top_p=args.top_p, context=context,
+        lm, [generation.caption_prompt(args.text)], rng, kind="motion", context=context,
+        **_sampling(args, steps),
     )  # fmt: skip
     tokens = generation.answer_to_motion(lm, answer)
-    return tokens, api.decode(tok, tokens), tok, ("vision" if vision else "text")
+    return tokens, api.decode(tok, tokens), tok, kind
+
+
+def _stream(args, image, rng, times: dict):
+    """Generation, retargeting and physics as one stream: token chunks -> frames the decoder
+    will not change -> per-frame retargeting -> the controller, which steps as soon as the
+    frames it looks ahead at exist. Returns (tokens, joints, tokenizer, kind, retarget
+    summary, trajectory scale, rollout, references, tracking metrics)."""
+    from hvla_jax.checkpoint import load_config_json
+    from hvla_jax.control import evaluate as ev
+    from hvla_jax.control import ppo
+    from hvla_jax.control import references as R
+    from hvla_jax.control.streaming import StreamingTracker
+    from hvla_jax.lm import generation
+    from hvla_jax.robot import retarget
+
+    lm, tok, kind, context, steps = _load(args, image)
+    opts = _sampling(args, steps)
+    fps = float(tok.fps)
+    cfg = ppo.as_config(load_config_json(args.controller))
+    max_frames = opts["max_steps"] * tok.frames_per_token
+    standing = R.standing_reference(dt=cfg.env.ctrl_dt)
+    env, policy, info = ev.load_for_eval(args.controller, references=standing)
+    tracker = StreamingTracker(env, policy, max_frames=max_frames, fps=fps, seed=args.seed)
+    t0 = time.perf_counter()
+    token_chunks, joint_chunks, errors = [], [], []
+    qpos_chunks, state, pending = [], None, np.zeros((0, 15, 3), np.float32)
+
+    def tokens_as_they_come():
+        for c in generation.stream_motion(lm, generation.caption_prompt(args.text), rng,
+                                          chunk_steps=args.chunk_steps, context=context,
+                                          **opts):  # fmt: skip
+            token_chunks.append(c)
+            yield c
+
+    for frames in generation.stream_joints(tok, tokens_as_they_come()):
+        times.setdefault("first_motion_frame_s", time.perf_counter() - t0)
+        joint_chunks.append(frames)
+        pending = np.concatenate([pending, frames])
+        if state is None:
+            if len(pending) < 2:
+                continue
+            state = retarget.stream_start(pending, fps)
+        state, q, err = retarget.stream_retarget(state, pending, fps)
+        pending = pending[:0]
+        qpos_chunks.append(q)
+        errors.append(err)
+        tracker.extend(q)
+        if tracker.t > 0:
+            times.setdefault("first_physics_step_s", time.perf_counter() - t0)
+    rollout = tracker.finish()
+    times["stream_total_s"] = time.perf_counter() - t0
+    refs = tracker.references
+    joints = np.concatenate(joint_chunks)
+    tokens = np.concatenate(token_chunks)
+    qpos = np.concatenate(qpos_chunks)
+    err = np.concatenate(errors)
+    summary = {"frames": int(len(qpos)), "keypoint_error_mm_mean": float(err.mean()),
+               "keypoint_error_mm_p95": float(np.percentile(err, 95)),
+               "keypoint_error_mm_max": float(err.max()),
+               "limit_violations": int(retarget.limit_violations(qpos)),
+               "solver": "streaming (per frame, no whole-clip pass)"}  # fmt: skip
+    metrics = ev.tracking_metrics(rollout, refs, 1.0 / refs.dt)
+    metrics.update(sim="mujoco", policy_env_steps=int(info["step"]), streamed=True)
+    seconds = len(joints) / fps
+    times["stream_real_time_factor"] = seconds / times["stream_total_s"]
+    return (
+        tokens,
+        joints,
+        tok,
+        kind,
+        summary,
+        float(np.asarray(state.scale)),
+        rollout,
+        refs,
+        metrics,
+    )
 
 
 def resolve_models(args: argparse.Namespace) -> None:
@@ -178,21 +269,29 @@ def run(args: argparse.Namespace) -> int:
         _save_png(os.path.join(args.out, "image.png"), image)
     times["condition_s"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    tokens, joints, tok, kind = _generate(args, image, jax.random.PRNGKey(args.seed))
-    times["generate_s"] = time.perf_counter() - t
+    streamed = None
+    if args.stream and args.controller:
+        streamed = _stream(args, image, jax.random.PRNGKey(args.seed), times)
+        tokens, joints, tok, kind = streamed[:4]
+    else:
+        t = time.perf_counter()
+        tokens, joints, tok, kind = _generate(args, image, jax.random.PRNGKey(args.seed))
+        times["generate_s"] = time.perf_counter() - t
     fps = float(tok.fps)
     np.savez(os.path.join(args.out, "motion.npz"), joints=joints, tokens=tokens, fps=fps,
              text=args.text)  # fmt: skip
     report["motion"] = {"model": kind, "token_steps": int(len(tokens)),
                         "frames": int(len(joints)), "seconds": len(joints) / fps}  # fmt: skip
 
-    t = time.perf_counter()
-    res = retarget.retarget(joints, fps)
-    report["retarget"] = retarget.summarize(res)
-    scale = float(np.asarray(res.scale))
+    if streamed is None:
+        t = time.perf_counter()
+        res = retarget.retarget(joints, fps)
+        report["retarget"] = retarget.summarize(res)
+        scale = float(np.asarray(res.scale))
+        times["retarget_s"] = time.perf_counter() - t
+    else:
+        report["retarget"], scale = streamed[4], streamed[5]
     report["retarget"]["trajectory_scale"] = scale
-    times["retarget_s"] = time.perf_counter() - t
 
     if scene is not None:
         from hvla_jax.vision import tasks as vtasks
@@ -202,10 +301,13 @@ def run(args: argparse.Namespace) -> int:
 
     rollout = refs = None
     if args.controller:
-        t = time.perf_counter()
-        rollout, refs, metrics = _track(args, np.asarray(res.qpos), fps)
+        if streamed is None:
+            t = time.perf_counter()
+            rollout, refs, metrics = _track(args, np.asarray(res.qpos), fps)
+            times["physics_s"] = time.perf_counter() - t
+        else:
+            rollout, refs, metrics = streamed[6:]
         report["tracking"] = metrics
-        times["physics_s"] = time.perf_counter() - t
         if scene is not None:
             kp = tracked_keypoints(rollout, 0, scale, joints)
             if kp is None:

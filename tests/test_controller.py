@@ -378,3 +378,28 @@ def test_exported_policy_acts_like_the_trained_one(runs, tmp_path):
     other = dict(layout, action_scale=0.9)
     with pytest.raises(CheckpointError, match="action_scale"):
         ppo.load_policy(out, expected_layout=other)
+
+
+def test_streaming_tracker_steps_as_frames_arrive_and_matches_the_whole_rollout(runs):
+    """Frames fed in chunks: the controller runs only as far as its lookahead has frames,
+    and the finished rollout is the CPU MuJoCo rollout of the whole reference."""
+    from hvla_jax.control.streaming import StreamingTracker
+
+    motion = walking_qpos(24, speed=0.25)  # 20 fps, 1.15 s
+    whole = refs.make_reference_set([motion], fps=20.0)
+    env, policy, _ = evaluate.load_for_eval(runs["workdir"], references=whole)
+    expected = evaluate.rollout_mujoco(env, policy, seed=3)
+    tracker = StreamingTracker(env, policy, max_frames=30, fps=20.0, seed=3)
+    steps = [tracker.extend(motion[lo:hi]) for lo, hi in ((0, 1), (1, 8), (8, 15), (15, 24))]
+    lookahead = max(env._config.lookahead)
+    assert steps[0] == 0 and steps == sorted(steps) and steps[-1] < int(whole.lengths[0]) - 1
+    assert steps[1] <= len(refs.resample_qpos(motion[:8], 20.0, 0.02)) - 1 - lookahead
+    got = tracker.finish()
+    n = int(whole.lengths[0])
+    assert got["qpos"].shape == (1, n, g1.NQ) and int(got["lengths"][0]) == n
+    np.testing.assert_allclose(got["qpos"], expected["qpos"], atol=1e-5)
+    for k in ("fall", "lost", "nan"):
+        np.testing.assert_array_equal(got[k], expected[k])
+    assert tracker.times["first_step_s"] > 0 and tracker.references.max_length == n
+    with pytest.raises(ValueError, match="max_frames"):
+        tracker.extend(np.zeros((40, g1.NQ)))

@@ -240,3 +240,35 @@ def test_limit_violation_count():
     q[2, 7 + 3] = lo[3] - 0.1
     assert rt.limit_violations(q) == 1
     assert rt.limit_violations(q, mask=np.array([1, 1, 0, 1, 1])) == 0
+
+
+def test_streamed_retargeting_carries_its_warm_start_across_chunks(synthetic_walk):
+    """Chunk after chunk gives what one chunk of the whole motion gives (the warm start and
+    the target pelvis carried across the edges), as well as the whole-clip solver's per-frame
+    pass fits. (The two solvers' joint angles need not agree: the per-frame fit leaves some
+    joints loosely determined, and different compiled programs round differently.)"""
+    joints, lengths = synthetic_walk
+    clip = joints[0, : min(int(lengths[0]), 60)]
+    cfg = rt.RetargetConfig(first_frame_steps=200, frame_steps=30, clip_steps=0)
+
+    def stream(cuts):
+        state, parts, errs = rt.stream_start(clip, 20.0, cfg), [], []
+        for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+            state, q, e = rt.stream_retarget(state, clip[lo:hi], 20.0, cfg)
+            parts.append(q), errs.append(e)
+        return state, np.concatenate(parts), np.concatenate(errs)
+
+    state, q, err = stream([0, 7, 9, 33, len(clip)])
+    _, q1, err1 = stream([0, len(clip)])
+    assert q.shape == (len(clip), g1.NQ) and int(state.frames) == len(clip)
+    fk = lambda q: np.asarray(kin.keypoints(kin.g1_tree(), jnp.asarray(q)))  # noqa: E731
+    # up to the planted-foot test (one-sided velocities) at the chunk edges
+    assert np.linalg.norm(fk(q) - fk(q1), axis=-1).mean() < 0.005
+    whole = rt.retarget(clip, 20.0, cfg)
+    assert err.mean() < 1.2 * float(whole.error_mm.mean()) and err1.mean() < 30.0
+    np.testing.assert_allclose(
+        err, np.linalg.norm(fk(q) - np.asarray(whole.targets), axis=-1).mean(-1) * 1000, atol=0.5
+    )
+    assert rt.limit_violations(q) == 0
+    with pytest.raises(ValueError, match="joints"):
+        rt.stream_retarget(state, np.full((3, 15, 3), np.nan), 20.0, cfg)

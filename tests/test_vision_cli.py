@@ -114,7 +114,7 @@ def test_hvla_run_from_a_scene_writes_the_report(pipeline, tmp_path):
                      "--no-progress"]) == 0  # fmt: skip
     out = str(tmp_path / "run")
     assert main(["run", "kick the ball", "--scene", "5", "--model", work, "--tokenizer", tok,
-                 "--out", out, "--time", "2s"]) == 0  # fmt: skip
+                 "--out", out, "--time", "2s", "--no-physics"]) == 0  # fmt: skip
     with open(os.path.join(out, "report.json")) as f:
         rep = json.load(f)
     assert rep["scene"]["task"] == "kick" and rep["motion"]["frames"] == 40

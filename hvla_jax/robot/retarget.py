@@ -188,33 +188,46 @@ def scale_to_g1(
     joints: [T, 15, 3] metres, z up (floor anywhere). mask: [T] valid frames.
     Returns (targets [T, 15, 3], contact [T, 2] bool, scale []). Jittable.
     """
-    c = _g1_constants()
-    bones = np.array(skeleton.BONES)
-    vec = joints[:, bones[:, 1]] - joints[:, bones[:, 0]]  # [T, 14, 3]
-    length = jnp.linalg.norm(vec, axis=-1)
-    direction = vec / jnp.maximum(length, 1e-6)[..., None]
-    mean_len = _masked_mean(length, mask)  # [14] per subject (bone lengths are constant)
-    leg = [i for i, (_, ch) in enumerate(skeleton.BONES) if ch in (2, 3, 5, 6)]
-    scale = c["leg_length"] * 2 / jnp.maximum(mean_len[np.array(leg)].sum(), 1e-6)
-
-    out = [None] * skeleton.NUM_JOINTS
-    out[skeleton.ROOT] = joints[:, skeleton.ROOT] * scale
-    for i, (p, ch) in enumerate(skeleton.BONES):  # parents precede children
-        out[ch] = out[p] + c["bone_lengths"][i] * direction[:, i]
-    targets = jnp.stack(out, axis=1)
+    scale = _trajectory_scale(joints, mask)
+    targets = _g1_sized(joints, scale)
     # Stand the lowest ankle of the clip at the G1's flat-foot ankle height.
     feet = np.array(skeleton.FEET)
     big = jnp.where(mask[:, None], targets[:, feet, 2], jnp.inf)
     targets = targets.at[..., 2].add(g1.ANKLE_HEIGHT - big.min())
+    low = jnp.where(mask[:, None], joints[:, feet, 2], jnp.inf).min()
+    return targets, _planted(joints, low, fps, config) & mask[:, None], scale
 
-    # Planted human feet: near the clip's lowest ankle height and (almost) still.
-    ankle = joints[:, feet]  # [T, 2, 3]
-    low = jnp.where(mask[:, None], ankle[..., 2], jnp.inf).min()
+
+def _trajectory_scale(joints: jax.Array, mask: jax.Array) -> jax.Array:
+    """G1 leg length / the subject's (mean bone lengths over the valid frames)."""
+    c = _g1_constants()
+    bones = np.array(skeleton.BONES)
+    length = jnp.linalg.norm(joints[:, bones[:, 1]] - joints[:, bones[:, 0]], axis=-1)
+    mean_len = _masked_mean(length, mask)  # [14] per subject (bone lengths are constant)
+    leg = [i for i, (_, ch) in enumerate(skeleton.BONES) if ch in (2, 3, 5, 6)]
+    return c["leg_length"] * 2 / jnp.maximum(mean_len[np.array(leg)].sum(), 1e-6)
+
+
+def _g1_sized(joints: jax.Array, scale: jax.Array) -> jax.Array:
+    """The skeleton rebuilt with the G1's bone lengths along the human bone directions, the
+    root trajectory times ``scale`` (heights not yet shifted). [T, 15, 3]."""
+    c = _g1_constants()
+    bones = np.array(skeleton.BONES)
+    vec = joints[:, bones[:, 1]] - joints[:, bones[:, 0]]  # [T, 14, 3]
+    direction = vec / jnp.maximum(jnp.linalg.norm(vec, axis=-1), 1e-6)[..., None]
+    out = [None] * skeleton.NUM_JOINTS
+    out[skeleton.ROOT] = joints[:, skeleton.ROOT] * scale
+    for i, (p, ch) in enumerate(skeleton.BONES):  # parents precede children
+        out[ch] = out[p] + c["bone_lengths"][i] * direction[:, i]
+    return jnp.stack(out, axis=1)
+
+
+def _planted(joints: jax.Array, low: jax.Array, fps: float, config: RetargetConfig) -> jax.Array:
+    """Planted human feet [T, 2]: near the lowest ankle height ``low`` and (almost) still."""
+    ankle = joints[:, np.array(skeleton.FEET)]  # [T, 2, 3]
     near = ankle[..., 2] - low < config.contact_height
     vel = jnp.gradient(ankle[..., :2], axis=0) * fps if joints.shape[0] > 1 else ankle[..., :2] * 0
-    still = jnp.linalg.norm(vel, axis=-1) < config.contact_speed
-    contact = near & still & mask[:, None]
-    return targets, contact, scale
+    return near & (jnp.linalg.norm(vel, axis=-1) < config.contact_speed)
 
 
 # --------------------------------------------------------------------------------------------
@@ -308,13 +321,11 @@ def _initial_qpos(targets0: jax.Array) -> jax.Array:
     return jnp.concatenate([root, kin.yaw_quat(yaw), jnp.asarray(c["rest"])])
 
 
-def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetResult:
-    """One padded clip: joints [T, 15, 3], mask [T] -> RetargetResult."""
-    targets, contact, scale = scale_to_g1(joints, mask, fps, config)
-    # Padding repeats the last valid frame, so the warm start carries through it unchanged.
-    last = jnp.maximum(mask.sum() - 1, 0)
-    idx = jnp.minimum(jnp.arange(joints.shape[0]), last)
-    targets, contact = targets[idx], contact[idx]
+def _frame_pass(targets, contact, shifts, first, init, fps: float, config: RetargetConfig):
+    """The per-frame solve: each frame's Adam from the previous frame's solution (``init``
+    before the first) moved by ``shifts`` (the target pelvis's step); frames flagged ``first``
+    start over with the first-frame budget. targets [T, 15, 3], contact [T, 2], shifts [T, 3],
+    first [T] bool, init [36] -> qpos [T, 36]."""
 
     def frame_loss(x, tgt, con, prev, w_vel):
         pose, _ = _pose_terms(x, tgt, con, config)
@@ -325,20 +336,31 @@ def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetRes
         tgt, con, shift, first = inputs
         # Warm start: the previous solution, moved with the target pelvis; frame 0 starts from
         # the default pose and gets more, larger steps.
-        init = prev.at[:3].add(shift)
+        start = jnp.where(first, _initial_qpos(tgt), prev.at[:3].add(shift))
         x = _adam(
             lambda x: frame_loss(x, tgt, con, prev, jnp.where(first, 0.0, config.velocity)),
-            init,
+            start,
             jnp.where(first, config.first_frame_steps, config.frame_steps),
             jnp.where(first, config.first_frame_lr, config.frame_lr),
             config.lr_final_frac,
         )
         return x, x
 
+    return jax.lax.scan(step, init, (targets, contact, shifts, first))[1]
+
+
+def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetResult:
+    """One padded clip: joints [T, 15, 3], mask [T] -> RetargetResult."""
+    targets, contact, scale = scale_to_g1(joints, mask, fps, config)
+    # Padding repeats the last valid frame, so the warm start carries through it unchanged.
+    last = jnp.maximum(mask.sum() - 1, 0)
+    idx = jnp.minimum(jnp.arange(joints.shape[0]), last)
+    targets, contact = targets[idx], contact[idx]
+
     root = targets[:, skeleton.ROOT]
     shifts = jnp.concatenate([jnp.zeros((1, 3)), jnp.diff(root, axis=0)])
     first = jnp.arange(joints.shape[0]) == 0
-    _, qpos = jax.lax.scan(step, _initial_qpos(targets[0]), (targets, contact, shifts, first))
+    qpos = _frame_pass(targets, contact, shifts, first, _initial_qpos(targets[0]), fps, config)
     if config.clip_steps > 0:
         qpos = _adam(
             lambda x: _clip_loss(x, targets, contact, mask, fps, config),
@@ -407,6 +429,73 @@ def retarget(
     arr = validate_joints(joints, fps, min_frames=2)
     out = retarget_batch(arr[None], np.array([arr.shape[0]]), fps, config)
     return jax.tree.map(lambda x: x[0], out)
+
+
+# --------------------------------------------------------------------------------------------
+# Streaming: frames retargeted as they arrive
+
+
+@flax.struct.dataclass
+class StreamState:
+    """What the streaming retargeter carries from chunk to chunk (see :func:`stream_start`)."""
+
+    scale: jax.Array  # [] root-trajectory scale, from the first chunk's bone lengths
+    z_shift: jax.Array  # [] height shift putting the first chunk's lowest ankle on the G1's
+    ankle_low: jax.Array  # [] the first chunk's lowest human ankle (the planted-foot test)
+    qpos: jax.Array  # [36] the last frame's solution
+    root: jax.Array  # [3] the last frame's target pelvis
+    frames: jax.Array  # [] int32 frames retargeted so far
+
+
+STREAM_PAD = 8  # chunks are padded to a multiple of this many frames (few compiled shapes)
+
+
+def stream_start(joints, fps: float = 20.0, config: RetargetConfig = RetargetConfig()):
+    """The streaming state for a motion whose first chunk is ``joints`` [n, 15, 3] (n >= 2):
+    the trajectory scale and the floor height are fixed from it (the whole-clip solver of
+    :func:`retarget` takes them from the whole clip)."""
+    arr = validate_joints(joints, fps, min_frames=2)
+    j = jnp.asarray(arr)
+    mask = jnp.ones(len(arr), bool)
+    scale = _trajectory_scale(j, mask)
+    feet = np.array(skeleton.FEET)
+    z_shift = g1.ANKLE_HEIGHT - _g1_sized(j, scale)[:, feet, 2].min()
+    return StreamState(
+        scale=scale, z_shift=z_shift, ankle_low=j[:, feet, 2].min(),
+        qpos=jnp.zeros(g1.NQ), root=jnp.zeros(3), frames=jnp.zeros((), jnp.int32),
+    )  # fmt: skip
+
+
+@functools.partial(jax.jit, static_argnames=("fps", "config"))
+def _stream_chunk(state: StreamState, joints, valid, fps: float, config: RetargetConfig):
+    targets = _g1_sized(joints, state.scale)
+    targets = targets.at[..., 2].add(state.z_shift)
+    contact = _planted(joints, state.ankle_low, fps, config)
+    root = targets[:, skeleton.ROOT]
+    shifts = jnp.diff(jnp.concatenate([state.root[None], root]), axis=0)
+    first = (jnp.arange(joints.shape[0]) == 0) & (state.frames == 0)
+    qpos = _frame_pass(targets, contact, shifts, first, state.qpos, fps, config)
+    kp = kin.keypoints(kin.g1_tree(), qpos)
+    err = jnp.linalg.norm(kp - targets, axis=-1).mean(-1) * 1000.0
+    last = valid - 1
+    new = state.replace(qpos=qpos[last], root=root[last], frames=state.frames + valid)
+    return new, qpos, err
+
+
+def stream_retarget(state: StreamState, joints, fps: float = 20.0,
+                    config: RetargetConfig = RetargetConfig()):  # fmt: skip
+    """Retarget the next chunk of a streamed motion: (new state, qpos [n, 36], error_mm [n]).
+
+    Each frame is solved from the previous one, as :func:`retarget`'s per-frame pass (without
+    its whole-clip pass, which needs every frame), so chunk after chunk gives the frames one
+    per-frame pass over the concatenation would, up to the planted-foot test at chunk edges.
+    """
+    arr = validate_joints(joints, fps, min_frames=1)
+    n = len(arr)
+    padded = -(-n // STREAM_PAD) * STREAM_PAD
+    arr = np.concatenate([arr, np.repeat(arr[-1:], padded - n, 0)])
+    new, qpos, err = _stream_chunk(state, jnp.asarray(arr), jnp.int32(n), float(fps), config)
+    return new, np.asarray(qpos[:n]), np.asarray(err[:n])
 
 
 def pad_clips(

@@ -1,0 +1,180 @@
+"""Tracking a motion that arrives in chunks: the controller steps as soon as the reference
+frames it looks at exist (CPU MuJoCo physics, as :func:`hvla_jax.control.evaluate.rollout_mujoco`).
+
+    tracker = StreamingTracker(env, policy, max_frames=200, fps=20.0)
+    for qpos_chunk in retargeted_chunks:      # [n, 36] G1 frames at the motion's fps
+        tracker.extend(qpos_chunk)            # runs every control step the frames allow
+    rollout = tracker.finish()                # the rest, then rollout_mujoco's dict
+
+The reference set is rebuilt from all frames received so far (padded to ``max_frames`` so the
+jitted policy step compiles once) each time a chunk arrives. Control step ``t`` runs once
+the reference reaches ``t + max(lookahead) + margin`` control frames: the policy sees the
+lookahead frames, and the last frames of a prefix can still move when the next chunk changes
+their interpolation and finite-difference velocities.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from hvla_jax.control import references as R
+from hvla_jax.control.evaluate import _frames_keypoints
+from hvla_jax.control.tracking_env import TrackingEnv
+from hvla_jax.robot import g1
+from hvla_jax.robot import kinematics as kin
+
+
+class StreamingTracker:
+    """CPU MuJoCo rollout of ``policy`` on ``env``'s dynamics over a reference that grows.
+
+    env: a TrackingEnv (evaluation config: no noise or pushes), used for its model, its
+      observation and its PD targets; its own references are replaced by the streamed ones.
+    max_frames: the most motion frames (at ``fps``) the stream will bring.
+    margin: control frames held back from the end of a prefix (see the module docstring).
+    """
+
+    def __init__(self, env: TrackingEnv, policy, *, max_frames: int, fps: float,
+                 seed: int = 0, margin: int = 3):  # fmt: skip
+        self.env, self.policy, self.fps = env, policy, float(fps)
+        self.dt = float(env.dt)
+        self.max_frames = int(max_frames)
+        self.margin = int(margin)
+        self.lookahead = int(np.max(env._config.lookahead))
+        self.capacity = len(R.resample_qpos(np.zeros((self.max_frames, g1.NQ)) + _unit_quat(),
+                                            self.fps, self.dt))  # fmt: skip
+        self.model = env.mj_model
+        self.data = mujoco.MjData(self.model)
+        self.pelvis = int(g1.body_ids([g1.ROOT_BODY], self.model)[0])
+        self.tree = env._tree
+        self.key = jax.random.PRNGKey(seed)
+        self.frames = np.zeros((0, g1.NQ))
+        self.ref = None
+        self.t = 0  # control steps done
+        self.qs, self.fall, self.lost, self.nan = [], [], [], []
+        self.times: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+        template = mjx.make_data(env.mjx_model)
+
+        @jax.jit
+        def act(ref, qpos, qvel, frames_q, info, key):
+            e = copy.copy(env)
+            e._ref = ref
+            info = dict(info)
+            dx = mjx.kinematics(e.mjx_model, template.replace(qpos=frames_q))
+            obs = e._get_obs(dx.replace(qpos=qpos, qvel=qvel), info)
+            action, _ = policy(obs, key)
+            kp = kin.keypoints_from_frames(e._tree, dx.xpos, dx.xmat)
+            return action, e.motor_targets(action, info), kp
+
+        self._act = act
+
+    # ----------------------------------------------------------------------------------------
+
+    def extend(self, qpos_chunk: np.ndarray) -> int:
+        """Add retargeted frames [n, 36] (at ``fps``); run the control steps they allow.
+        Returns the number of control steps run so far."""
+        q = np.asarray(qpos_chunk, np.float64)
+        if q.ndim != 2 or q.shape[1] != g1.NQ:
+            raise ValueError(f"qpos_chunk: expected [n, {g1.NQ}], got {list(q.shape)}")
+        if len(self.frames) + len(q) > self.max_frames:
+            raise ValueError(
+                f"qpos_chunk: {len(self.frames) + len(q)} frames in all, more than max_frames "
+                f"{self.max_frames}"
+            )
+        self.frames = np.concatenate([self.frames, q])
+        if len(self.frames) >= 2:
+            self._rebuild()
+            self._run(until=self._ctrl_len - 1 - self.lookahead - self.margin)
+        return self.t
+
+    def finish(self) -> dict:
+        """Track to the end of what arrived; the rollout dict of ``rollout_mujoco`` (one clip)."""
+        if len(self.frames) < 2:
+            raise ValueError("the stream brought fewer than 2 motion frames")
+        self._rebuild()
+        self._run(until=self._ctrl_len - 1)
+        self.times.setdefault("first_step_s", float("nan"))
+        self.times["total_s"] = time.perf_counter() - self._t0
+        n = self._ctrl_len
+        qpos = np.stack(self.qs).astype(np.float32)
+        return {
+            "qpos": qpos[None],
+            "keypoints": np.asarray(kin.keypoints(self.tree, jnp.asarray(qpos)))[None],
+            "fall": np.asarray(self.fall)[None],
+            "lost": np.asarray(self.lost)[None],
+            "nan": np.asarray(self.nan)[None],
+            "lengths": np.array([n]),
+            "clips": np.array([0]),
+        }
+
+    @property
+    def references(self) -> R.ReferenceSet:
+        """The streamed reference (trimmed to what arrived), for metrics and videos."""
+        n = self._ctrl_len
+        return R.ReferenceSet(
+            qpos=self.ref.qpos[:, :n], qvel=self.ref.qvel[:, :n],
+            keypoints=self.ref.keypoints[:, :n], lengths=jnp.array([n], jnp.int32), dt=self.dt,
+        )  # fmt: skip
+
+    # ----------------------------------------------------------------------------------------
+
+    def _rebuild(self) -> None:
+        """The reference of every frame so far, padded (last frame repeated) to capacity."""
+        q = R.resample_qpos(self.frames, self.fps, self.dt)
+        self._ctrl_len = len(q)
+        pad = np.concatenate([q, np.repeat(q[-1:], self.capacity - len(q), 0)])
+        ref = R.make_reference_set([pad], 1.0 / self.dt, dt=self.dt)
+        self.ref = ref.replace(lengths=jnp.array([self._ctrl_len], jnp.int32))
+
+    def _reset(self) -> None:
+        d, m = self.data, self.model
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = np.asarray(self.ref.qpos[0, 0])
+        d.qvel[:] = np.asarray(self.ref.qvel[0, 0])
+        d.ctrl[:] = d.qpos[g1.ROOT_QPOS :]
+        mujoco.mj_forward(m, d)
+        self._frames_q = d.qpos.copy()
+        self.key, k = jax.random.split(self.key)
+        self.info = {"rng": k, "clip": jnp.int32(0), "start": jnp.int32(0),
+                     "step": jnp.int32(0), "last_act": jnp.zeros(g1.NU)}  # fmt: skip
+        self.qs, self.fall, self.lost, self.nan = [d.qpos.copy()], [False], [False], [False]
+
+    def _run(self, until: int) -> None:
+        """Control steps up to (not past) reference frame ``until``."""
+        if self.t == 0 and not self.qs:
+            self._reset()
+        cfg = self.env._config
+        d, m = self.data, self.model
+        ref_kp = np.asarray(self.ref.keypoints[0])
+        while self.t < until:
+            self.key, k = jax.random.split(self.key)
+            action, targets, _ = self._act(self.ref, d.qpos, d.qvel, self._frames_q, self.info, k)
+            d.ctrl[:] = np.asarray(targets, np.float64)
+            for _ in range(self.env.n_substeps):
+                self._frames_q = d.qpos.copy()
+                mujoco.mj_step(m, d)
+            self.t += 1
+            if self.t == 1:
+                self.times["first_step_s"] = time.perf_counter() - self._t0
+            self.info["step"] = jnp.int32(self.t)
+            self.info["last_act"] = jnp.asarray(action, jnp.float32)
+            frame = min(self.t, self._ctrl_len - 1)
+            kp = _frames_keypoints(self.tree, d)
+            err = np.linalg.norm(kp - ref_kp[frame], axis=-1).mean()
+            self.qs.append(d.qpos.copy())
+            self.fall.append(bool(d.xpos[self.pelvis, 2] < cfg.termination.min_pelvis_height))
+            self.lost.append(bool(err > cfg.termination.max_keypoint_error))
+            self.nan.append(bool(~np.isfinite(d.qpos).all() or ~np.isfinite(d.qvel).all()))
+
+
+def _unit_quat() -> np.ndarray:
+    q = np.zeros(g1.NQ)
+    q[3] = 1.0
+    return q
