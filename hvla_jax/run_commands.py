@@ -157,7 +157,7 @@ def _stream(args, image, rng, times: dict):
     from hvla_jax.control import evaluate as ev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
-    from hvla_jax.control.streaming import StreamingTracker
+    from hvla_jax.control.streaming import StreamingTracker, track_stream
     from hvla_jax.lm import generation
     from hvla_jax.robot import retarget
 
@@ -169,9 +169,7 @@ def _stream(args, image, rng, times: dict):
     standing = R.standing_reference(dt=cfg.env.ctrl_dt)
     env, policy, info = ev.load_for_eval(args.controller, references=standing)
     tracker = StreamingTracker(env, policy, max_frames=max_frames, fps=fps, seed=args.seed)
-    t0 = time.perf_counter()
-    token_chunks, joint_chunks, errors = [], [], []
-    qpos_chunks, state, pending = [], None, np.zeros((0, 15, 3), np.float32)
+    token_chunks = []
 
     def tokens_as_they_come():
         for c in generation.stream_motion(lm, generation.caption_prompt(args.text), rng,
@@ -180,28 +178,12 @@ def _stream(args, image, rng, times: dict):
             token_chunks.append(c)
             yield c
 
-    for frames in generation.stream_joints(tok, tokens_as_they_come()):
-        times.setdefault("first_motion_frame_s", time.perf_counter() - t0)
-        joint_chunks.append(frames)
-        pending = np.concatenate([pending, frames])
-        if state is None:
-            if len(pending) < 2:
-                continue
-            state = retarget.stream_start(pending, fps)
-        state, q, err = retarget.stream_retarget(state, pending, fps)
-        pending = pending[:0]
-        qpos_chunks.append(q)
-        errors.append(err)
-        tracker.extend(q)
-        if tracker.t > 0:
-            times.setdefault("first_physics_step_s", time.perf_counter() - t0)
-    rollout = tracker.finish()
-    times["stream_total_s"] = time.perf_counter() - t0
+    out = track_stream(generation.stream_joints(tok, tokens_as_they_come()), tracker, fps)
+    t = out["times"]
+    times.update(first_motion_frame_s=t["first_frame_s"], first_physics_step_s=t["first_step_s"],
+                 stream_total_s=t["total_s"])  # fmt: skip
+    joints, qpos, err, rollout = out["joints"], out["qpos"], out["error_mm"], out["rollout"]
     refs = tracker.references
-    joints = np.concatenate(joint_chunks)
-    tokens = np.concatenate(token_chunks)
-    qpos = np.concatenate(qpos_chunks)
-    err = np.concatenate(errors)
     summary = {"frames": int(len(qpos)), "keypoint_error_mm_mean": float(err.mean()),
                "keypoint_error_mm_p95": float(np.percentile(err, 95)),
                "keypoint_error_mm_max": float(err.max()),
@@ -209,19 +191,9 @@ def _stream(args, image, rng, times: dict):
                "solver": "streaming (per frame, no whole-clip pass)"}  # fmt: skip
     metrics = ev.tracking_metrics(rollout, refs, 1.0 / refs.dt)
     metrics.update(sim="mujoco", policy_env_steps=int(info["step"]), streamed=True)
-    seconds = len(joints) / fps
-    times["stream_real_time_factor"] = seconds / times["stream_total_s"]
-    return (
-        tokens,
-        joints,
-        tok,
-        kind,
-        summary,
-        float(np.asarray(state.scale)),
-        rollout,
-        refs,
-        metrics,
-    )
+    times["stream_real_time_factor"] = len(joints) / fps / t["total_s"]
+    tokens = np.concatenate(token_chunks)
+    return tokens, joints, tok, kind, summary, out["scale"], rollout, refs, metrics
 
 
 def resolve_models(args: argparse.Namespace) -> None:

@@ -53,13 +53,7 @@ class StreamingTracker:
         self.data = mujoco.MjData(self.model)
         self.pelvis = int(g1.body_ids([g1.ROOT_BODY], self.model)[0])
         self.tree = env._tree
-        self.key = jax.random.PRNGKey(seed)
-        self.frames = np.zeros((0, g1.NQ))
-        self.ref = None
-        self.t = 0  # control steps done
-        self.qs, self.fall, self.lost, self.nan = [], [], [], []
-        self.times: dict[str, float] = {}
-        self._t0 = time.perf_counter()
+        self.restart(seed)
         template = mjx.make_data(env.mjx_model)
 
         @jax.jit
@@ -76,6 +70,16 @@ class StreamingTracker:
         self._act = act
 
     # ----------------------------------------------------------------------------------------
+
+    def restart(self, seed: int = 0) -> None:
+        """Forget the stream (the compiled policy step is kept): ready for a new motion."""
+        self.key = jax.random.PRNGKey(seed)
+        self.frames = np.zeros((0, g1.NQ))
+        self.ref = None
+        self.t = 0  # control steps done
+        self.qs, self.fall, self.lost, self.nan = [], [], [], []
+        self.times: dict[str, float] = {}
+        self._t0 = time.perf_counter()
 
     def extend(self, qpos_chunk: np.ndarray) -> int:
         """Add retargeted frames [n, 36] (at ``fps``); run the control steps they allow.
@@ -178,3 +182,43 @@ def _unit_quat() -> np.ndarray:
     q = np.zeros(g1.NQ)
     q[3] = 1.0
     return q
+
+
+def track_stream(frame_chunks, tracker: StreamingTracker, fps: float, config=None) -> dict:
+    """Retarget each chunk of human frames [n, 15, 3] as it arrives
+    (:func:`hvla_jax.robot.retarget.stream_retarget`) and hand it to ``tracker``.
+
+    Returns {joints [T, 15, 3], qpos [T, 36], error_mm [T], scale, rollout, times}: times from
+    the first ``next(frame_chunks)`` call, ``first_frame_s`` (the first human frames),
+    ``first_step_s`` (the first control step), ``total_s`` (the rollout finished).
+    """
+    from hvla_jax.robot import retarget as rt
+
+    config = config or rt.RetargetConfig()
+    t0 = time.perf_counter()
+    times: dict[str, float] = {}
+    joints, qpos, errors = [], [], []
+    state, pending = None, np.zeros((0, 15, 3), np.float32)
+    for frames in frame_chunks:
+        times.setdefault("first_frame_s", time.perf_counter() - t0)
+        joints.append(np.asarray(frames, np.float32))
+        pending = np.concatenate([pending, joints[-1]])
+        if state is None:
+            if len(pending) < 2:
+                continue
+            state = rt.stream_start(pending, fps, config)
+        state, q, err = rt.stream_retarget(state, pending, fps, config)
+        pending = pending[:0]
+        qpos.append(q), errors.append(err)
+        if tracker.extend(q) > 0:
+            times.setdefault("first_step_s", time.perf_counter() - t0)
+    if state is None:
+        raise ValueError("the stream brought fewer than 2 motion frames")
+    rollout = tracker.finish()
+    times.setdefault("first_step_s", time.perf_counter() - t0)
+    times["total_s"] = time.perf_counter() - t0
+    return {
+        "joints": np.concatenate(joints), "qpos": np.concatenate(qpos),
+        "error_mm": np.concatenate(errors), "scale": float(np.asarray(state.scale)),
+        "rollout": rollout, "times": times,
+    }  # fmt: skip
