@@ -397,6 +397,8 @@ def _replace_path(obj, keys: list[str], value, full: str):
         return dataclasses.replace(obj, **{keys[0]: _replace_path(current, keys[1:], value, full)})
     if dataclasses.is_dataclass(current):
         raise ValueError(f"--set {full}: {keys[0]!r} is a section; set one of its fields")
+    if current is None:  # an optional field left unset: any JSON value (null keeps it unset)
+        return dataclasses.replace(obj, **{keys[0]: value})
     expected = type(current)
     if expected is tuple:
         value = _tuples(value)

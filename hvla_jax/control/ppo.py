@@ -106,6 +106,11 @@ class PPOConfig:
     value_hidden_layer_sizes: tuple = (512, 256, 128)
     policy_obs_key: str = "state"
     value_obs_key: str = "privileged_state"
+    # Exploration noise at the start (Brax's learned scalar std, before the tanh), and the
+    # initial scale of the policy's mean layer: 0 starts from the zero action (with
+    # env.action_mode "reference": PD tracking of the reference), None keeps Brax's default.
+    init_noise_std: float = 1.0
+    policy_mean_init_scale: float | None = None
     seed: int = 0
 
 
@@ -444,12 +449,22 @@ def save_reference_set(path: str, r: refs.ReferenceSet) -> None:
 def network_factory(p: PPOConfig):
     from brax.training.agents.ppo import networks as ppo_networks
 
+    mean_init = {}
+    if p.policy_mean_init_scale is not None:
+        scale = float(p.policy_mean_init_scale)
+        mean_init["mean_kernel_init_fn"] = (
+            (lambda: jax.nn.initializers.zeros)
+            if scale == 0
+            else functools.partial(jax.nn.initializers.variance_scaling, scale, "fan_in", "uniform")
+        )
     return functools.partial(
         ppo_networks.make_ppo_networks,
         policy_hidden_layer_sizes=tuple(p.policy_hidden_layer_sizes),
         value_hidden_layer_sizes=tuple(p.value_hidden_layer_sizes),
         policy_obs_key=p.policy_obs_key,
         value_obs_key=p.value_obs_key,
+        init_noise_std=float(p.init_noise_std),
+        **mean_init,
     )
 
 
