@@ -11,6 +11,11 @@ lr 3e-4, entropy 0.005, clip 0.2, observation normalisation, (512, 256, 128) pol
 checkpoint after each). Reference motions: 500 synthetic clips (train split ~400, held-out
 test split ~50), cropped to 10 s, retargeted once and cached under WORKDIR/references.
 Episodes last up to 1000 control steps (20 s) but end with their clip.
+
+Unlike the joystick task, actions are residuals around the reference joint angles
+(``EnvConfig.action_mode="reference"``, scale 0.25) and the policy starts near the zero action
+(mean layer initialised at 0.01 of the usual scale, exploration std 0.5): the first policy
+already PD-tracks the clip, and PPO learns the balance on top.
 """
 
 from hvla_jax.control.ppo import ControllerConfig, EnvConfig, MotionConfig, PPOConfig
@@ -25,6 +30,7 @@ def get_config() -> ControllerConfig:
             learning_rate=3e-4, entropy_cost=0.005, discounting=0.97, clipping_epsilon=0.2,
             max_grad_norm=1.0, num_resets_per_eval=1, num_eval_envs=128,
             policy_hidden_layer_sizes=(512, 256, 128), value_hidden_layer_sizes=(512, 256, 128),
+            init_noise_std=0.5, policy_mean_init_scale=0.01,
         ),
         motions=MotionConfig(num_clips=500, max_frames=200, max_eval_clips=32),
     )  # fmt: skip
