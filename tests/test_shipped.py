@@ -1,0 +1,45 @@
+"""The shipped models (hvla_jax/assets/models): they load, fit together, and ``hvla run``
+uses them when no model is named."""
+
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+
+from hvla_jax import shipped  # noqa: E402
+from hvla_jax.cli import main  # noqa: E402
+
+
+def test_shipped_models_load_and_fit_together():
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.tokenizer.runner import load_tokenizer
+    from hvla_jax.vision.runner import load_vision_lm
+
+    for name in ("tokenizer", "lm", "vision"):
+        assert shipped.available(name), name
+    tok = load_tokenizer(shipped.path("tokenizer"))
+    lm = load_lm(shipped.path("lm"))
+    vlm = load_vision_lm(shipped.path("vision"))  # checks the LM fingerprint
+    assert lm.vocab.num_parts == tok.codebook.shape[0] == 5
+    assert lm.vocab.num_codes == tok.codebook.shape[1]
+    assert vlm.vocab == lm.vocab
+    with pytest.raises(ValueError, match="shipped model"):
+        shipped.path("nope")
+
+
+def test_hvla_run_defaults_to_the_shipped_models(tmp_path):
+    out = str(tmp_path / "scene")
+    assert main(["run", "kick the ball", "--scene", "2", "--out", out, "--time", "1s",
+                 "--no-video"]) == 0  # fmt: skip
+    with open(os.path.join(out, "report.json")) as f:
+        rep = json.load(f)
+    assert rep["motion"]["model"] == "vision" and rep["motion"]["frames"] == 20
+    assert ("tracking" in rep) == shipped.available("controller")
+    out = str(tmp_path / "text")
+    assert main(["run", "a person waves", "--out", out, "--time", "1s", "--no-physics",
+                 "--no-video"]) == 0  # fmt: skip
+    with open(os.path.join(out, "report.json")) as f:
+        rep = json.load(f)
+    assert rep["motion"]["model"] == "text" and "tracking" not in rep
