@@ -54,7 +54,7 @@ def run_physics(lm, tok, tracker, prompt, key, chunk_steps, steps):
     tracker.restart()
     chunks = stream_joints(tok, stream_motion(lm, prompt, key, chunk_steps=chunk_steps,
                                               min_steps=steps, max_steps=steps))  # fmt: skip
-    out = track_stream(chunks, tracker, tok.fps)
+    out = track_stream(chunks, tracker)
     t = out["times"]
     seconds = len(out["joints"]) / tok.fps
     return {"first_frame_s": t["first_frame_s"], "first_physics_step_s": t["first_step_s"],

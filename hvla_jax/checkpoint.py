@@ -212,6 +212,14 @@ def read_export(model_dir: str) -> dict[str, Any] | None:
     return meta
 
 
+def check_export_step(meta: dict[str, Any], step: int | None, model_dir: str) -> None:
+    """An exported model holds one step; asking for another is an error, not a substitution."""
+    if step is not None and meta.get("step") != step:
+        raise CheckpointError(
+            f"is an export of step {meta.get('step')}; step {step} was asked for", path=model_dir
+        )
+
+
 def restore_export(model_dir: str, abstract_tree, kind: str):
     """The exported parameters of ``model_dir`` restored into ``abstract_tree``'s shapes;
     CheckpointError when the export is of another kind or does not fit."""

@@ -66,9 +66,7 @@ def _config(args: argparse.Namespace, *, saved: bool):
     if args.config:
         cfg = ppo.load_config_file(args.config)
     elif saved:
-        from hvla_jax.checkpoint import load_config_json
-
-        cfg = ppo.as_config(load_config_json(args.workdir))
+        cfg = ppo.read_config(args.workdir)
     else:
         cfg = ppo.ControllerConfig()
     sets = list(args.set)

@@ -153,7 +153,6 @@ def _stream(args, image, rng, times: dict):
     will not change -> per-frame retargeting -> the controller, which steps as soon as the
     frames it looks ahead at exist. Returns (tokens, joints, tokenizer, kind, retarget
     summary, trajectory scale, rollout, references, tracking metrics)."""
-    from hvla_jax.checkpoint import load_config_json
     from hvla_jax.control import evaluate as ev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
@@ -164,7 +163,7 @@ def _stream(args, image, rng, times: dict):
     lm, tok, kind, context, steps = _load(args, image)
     opts = _sampling(args, steps)
     fps = float(tok.fps)
-    cfg = ppo.as_config(load_config_json(args.controller))
+    cfg = ppo.read_config(args.controller)
     max_frames = opts["max_steps"] * tok.frames_per_token
     standing = R.standing_reference(dt=cfg.env.ctrl_dt)
     env, policy, info = ev.load_for_eval(args.controller, references=standing)
@@ -178,7 +177,7 @@ def _stream(args, image, rng, times: dict):
             token_chunks.append(c)
             yield c
 
-    out = track_stream(generation.stream_joints(tok, tokens_as_they_come()), tracker, fps)
+    out = track_stream(generation.stream_joints(tok, tokens_as_they_come()), tracker)
     t = out["times"]
     times.update(first_motion_frame_s=t["first_frame_s"], first_physics_step_s=t["first_step_s"],
                  stream_total_s=t["total_s"])  # fmt: skip
@@ -218,6 +217,10 @@ def run(args: argparse.Namespace) -> int:
     from hvla_jax.robot import retarget
 
     resolve_models(args)
+    if args.stream and not args.controller:
+        raise ValueError("--stream: streams into the controller; give --controller (or ship one)")
+    if args.stream and args.sim != "mujoco":
+        raise ValueError(f"--stream: the streaming tracker runs CPU MuJoCo, not --sim {args.sim}")
     os.makedirs(args.out, exist_ok=True)
     times: dict[str, float] = {}
     report: dict[str, Any] = {"instruction": args.text, "seed": args.seed}
@@ -335,12 +338,11 @@ def tracked_keypoints(rollout, index: int, scale: float, human_joints) -> np.nda
 
 
 def _track(args, qpos: np.ndarray, fps: float):
-    from hvla_jax.checkpoint import load_config_json
     from hvla_jax.control import evaluate as ev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
 
-    cfg = ppo.as_config(load_config_json(args.controller))
+    cfg = ppo.read_config(args.controller)
     refs = R.make_reference_set([qpos], fps, dt=cfg.env.ctrl_dt,
                                 min_frames=int(max(cfg.env.lookahead)) + 2)  # fmt: skip
     env, policy, info = ev.load_for_eval(args.controller, references=refs)

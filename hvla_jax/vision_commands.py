@@ -143,14 +143,13 @@ def _physics_tracker(controller: str, fps: float):
     the controller in CPU MuJoCo over every clip (as ``hvla run``)."""
     import numpy as np
 
-    from hvla_jax.checkpoint import load_config_json
     from hvla_jax.control import evaluate as cev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
     from hvla_jax.robot import retarget
     from hvla_jax.run_commands import tracked_keypoints
 
-    cfg = ppo.as_config(load_config_json(controller))
+    cfg = ppo.read_config(controller)
     dt = cfg.env.ctrl_dt
     min_frames = int(max(cfg.env.lookahead)) + 2
 

@@ -378,6 +378,8 @@ def test_exported_policy_acts_like_the_trained_one(runs, tmp_path):
     other = dict(layout, action_scale=0.9)
     with pytest.raises(CheckpointError, match="action_scale"):
         ppo.load_policy(out, expected_layout=other)
+    with pytest.raises(CheckpointError, match="an export of step"):
+        ppo.load_policy(out, step=STEPS)
 
 
 def test_streaming_tracker_steps_as_frames_arrive_and_matches_the_whole_rollout(runs):
@@ -390,10 +392,13 @@ def test_streaming_tracker_steps_as_frames_arrive_and_matches_the_whole_rollout(
     env, policy, _ = evaluate.load_for_eval(runs["workdir"], references=whole)
     expected = evaluate.rollout_mujoco(env, policy, seed=3)
     tracker = StreamingTracker(env, policy, max_frames=30, fps=20.0, seed=3)
-    steps = [tracker.extend(motion[lo:hi]) for lo, hi in ((0, 1), (1, 8), (8, 15), (15, 24))]
+    cuts = ((0, 1), (1, 8), (8, 15), (15, 24))
+    steps = [tracker.extend(motion[lo:hi]) for lo, hi in cuts]
     lookahead = max(env._config.lookahead)
-    assert steps[0] == 0 and steps == sorted(steps) and steps[-1] < int(whole.lengths[0]) - 1
-    assert steps[1] <= len(refs.resample_qpos(motion[:8], 20.0, 0.02)) - 1 - lookahead
+    # as many steps as have their lookahead frames: N control frames so far - the lookahead
+    want = [max(0, len(refs.resample_qpos(motion[:hi], 20.0, 0.02)) - lookahead) if hi > 1 else 0
+            for _, hi in cuts]  # fmt: skip
+    assert steps == want and steps[1] > 0 and steps[-1] < int(whole.lengths[0]) - 1
     got = tracker.finish()
     n = int(whole.lengths[0])
     assert got["qpos"].shape == (1, n, g1.NQ) and int(got["lengths"][0]) == n
@@ -403,3 +408,43 @@ def test_streaming_tracker_steps_as_frames_arrive_and_matches_the_whole_rollout(
     assert tracker.times["first_step_s"] > 0 and tracker.references.max_length == n
     with pytest.raises(ValueError, match="max_frames"):
         tracker.extend(np.zeros((40, g1.NQ)))
+    tracker.restart(seed=3)  # the same tracker, a new stream: nothing of the last one is left
+    with pytest.raises(ValueError, match="no reference yet"):
+        tracker.references  # noqa: B018
+    tracker.extend(motion)
+    np.testing.assert_allclose(tracker.finish()["qpos"], expected["qpos"], atol=1e-5)
+
+
+def test_initial_policy_is_the_zero_action_with_the_asked_std(runs):
+    """policy_mean_init_scale=0 and init_noise_std: Brax's tanh-normal policy starts at the
+    zero action with that exploration std in every state."""
+    layout = ppo.read_layout(runs["workdir"])
+    p = dataclasses.replace(tiny_config().ppo, policy_mean_init_scale=0.0, init_noise_std=0.3)
+    norm, policy, _ = ppo.initial_params(p, layout)
+    net = ppo.make_networks(p, layout)
+    obs = {k: jax.random.normal(jax.random.PRNGKey(i), (4, n))
+           for i, (k, n) in enumerate(layout["observation_size"].items())}  # fmt: skip
+    out = net.policy_network.apply(norm, policy, obs)
+    mean, scale = np.split(np.asarray(out), 2, axis=-1)
+    np.testing.assert_allclose(mean, 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.log1p(np.exp(scale)) + 0.001, 0.3, atol=0.02)
+    brax_default = ppo.init_params(tiny_config().ppo, layout)[1]
+    assert _leaves_equal(ppo.initial_params(tiny_config().ppo, layout)[1], brax_default)
+
+
+def test_controllers_from_before_residual_actions_are_read_as_standing_pose_ones(runs, tmp_path):
+    """config.json / observation_layout.json without env.action_mode predate it: their
+    actions were around the standing pose; a residual env refuses such a policy."""
+    old = str(tmp_path / "old")
+    shutil.copytree(runs["workdir"], old)
+    for name in ("config.json", ppo.LAYOUT_FILE):
+        path = os.path.join(old, name)
+        with open(path) as f:
+            d = json.load(f)
+        (d["env"] if name == "config.json" else d).pop("action_mode")
+        with open(path, "w") as f:
+            json.dump(d, f)
+    assert ppo.read_config(old).env.action_mode == "default"
+    layout = ppo.read_layout(runs["workdir"])
+    with pytest.raises(CheckpointError, match="action_mode: checkpoint 'default'"):
+        ppo.check_layout(ppo.read_layout(old), layout, old)

@@ -155,7 +155,9 @@ def test_exported_models_load_like_their_work_directories(pipeline, tmp_path):
     assert fp(runner.load_vision_lm(work).params) == fp(runner.load_vision_lm(e["vision"]).params)
     # no optimiser state: the exports are smaller than one checkpoint of the work directory
     size = lambda d: sum(os.path.getsize(os.path.join(r, f)) for r, _, fs in os.walk(d) for f in fs)  # noqa: E731
-    assert size(e["lm"]) < size(os.path.join(lm, "checkpoints"))
+    ckpt = os.path.join(lm, "checkpoints")
+    last = max((n for n in os.listdir(ckpt) if n.isdigit()), key=int)
+    assert size(e["lm"]) < 0.5 * size(os.path.join(ckpt, last))  # no optimiser state
     # a second export into the same folder is refused; so is an adapter on another LM
     assert main(["export", "--workdir", lm, "--out", e["lm"]]) == 2
     meta_path = os.path.join(e["vision"], "export.json")

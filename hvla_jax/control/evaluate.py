@@ -272,7 +272,7 @@ def load_for_eval(workdir: str, cfg=None, *, max_clips: int = 0, references=None
     """
     from hvla_jax.control import ppo
 
-    saved = ppo.as_config(_saved_config(workdir))
+    saved = ppo.read_config(workdir)
     cfg = saved if cfg is None else ppo.as_config(cfg)
     layout = ppo.observation_layout(cfg)
     train_cfg, params, saved_layout, step = ppo.load_policy(workdir, expected_layout=layout)
@@ -288,9 +288,3 @@ def load_for_eval(workdir: str, cfg=None, *, max_clips: int = 0, references=None
     env = ppo.make_env(cfg.env, references, evaluation=True)
     policy = ppo.make_policy_fn(train_cfg.ppo, saved_layout, params, deterministic=True)
     return env, policy, {"step": step, "layout": saved_layout, "config": ppo.to_dict(cfg)}
-
-
-def _saved_config(workdir: str) -> dict:
-    from hvla_jax.checkpoint import load_config_json
-
-    return load_config_json(workdir)

@@ -106,11 +106,12 @@ class PPOConfig:
     value_hidden_layer_sizes: tuple = (512, 256, 128)
     policy_obs_key: str = "state"
     value_obs_key: str = "privileged_state"
-    # Exploration noise at the start (Brax's learned scalar std, before the tanh), and the
-    # initial scale of the policy's mean layer: 0 starts from the zero action (with
-    # env.action_mode "reference": PD tracking of the reference), None keeps Brax's default.
-    init_noise_std: float = 1.0
+    # The first policy (:func:`initial_params`; None: Brax's own initialisation): the scale of
+    # its action mean (its last layer's mean half times this; 0 starts from the zero action,
+    # with env.action_mode "reference" PD tracking of the reference) and its exploration std
+    # (before the tanh), the same in every state at the start.
     policy_mean_init_scale: float | None = None
+    init_noise_std: float | None = None
     seed: int = 0
 
 
@@ -174,6 +175,17 @@ def as_config(cfg_or_dict: ControllerConfig | Mapping[str, Any]) -> ControllerCo
     from hvla_jax.config import from_dict
 
     return from_dict(ControllerConfig, dict(cfg_or_dict))
+
+
+def read_config(workdir: str) -> ControllerConfig:
+    """The ControllerConfig a work (or exported) directory was trained with (its config.json).
+    A config written before ``env.action_mode`` existed was around the standing pose."""
+    from hvla_jax.checkpoint import load_config_json
+
+    d = load_config_json(workdir)
+    if isinstance(d.get("env"), dict):
+        d = {**d, "env": {"action_mode": "default", **d["env"]}}
+    return as_config(d)
 
 
 def load_config_file(path: str) -> ControllerConfig:
@@ -269,6 +281,9 @@ _LAYOUT_KEYS = (
 
 
 def layout_diff(saved: Mapping[str, Any], expected: Mapping[str, Any]) -> list[str]:
+    # Layouts written before actions could be residuals around the reference were around the
+    # standing pose.
+    saved = {"action_mode": "default", **saved}
     out = []
     for k in _LAYOUT_KEYS:
         a, b = saved.get(k), expected.get(k)
@@ -449,22 +464,12 @@ def save_reference_set(path: str, r: refs.ReferenceSet) -> None:
 def network_factory(p: PPOConfig):
     from brax.training.agents.ppo import networks as ppo_networks
 
-    mean_init = {}
-    if p.policy_mean_init_scale is not None:
-        scale = float(p.policy_mean_init_scale)
-        mean_init["mean_kernel_init_fn"] = (
-            (lambda: jax.nn.initializers.zeros)
-            if scale == 0
-            else functools.partial(jax.nn.initializers.variance_scaling, scale, "fan_in", "uniform")
-        )
     return functools.partial(
         ppo_networks.make_ppo_networks,
         policy_hidden_layer_sizes=tuple(p.policy_hidden_layer_sizes),
         value_hidden_layer_sizes=tuple(p.value_hidden_layer_sizes),
         policy_obs_key=p.policy_obs_key,
         value_obs_key=p.value_obs_key,
-        init_noise_std=float(p.init_noise_std),
-        **mean_init,
     )
 
 
@@ -493,6 +498,32 @@ def init_params(p: PPOConfig, layout: Mapping[str, Any], seed: int = 0):
         net.policy_network.init(k1),
         net.value_network.init(k2),
     )
+
+
+def initial_params(p: PPOConfig, layout: Mapping[str, Any], seed: int = 0):
+    """:func:`init_params` with the first policy set by ``p.policy_mean_init_scale`` and
+    ``p.init_noise_std``: Brax's tanh-normal policy's last layer outputs [mean, scale] (scale
+    = softplus(.) + 0.001); the mean half of its kernel and bias is multiplied by the mean
+    scale, the scale half's kernel by 0.01 and its bias set so that the std starts at
+    ``init_noise_std`` everywhere."""
+    norm, policy, value = init_params(p, layout, seed)
+    if p.policy_mean_init_scale is None and p.init_noise_std is None:
+        return norm, policy, value
+    layers = policy["params"]
+    last = max(layers, key=lambda k: int(k.split("_")[-1]))
+    kernel, bias = layers[last]["kernel"], layers[last]["bias"]
+    n = kernel.shape[-1] // 2
+    if p.policy_mean_init_scale is not None:
+        m = float(p.policy_mean_init_scale)
+        kernel, bias = kernel.at[:, :n].multiply(m), bias.at[:n].multiply(m)
+    if p.init_noise_std is not None:
+        std = float(p.init_noise_std)
+        if not std > 0.001:
+            raise ValueError(f"ppo.init_noise_std: expected > 0.001, got {std}")
+        kernel = kernel.at[:, n:].multiply(0.01)
+        bias = bias.at[n:].set(float(np.log(np.expm1(std - 0.001))))  # softplus^-1
+    layers = {**layers, last: {**layers[last], "kernel": kernel, "bias": bias}}
+    return norm, {**policy, "params": layers}, value
 
 
 def _params_tree(params) -> dict[str, Any]:
@@ -665,6 +696,8 @@ def train_controller(
         return TrainResult(restored, done, done, {}, layout, [], 0.0)
     if restored is not None:
         print_fn(f"resuming from env step {done} ({workdir}/checkpoints/{done})")
+    elif p.policy_mean_init_scale is not None or p.init_noise_std is not None:
+        restored = initial_params(p, layout, p.seed)  # Brax starts from what it restores
 
     if references is None or eval_references is None:
         loaded = load_references(
@@ -760,7 +793,7 @@ def load_policy(
     """
     from hvla_jax import checkpoint as ck
 
-    saved_cfg = as_config(ck.load_config_json(workdir))
+    saved_cfg = read_config(workdir)
     layout_path = os.path.join(workdir, LAYOUT_FILE)
     saved_layout = read_layout(workdir)
     if expected_layout is not None:
@@ -768,10 +801,11 @@ def load_policy(
     template = init_params(saved_cfg.ppo, saved_layout)
     meta = ck.read_export(workdir)
     if meta is not None:
+        ck.check_export_step(meta, step, workdir)
         tree = _params_tree(template)
         tree = ck.restore_export(workdir, {k: tree[k] for k in ("normalizer", "policy")}, "policy")
         tree["value"] = template[2]
-        return saved_cfg, _params_from_tree(tree, template), saved_layout, int(meta["step"])
+        return saved_cfg, _params_from_tree(tree, template), saved_layout, int(meta.get("step", 0))
     ckpt = _checkpointer(saved_cfg, workdir)
     try:
         step = ckpt.latest_step() if step is None else step

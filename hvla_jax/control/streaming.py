@@ -7,10 +7,11 @@ frames it looks at exist (CPU MuJoCo physics, as :func:`hvla_jax.control.evaluat
     rollout = tracker.finish()                # the rest, then rollout_mujoco's dict
 
 The reference set is rebuilt from all frames received so far (padded to ``max_frames`` so the
-jitted policy step compiles once) each time a chunk arrives. Control step ``t`` runs once
-the reference reaches ``t + max(lookahead) + margin`` control frames: the policy sees the
-lookahead frames, and the last frames of a prefix can still move when the next chunk changes
-their interpolation and finite-difference velocities.
+jitted policy step compiles once) each time a chunk arrives. Control step ``t`` (the action
+taken at the t-th state) runs once the reference has ``t + max(lookahead) + 1`` control frames
+(``+ margin``): the policy looks at frames up to ``t + max(lookahead)``. Frames that exist never
+change as later ones arrive (linear resampling reads only existing frames; the streamed
+motion frames and their retargeting are final), so the rollout is the one of the whole motion.
 """
 
 from __future__ import annotations
@@ -37,11 +38,11 @@ class StreamingTracker:
     env: a TrackingEnv (evaluation config: no noise or pushes), used for its model, its
       observation and its PD targets; its own references are replaced by the streamed ones.
     max_frames: the most motion frames (at ``fps``) the stream will bring.
-    margin: control frames held back from the end of a prefix (see the module docstring).
+    margin: extra control frames held back from the end of a prefix (0 needs none).
     """
 
     def __init__(self, env: TrackingEnv, policy, *, max_frames: int, fps: float,
-                 seed: int = 0, margin: int = 3):  # fmt: skip
+                 seed: int = 0, margin: int = 0):  # fmt: skip
         self.env, self.policy, self.fps = env, policy, float(fps)
         self.dt = float(env.dt)
         self.max_frames = int(max_frames)
@@ -64,8 +65,7 @@ class StreamingTracker:
             dx = mjx.kinematics(e.mjx_model, template.replace(qpos=frames_q))
             obs = e._get_obs(dx.replace(qpos=qpos, qvel=qvel), info)
             action, _ = policy(obs, key)
-            kp = kin.keypoints_from_frames(e._tree, dx.xpos, dx.xmat)
-            return action, e.motor_targets(action, info), kp
+            return action, e.motor_targets(action, info)
 
         self._act = act
 
@@ -76,6 +76,7 @@ class StreamingTracker:
         self.key = jax.random.PRNGKey(seed)
         self.frames = np.zeros((0, g1.NQ))
         self.ref = None
+        self._ctrl_len = 0
         self.t = 0  # control steps done
         self.qs, self.fall, self.lost, self.nan = [], [], [], []
         self.times: dict[str, float] = {}
@@ -95,7 +96,7 @@ class StreamingTracker:
         self.frames = np.concatenate([self.frames, q])
         if len(self.frames) >= 2:
             self._rebuild()
-            self._run(until=self._ctrl_len - 1 - self.lookahead - self.margin)
+            self._run(until=self._ctrl_len - self.lookahead - self.margin)
         return self.t
 
     def finish(self) -> dict:
@@ -121,6 +122,8 @@ class StreamingTracker:
     @property
     def references(self) -> R.ReferenceSet:
         """The streamed reference (trimmed to what arrived), for metrics and videos."""
+        if self.ref is None:
+            raise ValueError("no reference yet: the stream has brought fewer than 2 frames")
         n = self._ctrl_len
         return R.ReferenceSet(
             qpos=self.ref.qpos[:, :n], qvel=self.ref.qvel[:, :n],
@@ -151,15 +154,15 @@ class StreamingTracker:
         self.qs, self.fall, self.lost, self.nan = [d.qpos.copy()], [False], [False], [False]
 
     def _run(self, until: int) -> None:
-        """Control steps up to (not past) reference frame ``until``."""
-        if self.t == 0 and not self.qs:
-            self._reset()
+        """Control steps while fewer than ``until`` have run."""
+        if self.t == 0 and not self.qs and until > 0:
+            self._reset()  # once the first step can run: frames 0 and 1 are final by then
         cfg = self.env._config
         d, m = self.data, self.model
         ref_kp = np.asarray(self.ref.keypoints[0])
         while self.t < until:
             self.key, k = jax.random.split(self.key)
-            action, targets, _ = self._act(self.ref, d.qpos, d.qvel, self._frames_q, self.info, k)
+            action, targets = self._act(self.ref, d.qpos, d.qvel, self._frames_q, self.info, k)
             d.ctrl[:] = np.asarray(targets, np.float64)
             for _ in range(self.env.n_substeps):
                 self._frames_q = d.qpos.copy()
@@ -184,7 +187,7 @@ def _unit_quat() -> np.ndarray:
     return q
 
 
-def track_stream(frame_chunks, tracker: StreamingTracker, fps: float, config=None) -> dict:
+def track_stream(frame_chunks, tracker: StreamingTracker, config=None) -> dict:
     """Retarget each chunk of human frames [n, 15, 3] as it arrives
     (:func:`hvla_jax.robot.retarget.stream_retarget`) and hand it to ``tracker``.
 
@@ -195,6 +198,7 @@ def track_stream(frame_chunks, tracker: StreamingTracker, fps: float, config=Non
     from hvla_jax.robot import retarget as rt
 
     config = config or rt.RetargetConfig()
+    fps = tracker.fps
     t0 = time.perf_counter()
     times: dict[str, float] = {}
     joints, qpos, errors = [], [], []

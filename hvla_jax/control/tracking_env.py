@@ -373,9 +373,8 @@ class TrackingEnv(mjx_env.MjxEnv):
     def motor_targets(self, action: jax.Array, info: dict[str, Any]) -> jax.Array:
         """PD targets [29] for ``action`` taken at ``info``'s step (before it is advanced)."""
         cfg = self._config
-        if cfg.action_mode == "reference":
-            last = self._ref.lengths[info["clip"]] - 1
-            frame = jnp.minimum(info["start"] + info["step"] + 1, last)
+        if cfg.action_mode == "reference":  # the frame the state after this step should match
+            frame = self._frame({**info, "step": info["step"] + 1})
             base = self._ref.qpos[info["clip"], frame, g1.ROOT_QPOS :]
         else:
             base = self._default_pose

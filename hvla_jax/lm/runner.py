@@ -28,6 +28,7 @@ from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
 from hvla_jax.checkpoint import (
     Checkpointer,
+    check_export_step,
     copy_model_files,
     load_config_json,
     read_export,
@@ -361,7 +362,9 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
     base = read_vocab_and_text(workdir)
     rng = jax.random.PRNGKey(0)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))
-    if read_export(workdir) is not None:
+    meta = read_export(workdir)
+    if meta is not None:
+        check_export_step(meta, step, workdir)
         params = restore_export(workdir, abstract_params, "lm")
     else:
         tcfg = cfg.lm_train

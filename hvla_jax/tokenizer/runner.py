@@ -26,6 +26,7 @@ from hvla_jax import config as cfg_lib
 from hvla_jax import features as F
 from hvla_jax.checkpoint import (
     Checkpointer,
+    check_export_step,
     config_diff,
     copy_model_files,
     load_config_json,
@@ -218,7 +219,9 @@ def load_tokenizer(
     tk, tcfg = cfg.tokenizer, cfg.tokenizer_train
     x0 = jnp.zeros((2, tcfg.window, F.FEATURE_DIM), jnp.float32)
     abstract = jax.eval_shape(lambda: init_state(tk, tcfg, x0, jax.random.PRNGKey(0)))
-    if read_export(workdir) is not None:
+    meta = read_export(workdir)
+    if meta is not None:
+        check_export_step(meta, step, workdir)
         tree = restore_export(
             workdir, {"params": abstract.params, "codebook": abstract.vq.codebook}, "tokenizer"
         )

@@ -36,6 +36,7 @@ from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
 from hvla_jax.checkpoint import (
     Checkpointer,
+    check_export_step,
     copy_model_files,
     load_config_json,
     params_fingerprint,
@@ -354,7 +355,13 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
     rng = jax.random.PRNGKey(0)
     meta = read_export(workdir)
     if meta is not None:
-        lm_dir = os.path.normpath(os.path.join(workdir, meta.get("lm", "")))
+        check_export_step(meta, step, workdir)
+        if not meta.get("lm"):
+            raise CheckpointError(
+                "export.json names no language model ('lm': the exported LM folder, relative)",
+                path=os.path.join(workdir, "export.json"),
+            )
+        lm_dir = os.path.normpath(os.path.join(workdir, meta["lm"]))
         lm = load_lm(lm_dir)
         if params_fingerprint(lm.params) != meta.get("lm_fingerprint"):
             raise CheckpointError(
