@@ -212,22 +212,30 @@ def read_export(model_dir: str) -> dict[str, Any] | None:
     return meta
 
 
-def check_export_step(meta: dict[str, Any], step: int | None, model_dir: str) -> None:
-    """An exported model holds one step; asking for another is an error, not a substitution."""
-    if step is not None and meta.get("step") != step:
-        raise CheckpointError(
-            f"is an export of step {meta.get('step')}; step {step} was asked for", path=model_dir
-        )
+def write_export(src_dir: str, out_dir: str, tree, *, kind: str, files: tuple[str, ...],
+                 step: int | None = None, **meta: Any) -> str:  # fmt: skip
+    """Export ``tree`` (the parameters inference needs) of the model trained in ``src_dir``:
+    :func:`save_export` with its kind, source and step (default: the latest under
+    ``src_dir``), and a copy of the named side files (config, vocabulary, statistics...)."""
+    save_export(out_dir, tree, {"kind": kind, "source": src_dir,
+                                "step": source_step(src_dir, step), **meta})  # fmt: skip
+    copy_model_files(src_dir, out_dir, files)
+    return out_dir
 
 
-def restore_export(model_dir: str, abstract_tree, kind: str):
+def restore_export(model_dir: str, abstract_tree, kind: str, step: int | None = None):
     """The exported parameters of ``model_dir`` restored into ``abstract_tree``'s shapes;
-    CheckpointError when the export is of another kind or does not fit."""
+    CheckpointError when the export is of another kind, of another ``step`` than one asked
+    for (an export holds one step), or does not fit."""
     meta = read_export(model_dir)
     if meta is None:
         raise CheckpointError("not an exported model (no export.json)", path=model_dir)
     if meta["kind"] != kind:
         raise CheckpointError(f"is an exported {meta['kind']}, expected a {kind}", path=model_dir)
+    if step is not None and meta.get("step") != step:
+        raise CheckpointError(
+            f"is an export of step {meta.get('step')}; step {step} was asked for", path=model_dir
+        )
     default = jax.sharding.SingleDeviceSharding(jax.devices()[0])
     target = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=default), abstract_tree

@@ -448,3 +448,22 @@ def test_controllers_from_before_residual_actions_are_read_as_standing_pose_ones
     layout = ppo.read_layout(runs["workdir"])
     with pytest.raises(CheckpointError, match="action_mode: checkpoint 'default'"):
         ppo.check_layout(ppo.read_layout(old), layout, old)
+
+
+def test_hvla_run_streams_into_the_controller(runs, tmp_path):
+    """``hvla run --stream`` (the shipped language model and tokenizer, this controller):
+    the report's physics comes from the stream; what --stream cannot do is refused."""
+    from hvla_jax.cli import main
+
+    out = str(tmp_path / "stream")
+    assert main(["run", "a person waves", "--controller", runs["workdir"], "--stream",
+                 "--time", "1s", "--no-video", "--out", out]) == 0  # fmt: skip
+    with open(os.path.join(out, "report.json")) as f:
+        rep = json.load(f)
+    assert rep["tracking"]["streamed"] is True and rep["motion"]["frames"] == 20
+    t = rep["timings_s"]
+    assert 0 < t["first_motion_frame_s"] <= t["first_physics_step_s"] <= t["stream_total_s"]
+    assert rep["retarget"]["frames"] == 20 and np.isfinite(rep["tracking"]["mpjpe_mm"])
+    for extra in (["--no-physics"], ["--sim", "mjx", "--controller", runs["workdir"]]):
+        assert main(["run", "a person waves", "--stream", "--time", "1s", "--no-video",
+                     "--out", out, *extra]) == 2  # fmt: skip

@@ -24,6 +24,7 @@ termination, so one clip can count in both), ``tracked_fraction`` (frames tracke
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -105,74 +106,96 @@ def rollout_mjx(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 0) 
     }
 
 
+class MujocoStepper:
+    """The controller on CPU MuJoCo, one control step at a time: the env's observation
+    (:meth:`TrackingEnv._get_obs` on qpos, qvel and the body frames ``mjx.kinematics`` gives
+    for the qpos before the last substep, where ``mjx.step`` leaves them), the policy and the
+    env's PD targets, jitted once with the reference set as an argument; the PD targets held
+    for the env's substeps of ``mujoco.mj_step``; the env's termination tests on the frames it
+    reads. Used by :func:`rollout_mujoco` and :class:`hvla_jax.control.streaming.StreamingTracker`."""
+
+    def __init__(self, env: TrackingEnv, policy: Policy):
+        self.env = env
+        self.model = env.mj_model
+        self.data = mujoco.MjData(self.model)
+        self.pelvis = int(g1.body_ids([g1.ROOT_BODY], self.model)[0])
+        self.tree = env._tree
+        template = mjx.make_data(env.mjx_model)
+
+        @jax.jit
+        def act(ref, qpos, qvel, frames_q, info, key):
+            e = copy.copy(env)
+            e._ref = ref
+            info = dict(info)
+            dx = mjx.kinematics(e.mjx_model, template.replace(qpos=frames_q))
+            obs = e._get_obs(dx.replace(qpos=qpos, qvel=qvel), info)
+            action, _ = policy(obs, key)
+            return action, e.motor_targets(action, info)
+
+        self._act = act
+
+    def reset(self, qpos: np.ndarray, qvel: np.ndarray, clip: int, key: jax.Array) -> np.ndarray:
+        """Start in the reference state (qpos [36], qvel [35]) of clip ``clip``; its qpos."""
+        d = self.data
+        mujoco.mj_resetData(self.model, d)
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.ctrl[:] = d.qpos[g1.ROOT_QPOS :]
+        mujoco.mj_forward(self.model, d)
+        self._frames_q = d.qpos.copy()  # the qpos the body frames were computed from
+        self.info = {"rng": key, "clip": jnp.int32(clip), "start": jnp.int32(0),
+                     "step": jnp.int32(0), "last_act": jnp.zeros(g1.NU)}  # fmt: skip
+        return d.qpos.copy()
+
+    def step(self, ref, key: jax.Array, ref_keypoints: np.ndarray):
+        """One control step on reference set ``ref``; ``ref_keypoints`` [15, 3]: the frame
+        the new state should match. Returns (qpos [36], fall, lost, nan)."""
+        cfg = self.env._config
+        d = self.data
+        action, targets = self._act(ref, d.qpos, d.qvel, self._frames_q, self.info, key)
+        d.ctrl[:] = np.asarray(targets, np.float64)
+        for _ in range(self.env.n_substeps):
+            self._frames_q = d.qpos.copy()  # mj_step computes the frames before integrating
+            mujoco.mj_step(self.model, d)
+        self.info["step"] = self.info["step"] + 1
+        self.info["last_act"] = jnp.asarray(action, jnp.float32)
+        err = np.linalg.norm(_frames_keypoints(self.tree, d) - ref_keypoints, axis=-1).mean()
+        return (
+            d.qpos.copy(),
+            bool(d.xpos[self.pelvis, 2] < cfg.termination.min_pelvis_height),
+            bool(err > cfg.termination.max_keypoint_error),
+            bool(~np.isfinite(d.qpos).all() or ~np.isfinite(d.qvel).all()),
+        )
+
+
 def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 0) -> dict:
     """The same as :func:`rollout_mjx` with CPU MuJoCo physics (``mujoco.mj_step``), one clip
-    after another; the policy and the observation function run jitted on the host."""
-    cfg = env._config
+    after another (:class:`MujocoStepper`)."""
     ref = env.references
     clips = np.arange(ref.num_clips) if clips is None else np.asarray(clips)
-    model = env.mj_model
-    data = mujoco.MjData(model)
-    pelvis = int(g1.body_ids([g1.ROOT_BODY], model)[0])
     ref_q = np.asarray(ref.qpos)
     ref_v = np.asarray(ref.qvel)
     ref_kp = np.asarray(ref.keypoints)
     lengths = np.asarray(ref.lengths)
     L = ref.max_length
-    tree = env._tree
-
-    template = mjx.make_data(env.mjx_model)
-
-    @jax.jit
-    def act(qpos, qvel, qpos_frames, info, key):
-        info = dict(info)
-        dx = mjx.kinematics(env.mjx_model, template.replace(qpos=qpos_frames))
-        obs = env._get_obs(dx.replace(qpos=qpos, qvel=qvel), info)
-        action, _ = policy(obs, key)
-        return action, env.motor_targets(action, info)
+    stepper = MujocoStepper(env, policy)
 
     key = jax.random.PRNGKey(seed)
     out = {k: [] for k in ("qpos", "fall", "lost", "nan")}
     for clip in clips:
-        mujoco.mj_resetData(model, data)
-        data.qpos[:] = ref_q[clip, 0]
-        data.qvel[:] = ref_v[clip, 0]
-        data.ctrl[:] = ref_q[clip, 0, g1.ROOT_QPOS :]
-        mujoco.mj_forward(model, data)
-        frames_q = data.qpos.copy()  # the qpos the body frames were computed from
         key, k_info = jax.random.split(key)
-        info = {
-            "rng": k_info,
-            "clip": jnp.int32(clip),
-            "start": jnp.int32(0),
-            "step": jnp.int32(0),
-            "last_act": jnp.zeros(g1.NU),
-        }
-        qs, falls, losts, nans = [data.qpos.copy()], [False], [False], [False]
+        rows = [(stepper.reset(ref_q[clip, 0], ref_v[clip, 0], clip, k_info), False, False, False)]
         for t in range(1, L):
             key, k = jax.random.split(key)
-            action, targets = act(data.qpos, data.qvel, frames_q, info, k)
-            action = np.asarray(action, np.float64)
-            data.ctrl[:] = np.asarray(targets, np.float64)
-            for _ in range(env.n_substeps):
-                frames_q = data.qpos.copy()  # mj_step computes the frames before integrating
-                mujoco.mj_step(model, data)
-            info["step"] = jnp.int32(t)
-            info["last_act"] = jnp.asarray(action, jnp.float32)
-            # the env's termination tests, on the same (one-substep-old) body frames it reads
-            frame = min(t, lengths[clip] - 1)
-            kp = _frames_keypoints(tree, data)
-            err = np.linalg.norm(kp - ref_kp[clip, frame], axis=-1).mean()
-            qs.append(data.qpos.copy())
-            falls.append(bool(data.xpos[pelvis, 2] < cfg.termination.min_pelvis_height))
-            losts.append(bool(err > cfg.termination.max_keypoint_error))
-            nans.append(bool(~np.isfinite(data.qpos).all() or ~np.isfinite(data.qvel).all()))
-        for k, v in zip(("qpos", "fall", "lost", "nan"), (qs, falls, losts, nans), strict=True):
-            out[k].append(np.asarray(v))
+            rows.append(stepper.step(ref, k, ref_kp[clip, min(t, lengths[clip] - 1)]))
+        for name, column in zip(
+            ("qpos", "fall", "lost", "nan"), zip(*rows, strict=True), strict=True
+        ):
+            out[name].append(np.asarray(column))
     qpos = np.stack(out["qpos"]).astype(np.float32)
     return {
         "qpos": qpos,
-        "keypoints": np.asarray(kin.keypoints(tree, jnp.asarray(qpos))),
+        "keypoints": np.asarray(kin.keypoints(env._tree, jnp.asarray(qpos))),
         "fall": np.stack(out["fall"]),
         "lost": np.stack(out["lost"]),
         "nan": np.stack(out["nan"]),

@@ -801,9 +801,9 @@ def load_policy(
     template = init_params(saved_cfg.ppo, saved_layout)
     meta = ck.read_export(workdir)
     if meta is not None:
-        ck.check_export_step(meta, step, workdir)
         tree = _params_tree(template)
-        tree = ck.restore_export(workdir, {k: tree[k] for k in ("normalizer", "policy")}, "policy")
+        want = {k: tree[k] for k in ("normalizer", "policy")}
+        tree = ck.restore_export(workdir, want, "policy", step)
         tree["value"] = template[2]
         return saved_cfg, _params_from_tree(tree, template), saved_layout, int(meta.get("step", 0))
     ckpt = _checkpointer(saved_cfg, workdir)
@@ -827,7 +827,6 @@ def export_policy(workdir: str, out_dir: str, *, step: int | None = None) -> str
 
     _, params, _, step = load_policy(workdir, step=step)
     tree = _params_tree(params)
-    meta = {"kind": "policy", "source": workdir, "step": int(step)}
-    ck.save_export(out_dir, {k: tree[k] for k in ("normalizer", "policy")}, meta)
-    ck.copy_model_files(workdir, out_dir, ("config.json", LAYOUT_FILE, "eval.json"))
-    return out_dir
+    return ck.write_export(workdir, out_dir, {k: tree[k] for k in ("normalizer", "policy")},
+                           kind="policy", files=("config.json", LAYOUT_FILE, "eval.json"),
+                           step=step)  # fmt: skip

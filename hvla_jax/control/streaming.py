@@ -16,17 +16,14 @@ motion frames and their retargeting are final), so the rollout is the one of the
 
 from __future__ import annotations
 
-import copy
 import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
-from mujoco import mjx
 
 from hvla_jax.control import references as R
-from hvla_jax.control.evaluate import _frames_keypoints
+from hvla_jax.control.evaluate import MujocoStepper
 from hvla_jax.control.tracking_env import TrackingEnv
 from hvla_jax.robot import g1
 from hvla_jax.robot import kinematics as kin
@@ -50,24 +47,9 @@ class StreamingTracker:
         self.lookahead = int(np.max(env._config.lookahead))
         self.capacity = len(R.resample_qpos(np.zeros((self.max_frames, g1.NQ)) + _unit_quat(),
                                             self.fps, self.dt))  # fmt: skip
-        self.model = env.mj_model
-        self.data = mujoco.MjData(self.model)
-        self.pelvis = int(g1.body_ids([g1.ROOT_BODY], self.model)[0])
+        self.stepper = MujocoStepper(env, policy)
         self.tree = env._tree
         self.restart(seed)
-        template = mjx.make_data(env.mjx_model)
-
-        @jax.jit
-        def act(ref, qpos, qvel, frames_q, info, key):
-            e = copy.copy(env)
-            e._ref = ref
-            info = dict(info)
-            dx = mjx.kinematics(e.mjx_model, template.replace(qpos=frames_q))
-            obs = e._get_obs(dx.replace(qpos=qpos, qvel=qvel), info)
-            action, _ = policy(obs, key)
-            return action, e.motor_targets(action, info)
-
-        self._act = act
 
     # ----------------------------------------------------------------------------------------
 
@@ -140,45 +122,24 @@ class StreamingTracker:
         ref = R.make_reference_set([pad], 1.0 / self.dt, dt=self.dt)
         self.ref = ref.replace(lengths=jnp.array([self._ctrl_len], jnp.int32))
 
-    def _reset(self) -> None:
-        d, m = self.data, self.model
-        mujoco.mj_resetData(m, d)
-        d.qpos[:] = np.asarray(self.ref.qpos[0, 0])
-        d.qvel[:] = np.asarray(self.ref.qvel[0, 0])
-        d.ctrl[:] = d.qpos[g1.ROOT_QPOS :]
-        mujoco.mj_forward(m, d)
-        self._frames_q = d.qpos.copy()
-        self.key, k = jax.random.split(self.key)
-        self.info = {"rng": k, "clip": jnp.int32(0), "start": jnp.int32(0),
-                     "step": jnp.int32(0), "last_act": jnp.zeros(g1.NU)}  # fmt: skip
-        self.qs, self.fall, self.lost, self.nan = [d.qpos.copy()], [False], [False], [False]
-
     def _run(self, until: int) -> None:
         """Control steps while fewer than ``until`` have run."""
         if self.t == 0 and not self.qs and until > 0:
-            self._reset()  # once the first step can run: frames 0 and 1 are final by then
-        cfg = self.env._config
-        d, m = self.data, self.model
+            # once the first step can run: frames 0 and 1 are final by then
+            self.key, k = jax.random.split(self.key)
+            q0 = self.stepper.reset(np.asarray(self.ref.qpos[0, 0]),
+                                    np.asarray(self.ref.qvel[0, 0]), 0, k)  # fmt: skip
+            self.qs, self.fall, self.lost, self.nan = [q0], [False], [False], [False]
         ref_kp = np.asarray(self.ref.keypoints[0])
         while self.t < until:
             self.key, k = jax.random.split(self.key)
-            action, targets = self._act(self.ref, d.qpos, d.qvel, self._frames_q, self.info, k)
-            d.ctrl[:] = np.asarray(targets, np.float64)
-            for _ in range(self.env.n_substeps):
-                self._frames_q = d.qpos.copy()
-                mujoco.mj_step(m, d)
+            q, fall, lost, nan = self.stepper.step(
+                self.ref, k, ref_kp[min(self.t + 1, self._ctrl_len - 1)]
+            )
             self.t += 1
             if self.t == 1:
                 self.times["first_step_s"] = time.perf_counter() - self._t0
-            self.info["step"] = jnp.int32(self.t)
-            self.info["last_act"] = jnp.asarray(action, jnp.float32)
-            frame = min(self.t, self._ctrl_len - 1)
-            kp = _frames_keypoints(self.tree, d)
-            err = np.linalg.norm(kp - ref_kp[frame], axis=-1).mean()
-            self.qs.append(d.qpos.copy())
-            self.fall.append(bool(d.xpos[self.pelvis, 2] < cfg.termination.min_pelvis_height))
-            self.lost.append(bool(err > cfg.termination.max_keypoint_error))
-            self.nan.append(bool(~np.isfinite(d.qpos).all() or ~np.isfinite(d.qvel).all()))
+            self.qs.append(q), self.fall.append(fall), self.lost.append(lost), self.nan.append(nan)
 
 
 def _unit_quat() -> np.ndarray:

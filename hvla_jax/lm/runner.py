@@ -28,13 +28,10 @@ from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
 from hvla_jax.checkpoint import (
     Checkpointer,
-    check_export_step,
-    copy_model_files,
     load_config_json,
     read_export,
     restore_export,
-    save_export,
-    source_step,
+    write_export,
 )
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import flops as lm_flops
@@ -362,10 +359,8 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
     base = read_vocab_and_text(workdir)
     rng = jax.random.PRNGKey(0)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))
-    meta = read_export(workdir)
-    if meta is not None:
-        check_export_step(meta, step, workdir)
-        params = restore_export(workdir, abstract_params, "lm")
+    if read_export(workdir) is not None:
+        params = restore_export(workdir, abstract_params, "lm", step)
     else:
         tcfg = cfg.lm_train
         tx = make_optimizer(tcfg)
@@ -396,10 +391,7 @@ def export_lm(workdir: str, out_dir: str, *, step: int | None = None) -> str:
     """A params-only copy of a trained language model (no optimiser state) in ``out_dir``,
     loadable by :func:`load_lm` like the work directory itself."""
     model = load_lm(workdir, step=step)
-    meta = {"kind": "lm", "source": workdir, "step": source_step(workdir, step)}
-    save_export(out_dir, model.params, meta)
-    copy_model_files(workdir, out_dir, MODEL_FILES)
-    return out_dir
+    return write_export(workdir, out_dir, model.params, kind="lm", files=MODEL_FILES, step=step)
 
 
 def read_vocab_and_text(workdir: str) -> dict[str, Any]:

@@ -26,14 +26,11 @@ from hvla_jax import config as cfg_lib
 from hvla_jax import features as F
 from hvla_jax.checkpoint import (
     Checkpointer,
-    check_export_step,
     config_diff,
-    copy_model_files,
     load_config_json,
     read_export,
     restore_export,
-    save_export,
-    source_step,
+    write_export,
 )
 from hvla_jax.errors import CheckpointError, MotionDataError
 from hvla_jax.progress import make_progress_fn
@@ -219,12 +216,9 @@ def load_tokenizer(
     tk, tcfg = cfg.tokenizer, cfg.tokenizer_train
     x0 = jnp.zeros((2, tcfg.window, F.FEATURE_DIM), jnp.float32)
     abstract = jax.eval_shape(lambda: init_state(tk, tcfg, x0, jax.random.PRNGKey(0)))
-    meta = read_export(workdir)
-    if meta is not None:
-        check_export_step(meta, step, workdir)
-        tree = restore_export(
-            workdir, {"params": abstract.params, "codebook": abstract.vq.codebook}, "tokenizer"
-        )
+    if read_export(workdir) is not None:
+        want = {"params": abstract.params, "codebook": abstract.vq.codebook}
+        tree = restore_export(workdir, want, "tokenizer", step)
         return api.MotionTokenizer(
             params=tree["params"], codebook=tree["codebook"], mean=jnp.asarray(stats.mean),
             std=jnp.asarray(stats.std), cfg=tk, fps=float(cfg.data.fps),
@@ -241,17 +235,9 @@ def export_tokenizer(workdir: str, out_dir: str, *, step: int | None = None) -> 
     """A params-only copy of a trained tokenizer (what encoding and decoding need) in
     ``out_dir``, loadable by :func:`load_tokenizer` like the work directory itself."""
     tok = load_tokenizer(workdir, step=step)
-    save_export(
-        out_dir,
-        {"params": tok.params, "codebook": tok.codebook},
-        {
-            "kind": "tokenizer",
-            "source": workdir,
-            "step": source_step(workdir, step),
-        },
-    )
-    copy_model_files(workdir, out_dir, ("config.json", "stats.npz", "eval.json"))
-    return out_dir
+    return write_export(workdir, out_dir, {"params": tok.params, "codebook": tok.codebook},
+                        kind="tokenizer", files=("config.json", "stats.npz", "eval.json"),
+                        step=step)  # fmt: skip
 
 
 def summarize(metrics: dict[str, Any]) -> str:

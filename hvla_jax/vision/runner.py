@@ -22,7 +22,6 @@ import dataclasses
 import functools
 import json
 import os
-import shutil
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -36,14 +35,12 @@ from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
 from hvla_jax.checkpoint import (
     Checkpointer,
-    check_export_step,
     copy_model_files,
     load_config_json,
     params_fingerprint,
     read_export,
     restore_export,
-    save_export,
-    source_step,
+    write_export,
 )
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import flops as lm_flops
@@ -166,10 +163,7 @@ def make_batch(
 
 
 def _copy_lm_files(lm_dir: str, workdir: str) -> None:
-    for name in _LM_FILES:
-        src = os.path.join(lm_dir, name)
-        if os.path.exists(src):
-            shutil.copy(src, os.path.join(workdir, name))
+    copy_model_files(lm_dir, workdir, _LM_FILES)
 
 
 def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarray]:
@@ -355,7 +349,6 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
     rng = jax.random.PRNGKey(0)
     meta = read_export(workdir)
     if meta is not None:
-        check_export_step(meta, step, workdir)
         if not meta.get("lm"):
             raise CheckpointError(
                 "export.json names no language model ('lm': the exported LM folder, relative)",
@@ -370,7 +363,7 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
                 path=workdir,
             )
         abstract = jax.eval_shape(lambda: vision_model.init_vision_params(cfg.lm, cfg.vision, rng))
-        params = {"lm": lm.params, "vision": restore_export(workdir, abstract, "vision")}
+        params = {"lm": lm.params, "vision": restore_export(workdir, abstract, "vision", step)}
     else:
         tx = vt.make_optimizer(cfg.vision_train)
 
@@ -408,16 +401,10 @@ def export_vision(workdir: str, out_dir: str, lm_dir: str, *, step: int | None =
             "from the frozen copy's)",
             path=lm_dir,
         )
-    meta = {
-        "kind": "vision",
-        "source": workdir,
-        "step": source_step(workdir, step),
-        "lm": os.path.relpath(os.path.abspath(lm_dir), os.path.abspath(out_dir)),
-        "lm_fingerprint": fingerprint,
-    }
-    save_export(out_dir, vlm.params["vision"], meta)
-    copy_model_files(workdir, out_dir, ("config.json", "eval.json") + _LM_FILES)
-    return out_dir
+    lm_rel = os.path.relpath(os.path.abspath(lm_dir), os.path.abspath(out_dir))
+    return write_export(workdir, out_dir, vlm.params["vision"], kind="vision",
+                        files=("config.json", "eval.json") + _LM_FILES, step=step, lm=lm_rel,
+                        lm_fingerprint=fingerprint)  # fmt: skip
 
 
 def _lm_files(workdir: str) -> dict[str, Any]:
