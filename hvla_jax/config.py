@@ -371,7 +371,8 @@ def _tuples(v):
 
 
 def override(cfg, assignments: list[str]):
-    """Apply 'a.b=value' strings (values parsed as JSON when they parse, else as text)."""
+    """Apply 'a.b=value' strings (values parsed as JSON when they parse, else as text; a bool
+    field also takes Python's True / False)."""
     for item in assignments:
         if "=" not in item:
             raise ValueError(f"--set {item!r}: expected FIELD=VALUE, e.g. data.fps=30")
@@ -404,6 +405,8 @@ def _replace_path(obj, keys: list[str], value, full: str):
         value = _tuples(value)
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
+    if expected is bool and isinstance(value, str) and value in ("True", "False"):
+        value = value == "True"  # Python spelling, as in the config files
     if not isinstance(value, expected):
         raise ValueError(f"--set {full}: expected {expected.__name__}, got {value!r}")
     return dataclasses.replace(obj, **{keys[0]: value})
