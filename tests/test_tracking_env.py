@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hvla_jax.control import envs
+from hvla_jax.control import envs, ppo
 from hvla_jax.control import references as refs
 from hvla_jax.control import tracking_env as te
 from hvla_jax.robot import g1
@@ -45,12 +45,10 @@ def env(reference_set):
 @pytest.fixture(scope="module")
 def rollout(env):
     """Brax-wrapped, batch 2, domain-randomised: jitted reset and 3 jitted steps."""
-    from mujoco_playground import wrapper
-
     # Raw uint32 keys, as Brax's PPO passes (its wrappers read the batch size off key.shape[:-1]).
     keys = jax.random.split(jax.random.PRNGKey(1), 2)
     randomizer = functools.partial(te.domain_randomize, rng=keys)
-    wrapped = wrapper.wrap_for_brax_training(env, episode_length=100, randomization_fn=randomizer)
+    wrapped = ppo.wrap_for_training(env, episode_length=100, randomization_fn=randomizer)
     reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
     states = [reset(jax.random.split(jax.random.PRNGKey(0), 2))]
     rng = np.random.default_rng(0)
@@ -118,6 +116,30 @@ def test_reference_state_initialisation(rollout, reference_set):
     np.testing.assert_allclose(np.asarray(s.data.qpos)[:, :7], ref[:, :7], atol=1e-5)
     np.testing.assert_allclose(np.asarray(s.data.qpos)[:, 7:], ref[:, 7:], atol=0.1)
     assert (start < np.asarray(reference_set.lengths)[clip] - 1).all()
+
+
+def test_training_wrapper_starts_each_new_episode_on_a_new_clip_frame():
+    """After an episode ends, the next is a fresh reset: its step count starts at 0 and its
+    reference frame stays inside the clip (Playground's default auto-reset kept the old info,
+    so every step after the first clip end was scored against the clip's last frame)."""
+    env = envs.get("G1Tracking", references=refs.standing_reference(14))
+    wrapped = ppo.wrap_for_training(env, episode_length=100)
+    reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
+    zero = jnp.zeros((4, g1.NU))
+    ends, starts = 0, set()
+    for _ in range(30):
+        prev = state
+        state = step(state, zero)
+        done = np.asarray(state.done) > 0
+        steps, start = np.asarray(state.info["step"]), np.asarray(state.info["start"])
+        assert (start + steps <= 13).all()  # the frame the state is scored against exists
+        np.testing.assert_array_equal(steps[done], 0)
+        np.testing.assert_array_equal(steps[~done], np.asarray(prev.info["step"])[~done] + 1)
+        ends += int(done.sum())
+        starts.update(start[done].tolist())
+    assert ends >= 8  # each env ran several episodes (at most 13 steps each)
+    assert len(starts) > 1  # new episodes start at newly drawn frames
 
 
 def test_domain_randomisation_is_pure_and_batched(env):

@@ -6,10 +6,17 @@
     policy, layout = ppo.load_policy("runs/controller", expected_layout=...)
 
 * Training is ``brax.training.agents.ppo.train`` on :class:`TrackingEnv` wrapped by
-  ``mujoco_playground.wrapper.wrap_for_brax_training`` (``wrap_env_fn``), with the env's
-  :func:`domain_randomize` as ``randomization_fn`` and Brax's ``make_ppo_networks`` (policy on
-  ``state``, critic on ``privileged_state``, as Playground's G1 config). Brax's own evaluator
-  runs on the held-out reference clips, so ``eval/episode_reward`` is a held-out figure.
+  ``mujoco_playground.wrapper.wrap_for_brax_training(full_reset=True)`` (``wrap_env_fn``), with
+  the env's :func:`domain_randomize` as ``randomization_fn`` and Brax's ``make_ppo_networks``
+  (policy on ``state``, critic on ``privileged_state``, as Playground's G1 config). The full
+  reset matters: Playground's default auto-reset restores only the cached first state's data and
+  observation and keeps the env info (clip, start frame, step), so a finished episode would
+  restart at its old clip and frame forever and every env would replay one (clip, start) pair;
+  with ``full_reset`` each finished episode draws a new clip and start frame. Brax's own
+  evaluator runs on the held-out reference clips, in the evaluation env (no observation noise,
+  pushes or initial noise; Brax still applies the domain randomisation and starts each episode
+  at a random frame), so ``eval/episode_reward`` is a held-out figure but not the
+  ``hvla controller eval`` one, which tracks each clip from its first frame.
 * Progress leaves through one ``progress_fn(step, metrics)`` (console + TensorBoard by default,
   :func:`hvla_jax.progress.make_progress_fn`), with ``step`` counted over all runs.
 * Checkpoints: orbax (:class:`hvla_jax.checkpoint.Checkpointer`), written from Brax's
@@ -223,6 +230,18 @@ def eval_env_config(cfg: EnvConfig) -> config_dict.ConfigDict:
         **{"noise_config.level": 0.0, "push_config.enable": False,
            "init_noise.joint_pos": 0.0, "init_noise.joint_vel": 0.0},
     )  # fmt: skip
+
+
+def wrap_for_training(env, **kwargs):
+    """Playground's Brax training wrappers with full resets (Brax's ``wrap_env_fn``).
+
+    The tracking env keeps its episode's clip, start frame and step count in ``info``; the
+    default auto-reset (``full_reset=False``) restores only the cached first state's data and
+    observation, so after its first episode an env would be scored against the wrong frames.
+    """
+    from mujoco_playground import wrapper
+
+    return wrapper.wrap_for_brax_training(env, full_reset=True, **kwargs)
 
 
 def make_env(cfg: EnvConfig, references: refs.ReferenceSet, *, evaluation: bool = False):
@@ -665,7 +684,6 @@ def train_controller(
     env/network config or observation layout.
     """
     from brax.training.agents.ppo import train as ppo_train
-    from mujoco_playground import wrapper
 
     _brax_jax_compat()
     cfg = as_config(cfg_or_config_dict)
@@ -710,7 +728,7 @@ def train_controller(
         references = references if references is not None else loaded["train"]
         eval_references = eval_references if eval_references is not None else loaded["eval"]
     env = make_env(cfg.env, references)
-    eval_env = make_env(cfg.env, eval_references)
+    eval_env = make_env(cfg.env, eval_references, evaluation=True)
     randomizer = te.domain_randomize if cfg.env.domain_randomization else None
 
     history: list[tuple[int, dict[str, float]]] = []
@@ -756,7 +774,7 @@ def train_controller(
             run_evals=p.run_evals,
             action_repeat=1,
             network_factory=network_factory(p),
-            wrap_env_fn=wrapper.wrap_for_brax_training,
+            wrap_env_fn=wrap_for_training,
             randomization_fn=randomizer,
             # A resumed run draws new env/eval keys (the same seed would replay run 1's).
             seed=p.seed + done,
