@@ -23,7 +23,8 @@ def test_override():
         cfg.override(c, ["data.fsp=3"])
     with pytest.raises(ValueError, match="expected int"):
         cfg.override(c, ["synth.num_clips=many"])
-    assert cfg.override(c, ["data.canonicalize=True"]).data.canonicalize is True  # Python's spelling
+    # Python's spelling
+    assert cfg.override(c, ["data.canonicalize=True"]).data.canonicalize is True
     with pytest.raises(ValueError, match="expected bool, got 'yes'"):
         cfg.override(c, ["data.canonicalize=yes"])
     with pytest.raises(ValueError, match="FIELD=VALUE"):
