@@ -187,6 +187,29 @@ def test_evaluation_metrics_are_finite_and_in_mm(evaluation):
         assert m["num_clips"] == 2 and m["frames"] == int(np.asarray(env.references.lengths).sum())
 
 
+def test_tracking_metrics_count_frames_until_the_first_termination():
+    """Clip 0 (10 frames) falls at frame 5 and is off by a metre after; clip 1 (8 frames, padded
+    to 10) is 10 mm off throughout and finishes: frames 0-4 and 0-7 count."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    target = rng.normal(size=(2, 10, 15, 3))
+    kp = target.copy()
+    kp[0, 5:] += 1.0
+    kp[1, :, :, 0] += 0.010
+    fall = np.zeros((2, 10), bool)
+    fall[0, 5] = True
+    fall[1, 9] = True  # past clip 1's end: not a termination
+    z = np.zeros((2, 10), bool)
+    rollout = {"keypoints": kp, "fall": fall, "lost": z, "nan": z,
+               "lengths": np.array([10, 8]), "clips": np.array([0, 1])}  # fmt: skip
+    m = evaluate.tracking_metrics(rollout, SimpleNamespace(keypoints=target), fps=50.0)
+    assert m["tracked_fraction"] == pytest.approx(13 / 18)
+    assert m["success_rate"] == 0.5 and m["fall_rate"] == 0.5 and m["lost_rate"] == 0.0
+    assert m["mpjpe_mm"] == pytest.approx(10.0 * 8 / 13, rel=1e-4)
+    assert m["frames"] == 18 and m["num_clips"] == 2
+
+
 def test_replaying_the_reference_scores_zero(evaluation):
     env = evaluation[0]
     m = evaluate.reference_metrics(env)
@@ -203,6 +226,24 @@ def test_cpu_mujoco_matches_mjx_at_the_start(evaluation):
     np.testing.assert_allclose(b["keypoints"][:, 0], ref0, atol=1e-4)
     gap = np.linalg.norm(a["keypoints"][:, 1] - b["keypoints"][:, 1], axis=-1).max()
     assert gap < 0.005, gap
+
+
+def test_eval_reads_the_motions_of_the_config_it_is_given(runs, clips, monkeypatch):
+    """``hvla controller eval --set motions.max_eval_clips=7``: the overridden motions are the
+    ones loaded, not the run's saved ones."""
+    from hvla_jax import config as config_lib
+
+    seen = []
+    monkeypatch.setattr(
+        ppo, "load_references", lambda m, **kw: seen.append(m) or {"eval": clips[1]}
+    )
+    cfg = config_lib.override(ppo.read_config(runs["workdir"]), ["motions.max_eval_clips=7"])
+    evaluate.load_for_eval(runs["workdir"], cfg)
+    evaluate.load_for_eval(runs["workdir"])
+    assert [m.max_eval_clips for m in seen] == [
+        7,
+        ppo.read_config(runs["workdir"]).motions.max_eval_clips,
+    ]
 
 
 def test_rollout_video(evaluation, tmp_path):
@@ -413,6 +454,20 @@ def test_streaming_tracker_steps_as_frames_arrive_and_matches_the_whole_rollout(
         tracker.references  # noqa: B018
     tracker.extend(motion)
     np.testing.assert_allclose(tracker.finish()["qpos"], expected["qpos"], atol=1e-5)
+    # A bad chunk is refused, named with its place in the stream, and leaves nothing behind.
+    tracker.restart(seed=3)
+    tracker.extend(motion[:8])
+    bad = motion[8:16].copy()
+    bad[5, 12] = np.nan
+    with pytest.raises(ValueError, match=r"qpos_chunk \(motion frames 8\.\.15\).*frame 5"):
+        tracker.extend(bad)
+    tracker.extend(motion[8:])
+    np.testing.assert_allclose(tracker.finish()["qpos"], expected["qpos"], atol=1e-5)
+    # Two frames at 100 fps are one control frame: no step to take, a clear error.
+    short = StreamingTracker(env, policy, max_frames=30, fps=100.0)
+    short.extend(motion[:2])
+    with pytest.raises(ValueError, match="1 control frame.*at least 2"):
+        short.finish()
 
 
 def test_initial_policy_is_the_zero_action_with_the_asked_std(runs):

@@ -199,6 +199,18 @@ def test_retarget_is_smooth_and_walks_forward(walk_result):
     assert rt.summarize(r)["planted_slide_mm_s_mean"] < 100.0
 
 
+def test_nan_padding_does_not_reach_the_result(walk_result, synthetic_walk):
+    joints, lengths = synthetic_walk
+    b = int(np.argmin(lengths))
+    assert lengths[b] < joints.shape[1]  # the shorter clip has padding
+    joints = joints.copy()
+    joints[b, lengths[b] :] = np.nan
+    r = rt.retarget_batch(joints, lengths, 20.0, FAST)
+    mask = np.asarray(walk_result.mask, bool)
+    assert np.isfinite(np.asarray(r.qpos)).all()
+    np.testing.assert_allclose(np.asarray(r.qpos)[mask], np.asarray(walk_result.qpos)[mask], atol=1e-4)
+
+
 def test_scale_normalisation_gives_g1_bone_lengths(synthetic_walk):
     joints, lengths = synthetic_walk
     mask = np.arange(joints.shape[1]) < lengths[0]

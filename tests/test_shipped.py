@@ -17,7 +17,9 @@ def test_shipped_models_load_and_fit_together():
     from hvla_jax.tokenizer.runner import load_tokenizer
     from hvla_jax.vision.runner import load_vision_lm
 
-    for name in ("tokenizer", "lm", "vision"):
+    from hvla_jax.control import ppo
+
+    for name in ("tokenizer", "lm", "vision", "controller"):
         assert shipped.available(name), name
     tok = load_tokenizer(shipped.path("tokenizer"))
     lm = load_lm(shipped.path("lm"))
@@ -25,6 +27,11 @@ def test_shipped_models_load_and_fit_together():
     assert lm.vocab.num_parts == tok.codebook.shape[0] == 5
     assert lm.vocab.num_codes == tok.codebook.shape[1]
     assert vlm.vocab == lm.vocab
+    # The controller drives the env its own config builds (layout checked on load).
+    ctl = shipped.path("controller")
+    layout = ppo.observation_layout(ppo.read_config(ctl))
+    _, params, saved_layout, step = ppo.load_policy(ctl, expected_layout=layout)
+    assert saved_layout == layout and step > 0
     with pytest.raises(ValueError, match="shipped model"):
         shipped.path("nope")
 
@@ -36,7 +43,7 @@ def test_hvla_run_defaults_to_the_shipped_models(tmp_path):
     with open(os.path.join(out, "report.json")) as f:
         rep = json.load(f)
     assert rep["motion"]["model"] == "vision" and rep["motion"]["frames"] == 20
-    assert ("tracking" in rep) == shipped.available("controller")
+    assert "tracking" in rep  # the shipped controller tracked it in CPU MuJoCo
     out = str(tmp_path / "text")
     assert main(["run", "a person waves", "--out", out, "--time", "1s", "--no-physics",
                  "--no-video"]) == 0  # fmt: skip

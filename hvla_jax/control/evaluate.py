@@ -290,8 +290,9 @@ def load_for_eval(workdir: str, cfg=None, *, max_clips: int = 0, references=None
 
     cfg: a ControllerConfig whose env drives the policy (default: the one it was trained with);
       a policy of another observation layout is refused (CheckpointError naming the file).
-    references: the clips to track (default: the held-out split of the run's motions, from its
-      reference cache). max_clips: keep the first that many (0: all).
+    references: the clips to track (default: the held-out split of ``cfg.motions`` — the run's
+      own motions unless ``cfg`` changes them — from its reference cache, retargeted there
+      when the cache has no such clips). max_clips: keep the first that many (0: all).
     """
     from hvla_jax.control import ppo
 
@@ -301,7 +302,7 @@ def load_for_eval(workdir: str, cfg=None, *, max_clips: int = 0, references=None
     train_cfg, params, saved_layout, step = ppo.load_policy(workdir, expected_layout=layout)
     if references is None:
         references = ppo.load_references(
-            train_cfg.motions,
+            cfg.motions,
             workdir=workdir,
             dt=cfg.env.ctrl_dt,
             min_frames=int(max(cfg.env.lookahead)) + 2,

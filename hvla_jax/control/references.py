@@ -53,8 +53,8 @@ class ReferenceSet:
         return int(self.qpos.shape[1])
 
 
-def _check_qpos(q: np.ndarray, i: int) -> np.ndarray:
-    name = f"qpos[{i}]"
+def _check_qpos(q: np.ndarray, i: int, name: str | None = None) -> np.ndarray:
+    name = name or f"qpos[{i}]"
     if q.ndim != 2 or q.shape[-1] != g1.NQ:
         raise ValueError(f"{name}: expected a G1 trajectory [T, {g1.NQ}], got {list(q.shape)}")
     bad = ~np.isfinite(q)

@@ -75,6 +75,9 @@ class StreamingTracker:
                 f"qpos_chunk: {len(self.frames) + len(q)} frames in all, more than max_frames "
                 f"{self.max_frames}"
             )
+        # Checked before it joins the stream: a rejected chunk leaves the tracker as it was.
+        n0 = len(self.frames)
+        R._check_qpos(q, 0, name=f"qpos_chunk (motion frames {n0}..{n0 + len(q) - 1})")
         self.frames = np.concatenate([self.frames, q])
         if len(self.frames) >= 2:
             self._rebuild()
@@ -86,6 +89,12 @@ class StreamingTracker:
         if len(self.frames) < 2:
             raise ValueError("the stream brought fewer than 2 motion frames")
         self._rebuild()
+        if self._ctrl_len < 2:
+            raise ValueError(
+                f"the stream brought {len(self.frames)} motion frames at {self.fps:g} fps, "
+                f"{self._ctrl_len} control frame at {1 / self.dt:g} Hz; expected at least 2 "
+                f"(one control step)"
+            )
         self._run(until=self._ctrl_len - 1)
         self.times.setdefault("first_step_s", float("nan"))
         self.times["total_s"] = time.perf_counter() - self._t0

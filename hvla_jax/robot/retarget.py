@@ -394,7 +394,7 @@ def retarget_batch(
     """Retarget a padded batch of clips in one compiled call.
 
     joints: [B, T, 15, 3] metres, z up; frames at or past ``lengths[b]`` are padding (any
-      finite values). lengths: [B] ints in [2, T]. fps: frame rate (static: one compile each).
+      values, NaN included: they are replaced by the clip's last frame before solving). lengths: [B] ints in [2, T]. fps: frame rate (static: one compile each).
     Returns a batched :class:`RetargetResult` ([B, T, ...] arrays, padding masked).
     """
     joints = np.asarray(joints, dtype=np.float32)
@@ -415,6 +415,9 @@ def retarget_batch(
     mask = np.arange(joints.shape[1])[None] < lengths[:, None]
     for b in range(joints.shape[0]):
         validate_joints(joints[b, : lengths[b]], fps, path=f"clip {b}")
+    # Padding never reaches a result, but a NaN in it would (NaN * 0 in the masked means).
+    last = joints[np.arange(len(lengths)), lengths - 1]
+    joints = np.where(mask[..., None, None], joints, last[:, None])
     return _solve_batch(jnp.asarray(joints), jnp.asarray(mask), float(fps), config)
 
 
