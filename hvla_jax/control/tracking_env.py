@@ -24,6 +24,11 @@ with PD position targets, DeepMimic style.
   privileged_state: state, pelvis linear velocity in the pelvis frame (3), pelvis height (1),
     the current keypoint errors in the heading frame (45).
 
+  The reference terms of ``state`` are relative to the robot's world pelvis position (height
+  included), as in DeepMimic/PHC-style trackers: the policy needs a global root estimate
+  (motion capture or odometry on a real robot), and its ``state`` tells it implicitly what
+  ``privileged_state`` lists explicitly (how high its pelvis is relative to the reference's).
+
 * Rewards: ``sum_i scale_i * r_i`` with ``r_i = exp(-k_i * err_i)`` for joint positions,
   joint velocities, keypoint positions (mean squared distance), root position, root orientation
   (squared angle) and root velocities, plus an action-rate penalty and a termination penalty
