@@ -401,6 +401,29 @@ def test_robot_keypoints_go_back_to_the_human_scale():
     assert abs(back[:, feet, 2].min() - joints[:, feet, 2].min()) < 1e-5
 
 
+def test_tracked_keypoints_are_none_after_a_termination_and_human_scale_otherwise():
+    """The physics verdict of ``hvla eval vision --controller`` / ``hvla run`` on a built
+    rollout: a clip that fell is None; one that finished (a flag past its end does not count)
+    comes back at the human scale, cut to its length."""
+    from data_pipelines.synthetic import generate_clip
+    from hvla_jax.clip import canonicalize
+    from hvla_jax.robot import retarget
+    from hvla_jax.run_commands import to_human_scale, tracked_keypoints
+
+    joints = canonicalize(generate_clip(3, seed=1).joints[:30])
+    targets, _, scale = retarget.scale_to_g1(jnp.asarray(joints), jnp.ones(30, bool), 20.0)
+    kp = np.stack([np.asarray(targets)] * 2)
+    fall = np.zeros((2, 30), bool)
+    fall[0, 12] = True
+    fall[1, 28] = True  # clip 1 is 25 frames long
+    z = np.zeros((2, 30), bool)
+    rollout = {"keypoints": kp, "fall": fall, "lost": z, "nan": z, "lengths": np.array([30, 25])}
+    assert tracked_keypoints(rollout, 0, float(scale), joints) is None
+    got = tracked_keypoints(rollout, 1, float(scale), joints)
+    assert got.shape == (25, 15, 3)
+    np.testing.assert_allclose(got, to_human_scale(kp[1, :25], float(scale), joints), atol=1e-6)
+
+
 def test_exported_policy_acts_like_the_trained_one(runs, tmp_path):
     """``export_policy``: normaliser + policy network only; the same actions, the same layout
     check as the work directory."""

@@ -13,11 +13,10 @@ from hvla_jax.cli import main  # noqa: E402
 
 
 def test_shipped_models_load_and_fit_together():
+    from hvla_jax.control import ppo
     from hvla_jax.lm.runner import load_lm
     from hvla_jax.tokenizer.runner import load_tokenizer
     from hvla_jax.vision.runner import load_vision_lm
-
-    from hvla_jax.control import ppo
 
     for name in ("tokenizer", "lm", "vision", "controller"):
         assert shipped.available(name), name
