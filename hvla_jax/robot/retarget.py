@@ -394,7 +394,8 @@ def retarget_batch(
     """Retarget a padded batch of clips in one compiled call.
 
     joints: [B, T, 15, 3] metres, z up; frames at or past ``lengths[b]`` are padding (any
-      values, NaN included: they are replaced by the clip's last frame before solving). lengths: [B] ints in [2, T]. fps: frame rate (static: one compile each).
+      values, NaN included: they are replaced by the clip's last frame before solving).
+      lengths: [B] ints in [2, T]. fps: frame rate (static: one compile each).
     Returns a batched :class:`RetargetResult` ([B, T, ...] arrays, padding masked).
     """
     joints = np.asarray(joints, dtype=np.float32)
