@@ -83,10 +83,19 @@ class Checkpointer:
     def config_path(self) -> str:
         return os.path.join(self.workdir, "config.json")
 
+    def _write_config(self) -> None:
+        # process 0's file (several processes share one work directory), replaced whole so
+        # that another process never reads half of it
+        if jax.process_index() != 0:
+            return
+        tmp = f"{self.config_path}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            json.dump(self.config, f, indent=2, sort_keys=True)
+        os.replace(tmp, self.config_path)
+
     def _check_config(self) -> None:
         if not os.path.exists(self.config_path):
-            with open(self.config_path, "w") as f:
-                json.dump(self.config, f, indent=2, sort_keys=True)
+            self._write_config()
             return
         saved = load_config_json(self.workdir)
         diffs = config_diff(
@@ -103,8 +112,7 @@ class Checkpointer:
                 path=self.config_path,
             )  # fmt: skip
         # the fields allowed to change (e.g. a longer schedule) are refreshed
-        with open(self.config_path, "w") as f:
-            json.dump(self.config, f, indent=2, sort_keys=True)
+        self._write_config()
 
     def latest_step(self) -> int | None:
         return self.manager.latest_step()

@@ -26,6 +26,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from hvla_jax import distributed
 from hvla_jax.errors import MotionDataError
 
 EXIT_BAD_INPUT = 2
@@ -135,6 +136,7 @@ def _add_lm_parser(sub) -> None:
     train.add_argument("--config", help="experiment file (experiments/lm_*.py)")
     train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     train.add_argument("--no-progress", action="store_true")
+    distributed.add_args(train)
     gen = lsub.add_parser("generate", help="text to motion (constrained decoding)")
     gen.add_argument("text", help="what the motion should be, e.g. 'a person waves'")
     gen.add_argument("--workdir", required=True, help="the model's work directory")

@@ -34,10 +34,15 @@ def data(args: argparse.Namespace) -> int:
 
 
 def train(args: argparse.Namespace) -> int:
+    from hvla_jax import distributed
+
+    distributed.from_args(args)  # before anything touches a device
     from hvla_jax.lm.runner import train as run
 
     cfg = _config(args)
     _, last_eval = run(cfg, args.tokens, args.workdir, progress=not args.no_progress)
+    if not distributed.is_primary():
+        return 0
     if last_eval:
         print("held-out answers: " + ", ".join(f"{k} {v:.4g}" for k, v in last_eval.items()))
     print(f"checkpoints in {args.workdir}")

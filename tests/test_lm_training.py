@@ -231,6 +231,8 @@ from experiments.lm_ci_tiny import get_config
 from hvla_jax.lm import runner
 cfg = get_config()
 cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, **json.loads(sys.argv[3])))
+# killed after step 3 (saved: the end of stage 1), then resumed into its shards
+runner.train(cfg, sys.argv[1], sys.argv[2], progress=False, tensorboard=False, stop_at=3)
 state, ev = runner.train(cfg, sys.argv[1], sys.argv[2], progress=False, tensorboard=False)
 q = state.params["layers"]["attn"]["q"]
 print(json.dumps({"devices": jax.device_count(), "q_shard": list(q.sharding.shard_shape(q.shape)),
@@ -238,8 +240,19 @@ print(json.dumps({"devices": jax.device_count(), "q_shard": list(q.sharding.shar
 """
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
 def test_training_on_four_devices_matches_one(token_data, tmp_path):
-    """The same run on a (data 2, fsdp 2) mesh of 4 CPU devices and on one device."""
+    """The same run on a (data 2, fsdp 2) mesh of 4 CPU devices in one process (killed and
+    resumed on the way), on the same
+    mesh over two processes of 2 devices each (``hvla lm train`` with jax.distributed, as a
+    two-host launch), and on one device."""
     import json
     import subprocess
     import sys
@@ -254,6 +267,31 @@ def test_training_on_four_devices_matches_one(token_data, tmp_path):
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     got = json.loads(res.stdout.strip().splitlines()[-1])
+    assert "resumed from step 3" in res.stdout
+
+    # two processes, two CPU devices each, one shared work directory
+    env2 = dict(env, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    sets = [a for k, v in short.items() for a in ("--set", f"lm_train.{k}={v}")]
+    cmd = [sys.executable, "-m", "hvla_jax.cli", "lm", "train", "--tokens", token_data,
+           "--workdir", str(tmp_path / "procs"), "--config", "experiments/lm_ci_tiny.py",
+           *sets, "--no-progress", "--coordinator-address", f"localhost:{_free_port()}",
+           "--num-processes", "2"]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            [*cmd, "--process-id", str(i)],
+            env=env2,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for i in range(2)
+    ]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    # process 0 reports (gloo's own connection lines aside)
+    assert "held-out answers" in outs[0][0] and "held-out" not in outs[1][0]
+
     cfg = get_config()
     cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, **short))
     state, ev = runner.train(
@@ -263,9 +301,12 @@ def test_training_on_four_devices_matches_one(token_data, tmp_path):
     # q [L, D, N, H] split along D (embed) over the 2-way fsdp axis
     assert got["q_shard"][1] == cfg.lm.d_model // 2
     assert got["loss"] == pytest.approx(ev["loss"], rel=1e-4)
-    multi = runner.load_lm(str(tmp_path / "multi"))
-    for a, b in zip(jax.tree.leaves(multi.params), jax.tree.leaves(state.params), strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)
+    with open(tmp_path / "procs" / "eval.json") as f:
+        assert json.load(f)["loss"] == pytest.approx(ev["loss"], rel=1e-4)
+    for wd in ("multi", "procs"):
+        multi = runner.load_lm(str(tmp_path / wd))
+        for a, b in zip(jax.tree.leaves(multi.params), jax.tree.leaves(state.params), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)
 
 
 def test_per_row_length_bounds_share_one_program(trained):

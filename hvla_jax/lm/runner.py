@@ -130,6 +130,9 @@ def train(
     data = TokenDataset(token_data)
     rng = jax.random.PRNGKey(tcfg.seed)
     os.makedirs(workdir, exist_ok=True)
+    # several processes (hvla_jax.distributed): one shared work directory, whose side files,
+    # logs and progress bar are process 0's
+    primary = jax.process_index() == 0
     if tcfg.init:
         params, lm_cfg, text = _pretrained(tcfg.init)
         vocab = _vocab(text, data)
@@ -143,8 +146,9 @@ def train(
             dtype=cfg.lm.dtype,
             param_dtype=cfg.lm.param_dtype,
         )
-        with open(os.path.join(workdir, "text_tokenizer.ref"), "w") as f:
-            f.write(os.path.abspath(tcfg.init))
+        if primary:
+            with open(os.path.join(workdir, "text_tokenizer.ref"), "w") as f:
+                f.write(os.path.abspath(tcfg.init))
     else:
         text = data.text
         vocab = _vocab(text, data)
@@ -152,12 +156,14 @@ def train(
             cfg.lm, vocab_size=vocab.size, max_len=max(cfg.lm.max_len, tcfg.seq_len)
         )
         params = None
-        with open(os.path.join(workdir, "text_tokenizer.json"), "w") as f:
-            f.write(text.to_json())
+        if primary:
+            with open(os.path.join(workdir, "text_tokenizer.json"), "w") as f:
+                f.write(text.to_json())
     lm_cfg.validate()
-    with open(os.path.join(workdir, "vocab.json"), "w") as f:
-        json.dump({**dataclasses.asdict(vocab), "frames_per_token": data.frames_per_token,
-                   "fps": float(data.info.get("fps", 20.0))}, f, indent=2)  # fmt: skip
+    if primary:
+        with open(os.path.join(workdir, "vocab.json"), "w") as f:
+            json.dump({**dataclasses.asdict(vocab), "frames_per_token": data.frames_per_token,
+                       "fps": float(data.info.get("fps", 20.0))}, f, indent=2)  # fmt: skip
     cfg = dataclasses.replace(cfg, lm=lm_cfg)
     ckpt = Checkpointer(
         workdir,
@@ -198,38 +204,50 @@ def train(
     evals = None
     if held_out:
         ev = PackedBatches(data, held_out, seed=10_000 + tcfg.seed, **common)
-        evals = [
-            {k: jnp.asarray(v) for k, v in ev.batch(i).items()} for i in range(tcfg.eval_batches)
-        ]
+        evals = [ev.batch(i) for i in range(tcfg.eval_batches)]
 
     tx = make_optimizer(tcfg)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(lm_cfg, rng))
+    abstract_state = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
+    mesh = None
+    if jax.device_count() > 1:
+        # data + FSDP parallel over every device (of every process), as the model's logical
+        # axes declare
+        mesh, shardings, put_batch = _sharding_plan(abstract_state, lm_cfg, tcfg)
+    else:
+
+        def put_batch(host):
+            return {k: jnp.asarray(v) for k, v in host.items()}
+
     if ckpt.latest_step() is not None:
-        abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
+        abstract = abstract_state
+        if mesh is not None:  # restored straight into its shards, on every process
+            abstract = jax.tree.map(
+                lambda a, sh: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sh),
+                abstract_state,
+                shardings,
+            )
         state, _ = ckpt.restore(abstract)
-        print(f"resumed from step {int(state.step)} in {workdir}")
+        if primary:
+            print(f"resumed from step {int(state.step)} in {workdir}")
     else:
         if params is None:
             params = lm_model.init_params(lm_cfg, rng)
         else:
             params = jax.tree.map(lambda a, s: jnp.asarray(a, s.dtype), params, abstract_params)
         state = init_state(params, tx, tcfg.seed)
-    mesh = None
-    if jax.device_count() > 1:
-        # data + FSDP parallel over every local device, as the model's logical axes declare
-        mesh, state, put_batch = _shard(state, lm_cfg, tcfg, tx)
-    else:
-
-        def put_batch(host):
-            return {k: jnp.asarray(v) for k, v in host.items()}
+        if mesh is not None:
+            state = jax.tree.map(_place, state, shardings)
+    if evals:
+        evals = [put_batch(b) for b in evals]
 
     step_fn = make_train_step(lm_cfg, tx, remat=tcfg.remat)
     if mesh is not None:
         step_fn = _under_mesh(step_fn, mesh)
 
-    logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
+    logdir = os.path.join(workdir, "tensorboard") if tensorboard and primary else None
     progress_fn, close_log = make_progress_fn(
-        logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write
+        logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write if primary else lambda _: None
     )
     flops_per_token = lm_flops.train_flops_per_token(lm_cfg, tcfg.seq_len, causal=True)
     peak = peak_flops()
@@ -242,7 +260,9 @@ def train(
 
     last_eval = None
     batches = prefetch(make_batch, range(start, tcfg.steps))
-    bar = tqdm(total=tcfg.steps, initial=start, desc="lm", unit="step", disable=not progress)
+    bar = tqdm(
+        total=tcfg.steps, initial=start, desc="lm", unit="step", disable=not (progress and primary)
+    )
     t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
@@ -268,13 +288,15 @@ def train(
             if done % tcfg.checkpoint_every == 0 or done == boundary:
                 ckpt.save(done, state, {"step": done})
             if evals and (done % tcfg.eval_every == 0 or done == tcfg.steps):
-                last_eval = evaluate(state.params, lm_cfg, evals)
+                last_eval = (_under_mesh(evaluate, mesh) if mesh is not None else evaluate)(
+                    state.params, lm_cfg, evals
+                )
                 progress_fn(done, {f"eval/{k}": v for k, v in last_eval.items()})
             if stop_at is not None and done >= stop_at:
                 return state, last_eval
         if ckpt.latest_step() != int(state.step):
             ckpt.save(int(state.step), state, {"step": int(state.step)})
-        if last_eval is not None:
+        if last_eval is not None and primary:
             with open(os.path.join(workdir, "eval.json"), "w") as f:
                 json.dump({"step": int(state.step), **last_eval}, f, indent=2)
     finally:
@@ -285,9 +307,10 @@ def train(
     return state, last_eval
 
 
-def _shard(state, lm_cfg, tcfg, tx):
-    """Place the state on a (data, fsdp) mesh of all devices: parameters and both Adam moments
-    sharded by the logical-axis rules, batches split over the batch axis."""
+def _sharding_plan(abstract_state, lm_cfg, tcfg):
+    """(mesh, state shardings, put_batch) for a (data, fsdp) mesh of all devices of all
+    processes: parameters and both Adam moments sharded by the logical-axis rules, the rest
+    replicated, batches split over the batch axis."""
     from hvla_jax.lm import sharding
 
     n = jax.device_count()
@@ -296,29 +319,29 @@ def _shard(state, lm_cfg, tcfg, tx):
     mesh = sharding.make_mesh(n, fsdp=tcfg.fsdp)
     pshard = sharding.param_shardings(lm_cfg, mesh)
     replicated = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    params_struct = jax.tree.structure(state.params)
+    params_struct = jax.tree.structure(abstract_state.params)
 
-    def place(x):
-        # a subtree shaped like the parameters (Adam's mu and nu) is sharded like them
-        if jax.tree.structure(x) == params_struct:
-            return jax.device_put(x, pshard)
-        return jax.device_put(x, replicated)
+    def like_params(x):
+        return jax.tree.structure(x) == params_struct
 
-    opt_state = jax.tree.map(
-        place, state.opt_state, is_leaf=lambda x: jax.tree.structure(x) == params_struct
-    )
-    state = state.replace(
-        params=jax.device_put(state.params, pshard),
-        opt_state=opt_state,
-        step=jax.device_put(state.step, replicated),
-        rng=jax.device_put(state.rng, replicated),
+    # a subtree shaped like the parameters (Adam's mu and nu) is sharded like them
+    shardings = jax.tree.map(
+        lambda x: pshard if like_params(x) else replicated, abstract_state, is_leaf=like_params
     )
     bshard = sharding.batch_sharding(mesh)
 
     def put_batch(host):
-        return {k: jax.device_put(np.asarray(v), bshard) for k, v in host.items()}
+        # every process builds the same global batch (seeded); each hands over its own rows
+        return {k: _place(np.asarray(v), bshard) for k, v in host.items()}
 
-    return mesh, state, put_batch
+    return mesh, shardings, put_batch
+
+
+def _place(x, sharding):
+    """A value that every process holds whole, as a global array of ``sharding`` (each process
+    fills only the shards of its own devices: works across processes, unlike device_put)."""
+    host = np.asarray(jax.device_get(x))
+    return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
 
 
 def _under_mesh(fn, mesh):
