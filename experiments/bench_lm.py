@@ -2,6 +2,7 @@
 
     python experiments/bench_lm.py [--shape smollm2|tiny] [--batch-size 32] [--seq-len 512]
         [--dtype bfloat16] [--impls xla,cudnn] [--out experiments/results/bench_lm.json]
+    python experiments/bench_lm.py --devices 1,2,4,8 [--fsdp N]   # scaling over the GPUs
 
 Times the jitted train step of :mod:`hvla_jax.lm.training` (AdamW, answer-only loss) on
 packed random batches of the model's full vocabulary (SmolLM2-135M's shape grown by our
@@ -28,6 +29,7 @@ import numpy as np
 from hvla_jax.config import LMConfig, LMTrainConfig
 from hvla_jax.lm import flops as lm_flops
 from hvla_jax.lm import model as lm_model
+from hvla_jax.lm import runner
 from hvla_jax.lm.runner import peak_flops
 from hvla_jax.lm.training import init_state, make_optimizer, make_train_step
 
@@ -68,20 +70,32 @@ def packed_batch(rng, b: int, t: int, vocab: int, mean_len: int = 160) -> dict:
             "positions": pos, "loss_mask": mask}  # fmt: skip
 
 
-def bench(cfg: LMConfig, args) -> dict:
-    tcfg = LMTrainConfig(batch_size=args.batch_size, seq_len=args.seq_len)
+def bench(cfg: LMConfig, args, num_devices: int | None = None) -> dict:
+    """One device (num_devices None), or a (data, fsdp) mesh of the first num_devices devices
+    with --batch-size rows per device (weak scaling), sharded as ``hvla lm train`` shards."""
+    n = num_devices or 1
+    batch = args.batch_size * n
+    fsdp = min(args.fsdp or n, n)
+    tcfg = LMTrainConfig(batch_size=batch, seq_len=args.seq_len, fsdp=fsdp)
     tx = make_optimizer(tcfg)
-    params = lm_model.init_params(cfg, jax.random.PRNGKey(0))
-    state = init_state(params, tx, 0)
     step = make_train_step(cfg, tx, remat=args.remat)
     rng = np.random.default_rng(0)
-    batches = [
-        {
-            k: jnp.asarray(v)
-            for k, v in packed_batch(rng, args.batch_size, args.seq_len, cfg.vocab_size).items()
-        }
-        for _ in range(2)
-    ]
+    host = [packed_batch(rng, batch, args.seq_len, cfg.vocab_size) for _ in range(2)]
+    if num_devices is None:
+        params = lm_model.init_params(cfg, jax.random.PRNGKey(0))
+        state = init_state(params, tx, 0)
+        batches = [{k: jnp.asarray(v) for k, v in h.items()} for h in host]
+    else:
+        abstract = jax.eval_shape(
+            lambda: init_state(lm_model.init_params(cfg, jax.random.PRNGKey(0)), tx, 0)
+        )
+        mesh, shardings, put_batch = runner.sharding_plan(abstract, cfg, tcfg, n)
+        state = jax.jit(
+            lambda: init_state(lm_model.init_params(cfg, jax.random.PRNGKey(0)), tx, 0),
+            out_shardings=shardings,
+        )()
+        batches = [put_batch(h) for h in host]
+        step = runner.under_mesh(step, mesh)
     t0 = time.perf_counter()
     state, m = step(state, batches[0])
     jax.block_until_ready(m)
@@ -94,22 +108,24 @@ def bench(cfg: LMConfig, args) -> dict:
         jax.block_until_ready(m)
         times.append((time.perf_counter() - t0) / args.steps)
     sec = float(np.median(times))
-    tokens = args.batch_size * args.seq_len
+    tokens = batch * args.seq_len
     fpt = lm_flops.train_flops_per_token(cfg, args.seq_len, causal=True)
     peak = peak_flops()
     tps = tokens / sec
     return {
+        "devices": n,
+        "fsdp": fsdp if num_devices is not None else None,
         "attention_impl": cfg.attention_impl,
         "dtype": cfg.dtype,
         "params_M": lm_flops.num_params(cfg) / 1e6,
-        "batch_size": args.batch_size,
+        "batch_size": batch,
         "seq_len": args.seq_len,
         "compile_s": compile_s,
         "step_ms": sec * 1e3,
         "tokens_per_s": tps,
         "train_flops_per_token": fpt,
         "tflops_per_s": tps * fpt / 1e12,
-        "mfu": tps * fpt / peak if peak else None,
+        "mfu": tps * fpt / peak / n if peak else None,
         "loss": float(m["loss"]),
     }
 
@@ -180,6 +196,13 @@ def main():
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--blocks", type=int, default=3)
     p.add_argument("--decode", action="store_true", help="also decode latency at batch 1 and 64")
+    p.add_argument(
+        "--devices",
+        default=None,
+        help="scaling: comma list of device counts (e.g. 1,2,4,8), each a sharded run with "
+        "--batch-size rows per device; with several processes (jax.distributed), all devices",
+    )
+    p.add_argument("--fsdp", type=int, default=0, help="FSDP axis size (default: all devices)")
     p.add_argument("--out", default="experiments/results/bench_lm.json")
     args = p.parse_args()
     rows, decode_rows = [], []
@@ -190,10 +213,21 @@ def main():
         cfg = dataclasses.replace(
             SHAPES[args.shape], attention_impl=impl, dtype=args.dtype, max_len=args.seq_len
         )
-        rows.append(bench(cfg, args))
-        if jax.default_backend() == "gpu":
-            rows[-1]["peak_bytes"] = jax.devices()[0].memory_stats().get("peak_bytes_in_use")
-        print(rows[-1], flush=True)
+        counts = [None] if args.devices is None else [int(c) for c in args.devices.split(",")]
+        for n in counts:
+            if n is not None and n > jax.device_count():
+                print(f"skipping {n} devices: {jax.device_count()} here")
+                continue
+            rows.append(bench(cfg, args, n))
+            if jax.default_backend() == "gpu":
+                rows[-1]["peak_bytes"] = jax.devices()[0].memory_stats().get("peak_bytes_in_use")
+            print(rows[-1], flush=True)
+        base = {r["attention_impl"]: r for r in rows if r["devices"] == 1}
+        for r in rows:  # weak scaling: tokens/s per device against one device's
+            b1 = base.get(r["attention_impl"])
+            r["scaling_efficiency"] = (
+                r["tokens_per_s"] / (r["devices"] * b1["tokens_per_s"]) if b1 else None
+            )
     if args.decode:
         # 10 s of motion at 20 fps = 50 token steps x 5 parts + tags = 253 new tokens
         cfg = dataclasses.replace(SHAPES[args.shape], dtype=args.dtype, param_dtype=args.dtype,
@@ -205,11 +239,14 @@ def main():
     print(
         f"\n{dev.device_kind} ({jax.default_backend()}), {args.shape}, B={args.batch_size} L={args.seq_len}"
     )
-    print(f"{'impl':6} {'dtype':9} {'step ms':>8} {'tokens/s':>10} {'TFLOP/s':>8} {'MFU':>6}")
+    print(f"{'impl':6} {'dtype':9} {'devices':>7} {'batch':>6} {'step ms':>8} {'tokens/s':>10} "
+          f"{'TFLOP/s':>8} {'MFU':>6} {'scaling':>7}")  # fmt: skip
     for r in rows:
         mfu = f"{r['mfu']:.1%}" if r["mfu"] is not None else "-"
-        print(f"{r['attention_impl']:6} {r['dtype']:9} {r['step_ms']:8.1f} {r['tokens_per_s']:10.0f} "
-              f"{r['tflops_per_s']:8.1f} {mfu:>6}")  # fmt: skip
+        eff = f"{r['scaling_efficiency']:.0%}" if r["scaling_efficiency"] is not None else "-"
+        print(f"{r['attention_impl']:6} {r['dtype']:9} {r['devices']:7d} {r['batch_size']:6d} "
+              f"{r['step_ms']:8.1f} {r['tokens_per_s']:10.0f} {r['tflops_per_s']:8.1f} {mfu:>6} "
+              f"{eff:>7}")  # fmt: skip
     out = {
         "date": datetime.date.today().isoformat(),
         "device": dev.device_kind,

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU work for one device call, by stage, logged to $OUT/log.txt as it goes.
 #   bash experiments/gpu_stages.sh STAGES TRAIN_SECONDS
-# STAGES: comma list of vision (fine-tuning throughput, experiments/bench_vision.py, SmolLM2
+# STAGES: comma list of stream (time to the first frame and real-time factor of streaming
+# generation, alone and into physics, experiments/bench_stream.py), vision (fine-tuning throughput, experiments/bench_vision.py, SmolLM2
 # shape, bf16), bench (env steps/s, ours vs Playground's G1 joystick at 1024/4096/8192),
 # train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS, then stopped;
 # it resumes from its last checkpoint next call), eval (held-out MJX + CPU-MuJoCo metrics).
@@ -35,6 +36,15 @@ snapshot() {
 }
 # Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls.
 sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50)
+if [[ $stages == *stream* ]]; then
+  # generation on the GPU, decoding as chunks arrive; then the same into CPU-MuJoCo physics
+  stamp "streaming generation"
+  m=hvla_jax/assets/models
+  timeout 60 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
+    --chunks 1 5 10 --repeats 3 --out "$out/bench_stream_gpu.json"
+  timeout 60 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
+    --controller $m/controller --chunks 1 5 --repeats 2 --out "$out/bench_stream_physics_gpu.json"
+fi
 if [[ $stages == *vision* ]]; then
   stamp "vision fine-tuning throughput"
   timeout 150 python3 experiments/bench_vision.py --shape smollm2 --batch-size 32 --seq-len 256 \

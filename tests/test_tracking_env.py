@@ -43,14 +43,21 @@ def env(reference_set):
 
 
 @pytest.fixture(scope="module")
-def rollout(env):
-    """Brax-wrapped, batch 2, domain-randomised: jitted reset and 3 jitted steps."""
+def wrapped_step(env):
+    """Brax-wrapped, batch 2, domain-randomised: (first state, jitted step), compiled once."""
     # Raw uint32 keys, as Brax's PPO passes (its wrappers read the batch size off key.shape[:-1]).
     keys = jax.random.split(jax.random.PRNGKey(1), 2)
     randomizer = functools.partial(te.domain_randomize, rng=keys)
     wrapped = ppo.wrap_for_training(env, episode_length=100, randomization_fn=randomizer)
     reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
-    states = [reset(jax.random.split(jax.random.PRNGKey(0), 2))]
+    return reset(jax.random.split(jax.random.PRNGKey(0), 2)), step
+
+
+@pytest.fixture(scope="module")
+def rollout(wrapped_step):
+    """The first state and 3 steps of small random actions."""
+    state, step = wrapped_step
+    states = [state]
     rng = np.random.default_rng(0)
     for _ in range(3):
         action = jnp.asarray(rng.uniform(-0.3, 0.3, (2, g1.NU)), jnp.float32)
@@ -118,27 +125,30 @@ def test_reference_state_initialisation(rollout, reference_set):
     assert (start < np.asarray(reference_set.lengths)[clip] - 1).all()
 
 
-def test_training_wrapper_starts_each_new_episode_on_a_new_clip_frame():
+def test_training_wrapper_starts_each_new_episode_on_a_new_clip_frame(
+    wrapped_step, reference_set
+):
     """After an episode ends, the next is a fresh reset: its step count starts at 0 and its
     reference frame stays inside the clip (Playground's default auto-reset kept the old info,
     so every step after the first clip end was scored against the clip's last frame)."""
-    env = envs.get("G1Tracking", references=refs.standing_reference(14))
-    wrapped = ppo.wrap_for_training(env, episode_length=100)
-    reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
-    state = reset(jax.random.split(jax.random.PRNGKey(0), 4))
-    zero = jnp.zeros((4, g1.NU))
-    ends, starts = 0, set()
-    for _ in range(30):
+    state, step = wrapped_step
+    lengths = np.asarray(reference_set.lengths)
+    zero = jnp.zeros((2, g1.NU))  # PD at the reference: the robot falls within ~1.2 s
+    ends, starts = np.zeros(2, int), set()
+    for _ in range(400):
         prev = state
         state = step(state, zero)
         done = np.asarray(state.done) > 0
         steps, start = np.asarray(state.info["step"]), np.asarray(state.info["start"])
-        assert (start + steps <= 13).all()  # the frame the state is scored against exists
+        clip = np.asarray(state.info["clip"])
+        assert (start + steps <= lengths[clip] - 1).all()  # the scored frame exists
         np.testing.assert_array_equal(steps[done], 0)
         np.testing.assert_array_equal(steps[~done], np.asarray(prev.info["step"])[~done] + 1)
-        ends += int(done.sum())
+        ends += done
         starts.update(start[done].tolist())
-    assert ends >= 8  # each env ran several episodes (at most 13 steps each)
+        if (ends >= 3).all():
+            break
+    assert (ends >= 3).all()  # each env ran several episodes
     assert len(starts) > 1  # new episodes start at newly drawn frames
 
 

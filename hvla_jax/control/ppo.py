@@ -120,6 +120,9 @@ class PPOConfig:
     policy_mean_init_scale: float | None = None
     init_noise_std: float | None = None
     seed: int = 0
+    # GPUs (local devices) to spread the environments over (Brax pmaps the epoch over them;
+    # num_envs must split evenly); 0: every local device.
+    max_devices_per_host: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -636,6 +639,15 @@ def _check_ppo(p: PPOConfig) -> None:
         )
     if p.num_timesteps <= 0 or p.num_envs <= 0:
         raise ValueError("ppo: num_timesteps and num_envs must be positive")
+    devices = jax.local_device_count()
+    if p.max_devices_per_host:
+        devices = min(devices, p.max_devices_per_host)
+    devices *= jax.process_count()
+    if p.num_envs % devices:
+        raise ValueError(
+            f"ppo: num_envs ({p.num_envs}) must split evenly over the {devices} devices used "
+            "(ppo.max_devices_per_host limits them)"
+        )
 
 
 def _brax_jax_compat() -> None:
@@ -776,6 +788,7 @@ def train_controller(
             network_factory=network_factory(p),
             wrap_env_fn=wrap_for_training,
             randomization_fn=randomizer,
+            max_devices_per_host=p.max_devices_per_host or None,
             # A resumed run draws new env/eval keys (the same seed would replay run 1's).
             seed=p.seed + done,
             restore_params=restored,

@@ -213,7 +213,7 @@ def train(
     if jax.device_count() > 1:
         # data + FSDP parallel over every device (of every process), as the model's logical
         # axes declare
-        mesh, shardings, put_batch = _sharding_plan(abstract_state, lm_cfg, tcfg)
+        mesh, shardings, put_batch = sharding_plan(abstract_state, lm_cfg, tcfg)
     else:
 
         def put_batch(host):
@@ -237,13 +237,13 @@ def train(
             params = jax.tree.map(lambda a, s: jnp.asarray(a, s.dtype), params, abstract_params)
         state = init_state(params, tx, tcfg.seed)
         if mesh is not None:
-            state = jax.tree.map(_place, state, shardings)
+            state = jax.tree.map(place, state, shardings)
     if evals:
         evals = [put_batch(b) for b in evals]
 
     step_fn = make_train_step(lm_cfg, tx, remat=tcfg.remat)
     if mesh is not None:
-        step_fn = _under_mesh(step_fn, mesh)
+        step_fn = under_mesh(step_fn, mesh)
 
     logdir = os.path.join(workdir, "tensorboard") if tensorboard and primary else None
     progress_fn, close_log = make_progress_fn(
@@ -288,7 +288,7 @@ def train(
             if done % tcfg.checkpoint_every == 0 or done == boundary:
                 ckpt.save(done, state, {"step": done})
             if evals and (done % tcfg.eval_every == 0 or done == tcfg.steps):
-                last_eval = (_under_mesh(evaluate, mesh) if mesh is not None else evaluate)(
+                last_eval = (under_mesh(evaluate, mesh) if mesh is not None else evaluate)(
                     state.params, lm_cfg, evals
                 )
                 progress_fn(done, {f"eval/{k}": v for k, v in last_eval.items()})
@@ -307,13 +307,13 @@ def train(
     return state, last_eval
 
 
-def _sharding_plan(abstract_state, lm_cfg, tcfg):
-    """(mesh, state shardings, put_batch) for a (data, fsdp) mesh of all devices of all
-    processes: parameters and both Adam moments sharded by the logical-axis rules, the rest
-    replicated, batches split over the batch axis."""
+def sharding_plan(abstract_state, lm_cfg, tcfg, num_devices: int | None = None):
+    """(mesh, state shardings, put_batch) for a (data, fsdp = ``tcfg.fsdp``) mesh of the first
+    ``num_devices`` devices (default all, of all processes): parameters and both Adam moments
+    sharded by the logical-axis rules, the rest replicated, batches split over the batch axis."""
     from hvla_jax.lm import sharding
 
-    n = jax.device_count()
+    n = num_devices or jax.device_count()
     if tcfg.batch_size % n:
         raise ValueError(f"lm_train.batch_size {tcfg.batch_size} does not split over {n} devices")
     mesh = sharding.make_mesh(n, fsdp=tcfg.fsdp)
@@ -332,19 +332,19 @@ def _sharding_plan(abstract_state, lm_cfg, tcfg):
 
     def put_batch(host):
         # every process builds the same global batch (seeded); each hands over its own rows
-        return {k: _place(np.asarray(v), bshard) for k, v in host.items()}
+        return {k: place(np.asarray(v), bshard) for k, v in host.items()}
 
     return mesh, shardings, put_batch
 
 
-def _place(x, sharding):
+def place(x, sharding):
     """A value that every process holds whole, as a global array of ``sharding`` (each process
     fills only the shards of its own devices: works across processes, unlike device_put)."""
     host = np.asarray(jax.device_get(x))
     return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
 
 
-def _under_mesh(fn, mesh):
+def under_mesh(fn, mesh):
     import flax.linen as nn
 
     from hvla_jax.lm import sharding
