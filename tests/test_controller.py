@@ -162,6 +162,25 @@ def test_epoch_plan_keeps_epoch_length_and_stops_at_num_timesteps():
     assert ppo._epoch_plan(p3, 0) == (4096, 3, 2048)
 
 
+def test_replicated_state_has_the_sharding_of_brax_epoch_outputs():
+    """Brax's PPO puts its training state on the devices with ``device_put_replicated`` (which
+    jax 0.10 removed; ``ppo._brax_jax_compat`` restores it). Its arrays must be laid out as
+    the pmapped epoch's outputs are, or XLA compiles the whole epoch a second time on its
+    second call."""
+    from brax.training.agents.ppo import train as ppo_train
+
+    ppo._brax_jax_compat()
+    devices = jax.local_devices()[:1]
+    x = jax.device_put_replicated({"w": jnp.ones((3, 2)), "n": jnp.zeros((), jnp.int32)}, devices)
+    assert x["w"].shape == (1, 3, 2) and x["n"].shape == (1,)
+    epoch = jax.pmap(
+        lambda t: jax.tree.map(lambda v: v + 1, t), axis_name=ppo_train._PMAP_AXIS_NAME
+    )
+    y = epoch(x)
+    for a, b in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=True):
+        assert a.sharding == b.sharding
+
+
 def test_bad_ppo_config_is_refused(tmp_path, clips):
     with pytest.raises(ValueError, match="multiple of num_envs"):
         ppo.train_controller(tiny_config(num_envs=7), str(tmp_path), references=clips[0])

@@ -141,6 +141,15 @@ def test_frozen_layers_stay_bit_identical_and_the_adapter_learns_the_image():
         np.asarray(vm.forward(state.params, CFG, VC, test["tokens"], test["images"]))[:, -1], -1
     )
     np.testing.assert_array_equal(pred, [11, 10, 11, 10])
+    # the image ablation of evaluation: another row's image (the other colour here) costs the
+    # trained adapter its answers; the untrained one (tanh gates at 0) ignores images exactly
+    from hvla_jax.vision import runner as vr
+
+    rows = {k: np.asarray(v) for k, v in test.items()}
+    trained = vr.evaluate(state.params, CFG, VC, rows, 4)
+    assert trained["answer_accuracy"] == 1.0 and trained["image_gain"] > 0.25
+    untrained = vr.evaluate(_params(), CFG, VC, rows, 4)
+    assert untrained["image_gain"] == 0.0
 
 
 def test_bad_configs_and_images_are_named():

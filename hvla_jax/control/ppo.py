@@ -661,13 +661,19 @@ def _brax_jax_compat() -> None:
         pass
 
     def device_put_replicated(x, devices):
+        # Placed by an identity pmap over Brax's axis name, so the arrays carry exactly the
+        # sharding that Brax's pmapped epoch returns: the epoch's second call then reuses the
+        # first one's executable (arrays on a mesh of another axis name made XLA compile the
+        # whole PPO epoch a second time: 66 s of a tiny CPU run, minutes of a GPU one).
+        from brax.training.agents.ppo import train as ppo_train
+
         devices = list(devices)
-        mesh = jax.sharding.Mesh(np.array(devices), ("d",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
+        axis = getattr(ppo_train, "_PMAP_AXIS_NAME", "i")
+        ident = jax.pmap(lambda a: a, axis_name=axis, devices=devices)
 
         def put(a):
             a = jnp.asarray(a)
-            return jax.device_put(jnp.broadcast_to(a, (len(devices), *a.shape)), sharding)
+            return ident(jnp.broadcast_to(a, (len(devices), *a.shape)))
 
         return jax.tree_util.tree_map(put, x)
 

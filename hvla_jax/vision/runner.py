@@ -200,8 +200,24 @@ def open_split(data: str, split: str, image_size: int):
     return ds
 
 
-def evaluate(params, lm_cfg, vcfg, data, batch_size: int) -> dict[str, float]:
-    """Answer loss / accuracy over every row of ``data`` (token-weighted)."""
+def evaluate(
+    params, lm_cfg, vcfg, data, batch_size: int, *, image_ablation: bool = True
+) -> dict[str, float]:
+    """Answer loss / accuracy over every row of ``data`` (token-weighted).
+
+    image_ablation: also the loss with every row given another row's image (a real image of
+    another scene: ``loss_other_image``) and ``image_gain`` = that minus ``loss``: how much the
+    answers depend on the image (0: the adapter ignores it).
+    """
+    out = _evaluate(params, lm_cfg, vcfg, data, batch_size)
+    if image_ablation and len(data["images"]) > 1:
+        other = dict(data, images=np.roll(data["images"], 1, axis=0))
+        out["loss_other_image"] = _evaluate(params, lm_cfg, vcfg, other, batch_size)["loss"]
+        out["image_gain"] = out["loss_other_image"] - out["loss"]
+    return out
+
+
+def _evaluate(params, lm_cfg, vcfg, data, batch_size: int) -> dict[str, float]:
     tot = {"loss": 0.0, "answer_accuracy": 0.0}
     w_sum = 0.0
     n = len(data["tokens"])
