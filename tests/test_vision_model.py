@@ -1,5 +1,7 @@
 """The vision adapter: starts as the language model, freezes it, and learns to use the image."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -162,3 +164,38 @@ def test_bad_configs_and_images_are_named():
     params = _params()
     with pytest.raises(ValueError, match="vision.image_size"):
         vm.encode_images(params, VC, jnp.zeros((1, 32, 32, 3), jnp.uint8))
+
+
+def test_position_head_learns_where_the_object_is():
+    """vision.position_head: a head on the mean visual token, trained beside the answers to
+    predict the target's direction and distance; the tree without it is unchanged."""
+    vc = dataclasses.replace(VC, position_head=True)
+    assert "position" not in _params()["vision"]
+    params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
+              "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
+    assert params["vision"]["position"]["kernel"].shape == (vc.d_model, 3)
+    # a white 4-px square in one of 4 columns: the object's bearing, left to right
+    cols = np.arange(8) % 4
+    batch = {k: v for k, v in _batch([0, 1] * 4).items()}
+    imgs = np.zeros((8, 16, 16, 3), np.uint8)
+    for i, c in enumerate(cols):
+        imgs[i, 6:10, 4 * c : 4 * c + 4] = 255
+    batch["images"] = jnp.asarray(imgs)
+    xy = np.stack([np.ones(8), (1.5 - cols) / 2.0], axis=1)  # left columns: y > 0
+    target = vm.position_target(xy)
+    np.testing.assert_allclose(np.linalg.norm(target[:, :2], axis=1), 1.0, rtol=1e-6)
+    batch["target_position"] = jnp.asarray(target)
+    tcfg = VisionTrainConfig(steps=80, learning_rate=1e-2, warmup_ratio=0.05, weight_decay=0.0)
+    tx = vt.make_optimizer(tcfg)
+    state = vt.init_state(params, tx, 0)
+    step = vt.make_train_step(CFG, vc, tx)
+    first = None
+    for _ in range(tcfg.steps):
+        state, m = step(state, batch)
+        first = float(m["position_mse"]) if first is None else first
+    assert float(m["position_mse"]) < 0.2 * first
+    visual = vm.encode_images(state.params, vc, batch["images"])
+    pred = np.asarray(vm.predict_position(state.params, visual))
+    assert pred.shape == (8, 3)
+    outer = (cols == 0) | (cols == 3)  # the far-left and far-right objects told apart
+    assert (np.sign(pred[outer, 1]) == np.sign(target[outer, 1])).all()

@@ -33,6 +33,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hvla_jax.config import LMConfig, VisionConfig
 from hvla_jax.lm import model as lm_model
@@ -160,7 +161,11 @@ def _init_fn(cfg: LMConfig, vcfg: VisionConfig):
         vis = jnp.zeros((1, vcfg.num_patches, vcfg.d_model), jnp.dtype(vcfg.dtype))
         keys = jax.random.split(r_x, num_groups(cfg, vcfg))
         xattn = jax.vmap(lambda k: GatedCrossAttention(cfg, vcfg).init(k, x, vis)["params"])(keys)
-        return nn.meta.unbox({"encoder": enc, "xattn": xattn})
+        tree = {"encoder": enc, "xattn": xattn}
+        if vcfg.position_head:
+            pooled = jnp.zeros((1, vcfg.d_model), jnp.float32)
+            tree["position"] = nn.Dense(3).init(jax.random.fold_in(rng, 7), pooled)["params"]
+        return nn.meta.unbox(tree)
 
     return jax.jit(init)
 
@@ -175,6 +180,21 @@ def init_vision_params(cfg: LMConfig, vcfg: VisionConfig, rng: jax.Array) -> dic
 def encode_images(params: dict, vcfg: VisionConfig, images: jax.Array) -> jax.Array:
     """Visual tokens [B, N, Dv] of images [B, H, W, 3] (``params``: the full tree)."""
     return ImageEncoder(vcfg).apply({"params": params["vision"]["encoder"]}, images)
+
+
+def predict_position(params: dict, visual: jax.Array) -> jax.Array:
+    """The position head (``VisionConfig.position_head``) on the mean visual token:
+    visual [B, N, Dv] -> [B, 3], the prediction of :func:`position_target`."""
+    pooled = jnp.mean(visual.astype(jnp.float32), axis=1)
+    return nn.Dense(3).apply({"params": params["vision"]["position"]}, pooled)
+
+
+def position_target(xy) -> np.ndarray:
+    """What the position head learns for a target object at ``xy`` (metres, robot frame: x
+    ahead, y left): its unit direction (x, y) / d and its distance d / 3 m. [..., 2] -> [..., 3]."""
+    xy = np.asarray(xy, np.float32)
+    d = np.linalg.norm(xy, axis=-1, keepdims=True)
+    return np.concatenate([xy / np.maximum(d, 1e-6), d / 3.0], axis=-1)
 
 
 def _grouped(tree, g: int, k: int):

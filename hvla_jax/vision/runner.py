@@ -63,8 +63,8 @@ MUST_MATCH = (
     "vision_train.blank_image_p",
     "vision_train.seed",
 )
-CONSOLE_KEYS = ("train/loss", "train/answer_accuracy", "eval/loss", "eval/answer_accuracy",
-                "train/examples_per_s")  # fmt: skip
+CONSOLE_KEYS = ("train/loss", "train/answer_accuracy", "train/position_mse", "eval/loss",
+                "eval/answer_accuracy", "eval/image_gain", "train/examples_per_s")  # fmt: skip
 _LM_FILES = ("vocab.json", "text_tokenizer.json", "text_tokenizer.ref")
 
 
@@ -182,6 +182,9 @@ def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarr
     motion = api.encode_many(tokenizer, [it["joints"] for it in items])
     rows = tokenize_examples(lm, motion, [it["instruction"] for it in items], seq_len)
     rows["images"] = np.stack([np.asarray(it["image"], np.uint8) for it in items])
+    scenes = [it.get("scene") for it in items]
+    if all(hasattr(sc, "target") for sc in scenes):  # what the position head learns
+        rows["target_position"] = vision_model.position_target([sc.target.xy for sc in scenes])
     return rows
 
 
