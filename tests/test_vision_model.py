@@ -199,3 +199,15 @@ def test_position_head_learns_where_the_object_is():
     assert pred.shape == (8, 3)
     outer = (cols == 0) | (cols == 3)  # the far-left and far-right objects told apart
     assert (np.sign(pred[outer, 1]) == np.sign(target[outer, 1])).all()
+
+
+def test_position_head_without_scene_records_is_refused():
+    from hvla_jax.vision import runner as vr
+
+    rows = {"tokens": np.zeros((2, 8), np.int32)}
+    vr.check_position_targets(VC, rows, "data/vision/train")  # no head: nothing needed
+    with pytest.raises(ValueError, match=r"data/vision/train: vision.position_head"):
+        vr.check_position_targets(dataclasses.replace(VC, position_head=True), rows,
+                                  "data/vision/train")  # fmt: skip
+    rows["target_position"] = np.zeros((2, 3), np.float32)
+    vr.check_position_targets(dataclasses.replace(VC, position_head=True), rows, "x")

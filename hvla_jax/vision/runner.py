@@ -188,6 +188,16 @@ def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarr
     return rows
 
 
+def check_position_targets(vcfg, rows: dict, path: str) -> None:
+    """vision.position_head needs every example's target position (from its scene record);
+    without them the head would silently train on nothing."""
+    if vcfg.position_head and "target_position" not in rows:
+        raise ValueError(
+            f"{path}: vision.position_head needs every example's scene (its target object's "
+            "position), and some examples have none; set vision.position_head=false"
+        )
+
+
 def open_split(data: str, split: str, image_size: int):
     """The ``split`` folder of a vision data root (``hvla vision data`` writes train/ and
     test/), checked against the model's image size."""
@@ -283,6 +293,7 @@ def train(
     if ckpt.latest_step() is None:  # a resumed run keeps the vocabulary it started with
         _copy_lm_files(tcfg.lm, workdir)
     rows = prepare_data(lm, tok, open_split(data, "train", vcfg.image_size), tcfg.seq_len)
+    check_position_targets(vcfg, rows, os.path.join(data, "train"))
     evals = None
     if os.path.isdir(os.path.join(data, "test")):
         evals = prepare_data(lm, tok, open_split(data, "test", vcfg.image_size), tcfg.seq_len)
