@@ -244,7 +244,11 @@ class VisionConfig:
     position_head: add a linear head on the mean visual token that fine-tuning trains to
       predict where the scene's target object is (its direction and distance from the robot,
       :func:`hvla_jax.vision.model.position_target`), an auxiliary loss beside the answers':
-      it gives the encoder a direct reason to see the object. Generation does not use it.
+      it gives the encoder a direct reason to see the object.
+    position_tokens: with position_head, append this many visual tokens made from the head's
+      prediction (Fourier features -> MLP -> LayerNorm): an explicit "where is the object"
+      token that the cross-attention reads beside the patch tokens, in training and in
+      generation. 0: the patch tokens only.
     """
 
     image_size: int = 96
@@ -258,11 +262,17 @@ class VisionConfig:
     cross_d_ff: int = 0  # 0: the language model's d_ff
     gate_init: float = 0.0
     position_head: bool = False
+    position_tokens: int = 0
     dtype: str = "float32"
 
     @property
     def num_patches(self) -> int:
         return (self.image_size // self.patch_size) ** 2
+
+    @property
+    def num_visual_tokens(self) -> int:
+        """Visual tokens the cross-attention reads: the patches and the position tokens."""
+        return self.num_patches + self.position_tokens
 
     def validate(self, lm: LMConfig | None = None) -> None:
         if self.image_size % self.patch_size:
@@ -272,6 +282,11 @@ class VisionConfig:
             )
         if self.d_model % self.n_heads:
             raise ValueError(f"vision.d_model {self.d_model} is not divisible by vision.n_heads")
+        if self.position_tokens < 0 or (self.position_tokens and not self.position_head):
+            raise ValueError(
+                f"vision.position_tokens {self.position_tokens}: expected 0, or a positive "
+                "count with vision.position_head=true (they are made from its prediction)"
+            )
         if lm is not None:
             if self.cross_every < 1 or lm.n_layers % self.cross_every:
                 raise ValueError(

@@ -5,6 +5,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from hvla_jax.config import LMConfig, VisionConfig, VisionTrainConfig
@@ -199,6 +200,43 @@ def test_position_head_learns_where_the_object_is():
     assert pred.shape == (8, 3)
     outer = (cols == 0) | (cols == 3)  # the far-left and far-right objects told apart
     assert (np.sign(pred[outer, 1]) == np.sign(target[outer, 1])).all()
+
+
+def test_position_tokens_carry_the_predicted_position_to_the_cross_attention():
+    """vision.position_tokens: tokens made from the position head's prediction are appended
+    to the patch tokens, in training and in decoding; gates at 0 still give the language model."""
+    with pytest.raises(ValueError, match="vision.position_tokens"):
+        dataclasses.replace(VC, position_tokens=2).validate()
+    vc = dataclasses.replace(VC, position_head=True, position_tokens=2)
+    params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
+              "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
+    img = _images(2, seed=3)
+    visual, pred = vm.encode(params, vc, img)
+    assert vc.num_visual_tokens == vc.num_patches + 2
+    assert visual.shape == (2, vc.num_visual_tokens, vc.d_model) and pred.shape == (2, 3)
+    # the appended tokens are a function of the prediction alone
+    where = vm.PositionTokens(vc).apply({"params": params["vision"]["where"]}, pred)
+    np.testing.assert_array_equal(np.asarray(visual[:, -2:]), np.asarray(where))
+    shifted = vm.PositionTokens(vc).apply({"params": params["vision"]["where"]}, pred + 0.5)
+    assert float(jnp.abs(shifted - where).mean()) > 0.1  # LayerNormed: not a small shift
+    tok = jax.random.randint(jax.random.PRNGKey(2), (2, 12), 0, CFG.vocab_size)
+    np.testing.assert_array_equal(
+        np.asarray(vm.forward(params, CFG, vc, tok, img)),
+        np.asarray(lm_model.forward(params["lm"], CFG, tok)),
+    )
+    params["vision"] = jax.tree_util.tree_map_with_path(  # open gates: the tokens matter
+        lambda p, x: jnp.full_like(x, 0.7) if "gate" in str(p[-1]) else x, params["vision"]
+    )
+    kv = vm.cross_keys_values(params, CFG, visual)
+    assert kv["k"].shape[2] == vc.num_visual_tokens
+    la, _ = vm.apply(params, CFG, vc, tok, visual)
+    lb, _ = vm.apply(params, CFG, vc, tok, kv)
+    np.testing.assert_allclose(np.asarray(la), np.asarray(lb), atol=1e-5)
+    # the answer loss reaches the position tokens' MLP and, through the prediction, the head
+    batch = dict(_batch([0, 1]), images=img, target_position=jnp.zeros((2, 3)))
+    grads = jax.grad(lambda p: vt.loss_fn(p, CFG, vc, batch)[0])(params)
+    assert float(optax.global_norm(grads["vision"]["where"])) > 0
+    assert float(optax.global_norm(grads["vision"]["position"])) > 0
 
 
 def test_position_head_without_scene_records_is_refused():

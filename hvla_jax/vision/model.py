@@ -16,6 +16,8 @@ Parameter tree (two subtrees: ``lm`` is frozen, ``vision`` trains)::
     vision/encoder/pos                     [N, Dv]                  learned positions
     vision/encoder/block_i/...             ViT blocks (LayerNorm, attention, GELU MLP)
     vision/encoder/out_norm/...
+    vision/position/{kernel,bias}          [Dv, 3], [3]   the position head (position_head)
+    vision/where/...                       its prediction -> position tokens (position_tokens)
     vision/xattn/...                       [G, ...] one cross-attention layer per group of
                                            ``cross_every`` language-model layers (G = L / k)
 
@@ -158,13 +160,16 @@ def _init_fn(cfg: LMConfig, vcfg: VisionConfig):
         s = vcfg.image_size
         enc = ImageEncoder(vcfg).init(r_enc, jnp.zeros((1, s, s, 3), jnp.uint8))["params"]
         x = jnp.zeros((1, 1, cfg.d_model), jnp.dtype(cfg.dtype))
-        vis = jnp.zeros((1, vcfg.num_patches, vcfg.d_model), jnp.dtype(vcfg.dtype))
+        vis = jnp.zeros((1, vcfg.num_visual_tokens, vcfg.d_model), jnp.dtype(vcfg.dtype))
         keys = jax.random.split(r_x, num_groups(cfg, vcfg))
         xattn = jax.vmap(lambda k: GatedCrossAttention(cfg, vcfg).init(k, x, vis)["params"])(keys)
         tree = {"encoder": enc, "xattn": xattn}
         if vcfg.position_head:
             pooled = jnp.zeros((1, vcfg.d_model), jnp.float32)
             tree["position"] = nn.Dense(3).init(jax.random.fold_in(rng, 7), pooled)["params"]
+        if vcfg.position_tokens:
+            pred = jnp.zeros((1, 3), jnp.float32)
+            tree["where"] = PositionTokens(vcfg).init(jax.random.fold_in(rng, 8), pred)["params"]
         return nn.meta.unbox(tree)
 
     return jax.jit(init)
@@ -177,15 +182,52 @@ def init_vision_params(cfg: LMConfig, vcfg: VisionConfig, rng: jax.Array) -> dic
     return _init_fn(cfg, vcfg)(rng)
 
 
+class PositionTokens(nn.Module):
+    """The position head's prediction [B, 3] -> ``n`` visual tokens [B, n, Dv]: Fourier
+    features of the predicted direction and distance, a GELU MLP, LayerNorm (the scale of the
+    encoder's own output tokens), so where the object is becomes a token that differs a lot
+    between scenes rather than a small shift of every patch token."""
+
+    vcfg: VisionConfig
+
+    @nn.compact
+    def __call__(self, pos):
+        v = self.vcfg
+        dt = jnp.dtype(v.dtype)
+        ang = pos.astype(jnp.float32)[..., None] * (jnp.pi * 2.0 ** jnp.arange(4.0))
+        b = pos.shape[0]
+        f = jnp.concatenate([pos, jnp.sin(ang).reshape(b, -1), jnp.cos(ang).reshape(b, -1)], -1)
+        h = nn.gelu(nn.Dense(v.d_ff, kernel_init=_INIT, name="mlp_in")(f))
+        h = nn.Dense(v.position_tokens * v.d_model, kernel_init=_INIT, name="mlp_out")(h)
+        h = h.reshape(b, v.position_tokens, v.d_model)
+        return nn.LayerNorm(dtype=dt, name="norm")(h).astype(dt)
+
+
+def encode(params: dict, vcfg: VisionConfig, images: jax.Array):
+    """images [B, H, W, 3] -> (visual tokens [B, N, Dv], position prediction [B, 3] or None).
+
+    N = ``vcfg.num_visual_tokens``: the encoder's patch tokens, then (``position_tokens``) the
+    tokens made from the position head's prediction. ``params``: the full tree."""
+    vis = params["vision"]
+    patches = ImageEncoder(vcfg).apply({"params": vis["encoder"]}, images)
+    pred = predict_position(params, patches) if vcfg.position_head else None
+    if vcfg.position_tokens:
+        where = PositionTokens(vcfg).apply({"params": vis["where"]}, pred)
+        return jnp.concatenate([patches, where.astype(patches.dtype)], axis=1), pred
+    return patches, pred
+
+
 def encode_images(params: dict, vcfg: VisionConfig, images: jax.Array) -> jax.Array:
-    """Visual tokens [B, N, Dv] of images [B, H, W, 3] (``params``: the full tree)."""
-    return ImageEncoder(vcfg).apply({"params": params["vision"]["encoder"]}, images)
+    """Visual tokens [B, N, Dv] of images [B, H, W, 3] (``params``: the full tree;
+    N = ``vcfg.num_visual_tokens``)."""
+    return encode(params, vcfg, images)[0]
 
 
-def predict_position(params: dict, visual: jax.Array) -> jax.Array:
-    """The position head (``VisionConfig.position_head``) on the mean visual token:
-    visual [B, N, Dv] -> [B, 3], the prediction of :func:`position_target`."""
-    pooled = jnp.mean(visual.astype(jnp.float32), axis=1)
+def predict_position(params: dict, patches: jax.Array) -> jax.Array:
+    """The position head (``VisionConfig.position_head``) on the mean patch token:
+    patches [B, N, Dv] (the encoder's tokens) -> [B, 3], the prediction of
+    :func:`position_target`."""
+    pooled = jnp.mean(patches.astype(jnp.float32), axis=1)
     return nn.Dense(3).apply({"params": params["vision"]["position"]}, pooled)
 
 

@@ -59,14 +59,13 @@ def loss_fn(params, cfg: LMConfig, vcfg: VisionConfig, batch: dict, remat: bool 
     [B, H, W, 3] uint8 (and, for ``vcfg.position_head``, ``target_position`` [B, 3] float32:
     :func:`~hvla_jax.vision.model.position_target`). Returns (loss, metrics): the answer loss,
     plus the position head's mean squared error (``position_mse``) when it has one."""
-    visual = vision_model.encode_images(params, vcfg, batch["images"])
+    visual, pred = vision_model.encode(params, vcfg, batch["images"])
     logits, _ = vision_model.apply(
         params, cfg, vcfg, batch["tokens"], visual, batch["positions"], batch["segment_ids"],
         remat=remat,
     )  # fmt: skip
     loss, metrics = answer_loss(logits, batch)
     if vcfg.position_head and "target_position" in batch:
-        pred = vision_model.predict_position(params, visual)
         mse = jax.numpy.mean(jax.numpy.square(pred - batch["target_position"]))
         metrics["position_mse"] = mse
         loss = loss + mse

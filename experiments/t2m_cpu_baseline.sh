@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Issue 5's table (a) at CPU scale: the compositional model against the whole-body-VQ GPT
+# baseline, same data (data/synth10k), same LM recipe (lm_cpu_small.py), same tokenizer budget
+# (tokenizer_cpu_small*.py, 4,000 steps each), scored by one frozen evaluator.
+#   bash experiments/t2m_cpu_baseline.sh [RUNS_DIR]      (about 1.5 h on a 2-core CPU)
+# Each step is skipped when its output exists, and each trainer resumes when killed.
+set -euo pipefail
+R=${1:-runs}
+D=data/synth10k
+[ -d $D ] || hvla data synth --num-clips 10000 --seed 0 --out $D
+hvla eval train-evaluator --config experiments/evaluator_default.py --data $D --workdir $R/evaluator_cpu \
+  --set width=128 --set batch_size=64 --set steps=1000 --set learning_rate=1e-3 \
+  --set warmup_steps=50 --set eval_every=500 --no-progress
+for v in "" _whole_body; do
+  hvla tokenizer train --config experiments/tokenizer_cpu_small$v.py --data $D \
+    --workdir $R/tok_cpu_small$v --set tokenizer_train.steps=4000 --no-progress
+  [ -f data/tokens10k$v/info.json ] || hvla lm data --data $D --tokenizer $R/tok_cpu_small$v --out data/tokens10k$v
+  hvla lm train --config experiments/lm_cpu_small.py --tokens data/tokens10k$v \
+    --workdir $R/lm_cpu_small$v --no-progress
+done
+hvla eval t2m --evaluator $R/evaluator_cpu --data $D --split test --limit 128 --max-frames 88 \
+  --model parts=$R/lm_cpu_small:$R/tok_cpu_small \
+  --model whole_body=$R/lm_cpu_small_whole_body:$R/tok_cpu_small_whole_body \
+  --tiers D,T,S_n,D+T,D+S1SN --repeats 3 --out $R/t2m_cpu_baseline
