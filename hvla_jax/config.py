@@ -306,7 +306,11 @@ class VisionTrainConfig:
     lm: the pre-aligned language-motion model's work directory (its latest checkpoint is
       copied and frozen). blank_image_p: the fraction of training examples whose image is
       replaced by a blank one (0 keeps the task honest: with it > 0 the model also learns to
-      act on text alone).
+      act on text alone). position_teacher_p: with vision.position_tokens, the fraction of
+      training rows whose position tokens are made from the scene's recorded target position
+      instead of the head's prediction (teacher forcing: the cross-attention learns to read
+      clean positions while the head learns to predict them; held-out evaluation and
+      generation always use the prediction).
     """
 
     lm: str = ""
@@ -318,6 +322,7 @@ class VisionTrainConfig:
     weight_decay: float = 0.01
     grad_clip: float = 1.0
     blank_image_p: float = 0.0
+    position_teacher_p: float = 0.0
     seed: int = 0
     log_every: int = 50
     eval_every: int = 500

@@ -239,6 +239,34 @@ def test_position_tokens_carry_the_predicted_position_to_the_cross_attention():
     assert float(optax.global_norm(grads["vision"]["position"])) > 0
 
 
+def test_teacher_forced_position_tokens():
+    """vision_train.position_teacher_p: marked rows read position tokens made from the recorded
+    position, the others from the prediction; the marks are a function of (seed, step)."""
+    from hvla_jax.vision import runner as vr
+
+    vc = dataclasses.replace(VC, position_head=True, position_tokens=1)
+    params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
+              "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
+    img = _images(4, seed=3)
+    _, pred = vm.encode(params, vc, img)
+    given = jnp.asarray(np.random.default_rng(0).normal(size=(4, 3)), jnp.float32)
+    use = jnp.array([True, False, True, False])
+    visual, _ = vm.encode(params, vc, img, (given, use))
+    expect = vm.PositionTokens(vc).apply({"params": params["vision"]["where"]},
+                                         jnp.where(use[:, None], given, pred))  # fmt: skip
+    np.testing.assert_allclose(np.asarray(visual[:, -1:]), np.asarray(expect), atol=1e-6)
+    rows = {"tokens": np.arange(40).reshape(20, 2), "images": np.zeros((20, 2, 2, 3), np.uint8)}
+    a = vr.make_batch(rows, 3, 64, 0, 0.0, teacher_p=0.5)
+    b = vr.make_batch(rows, 3, 64, 0, 0.0, teacher_p=0.5)
+    np.testing.assert_array_equal(a["position_teacher"], b["position_teacher"])
+    assert 0.2 < a["position_teacher"].mean() < 0.8
+    assert "position_teacher" not in vr.make_batch(rows, 3, 64, 0, 0.0)
+    vr.check_teacher(VisionTrainConfig(position_teacher_p=0.5), vc)
+    for bad, v in [(0.5, VC), (1.5, vc), (-0.1, vc)]:
+        with pytest.raises(ValueError, match="vision_train.position_teacher_p"):
+            vr.check_teacher(VisionTrainConfig(position_teacher_p=bad), v)
+
+
 def test_position_head_without_scene_records_is_refused():
     from hvla_jax.vision import runner as vr
 

@@ -203,16 +203,21 @@ class PositionTokens(nn.Module):
         return nn.LayerNorm(dtype=dt, name="norm")(h).astype(dt)
 
 
-def encode(params: dict, vcfg: VisionConfig, images: jax.Array):
+def encode(params: dict, vcfg: VisionConfig, images: jax.Array, teacher=None):
     """images [B, H, W, 3] -> (visual tokens [B, N, Dv], position prediction [B, 3] or None).
 
     N = ``vcfg.num_visual_tokens``: the encoder's patch tokens, then (``position_tokens``) the
-    tokens made from the position head's prediction. ``params``: the full tree."""
+    tokens made from the position head's prediction. ``params``: the full tree. teacher:
+    optional (positions [B, 3], use [B] bool): rows where ``use`` is set make their position
+    tokens from the given positions instead of the prediction (training's teacher forcing)."""
     vis = params["vision"]
     patches = ImageEncoder(vcfg).apply({"params": vis["encoder"]}, images)
     pred = predict_position(params, patches) if vcfg.position_head else None
     if vcfg.position_tokens:
-        where = PositionTokens(vcfg).apply({"params": vis["where"]}, pred)
+        src = pred
+        if teacher is not None:
+            src = jnp.where(teacher[1][:, None], teacher[0].astype(pred.dtype), pred)
+        where = PositionTokens(vcfg).apply({"params": vis["where"]}, src)
         return jnp.concatenate([patches, where.astype(patches.dtype)], axis=1), pred
     return patches, pred
 

@@ -61,6 +61,7 @@ MUST_MATCH = (
     "vision_train.warmup_ratio",
     "vision_train.weight_decay",
     "vision_train.blank_image_p",
+    "vision_train.position_teacher_p",
     "vision_train.seed",
 )
 CONSOLE_KEYS = ("train/loss", "train/answer_accuracy", "train/position_mse", "eval/loss",
@@ -146,10 +147,12 @@ def _take(arrays: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, np.ndarra
 
 
 def make_batch(
-    data: dict[str, np.ndarray], step: int, batch_size: int, seed: int, blank_p: float
+    data: dict[str, np.ndarray], step: int, batch_size: int, seed: int, blank_p: float,
+    teacher_p: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Training batch ``step``: a function of (seed, step) only, so a resumed run sees the same
-    batches. A ``blank_p`` fraction of rows get a blank image."""
+    batches. A ``blank_p`` fraction of rows get a blank image; with ``teacher_p`` > 0 a
+    ``position_teacher`` [B] bool marks the rows whose position tokens are teacher-forced."""
     n = len(data["tokens"])
     rng = np.random.default_rng([seed, step, 0x715])
     idx = rng.choice(n, batch_size, replace=n < batch_size)
@@ -159,6 +162,8 @@ def make_batch(
         b["images"] = np.where(
             blank[:, None, None, None], blank_images(1, b["images"].shape[1]), b["images"]
         )
+    if teacher_p > 0:
+        b["position_teacher"] = np.random.default_rng([seed, step, 0x7EA]).random(batch_size) < teacher_p
     return b
 
 
@@ -195,6 +200,17 @@ def check_position_targets(vcfg, rows: dict, path: str) -> None:
         raise ValueError(
             f"{path}: vision.position_head needs every example's scene (its target object's "
             "position), and some examples have none; set vision.position_head=false"
+        )
+
+
+def check_teacher(tcfg, vcfg) -> None:
+    """vision_train.position_teacher_p is a fraction, and means something only with
+    vision.position_tokens."""
+    p = tcfg.position_teacher_p
+    if not 0.0 <= p <= 1.0 or (p and not vcfg.position_tokens):
+        raise ValueError(
+            f"vision_train.position_teacher_p {p}: expected 0, or a fraction in (0, 1] with "
+            "vision.position_tokens > 0"
         )
 
 
@@ -283,6 +299,7 @@ def train(
     lm_cfg = dataclasses.replace(lm.cfg, dtype=cfg.lm.dtype, attention_impl=cfg.lm.attention_impl)
     lm_cfg.validate()
     vcfg.validate(lm_cfg)
+    check_teacher(tcfg, vcfg)
     lm = dataclasses.replace(lm, cfg=lm_cfg)
     cfg = dataclasses.replace(cfg, lm=lm_cfg)
     os.makedirs(workdir, exist_ok=True)
@@ -331,7 +348,8 @@ def train(
     t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
-            host = make_batch(rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p)
+            host = make_batch(rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p,
+                              tcfg.position_teacher_p if vcfg.position_tokens else 0.0)
             state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
             tok_acc += float((host["segment_ids"] > 0).sum())  # real tokens, padding aside
             done = step + 1

@@ -57,9 +57,13 @@ def make_optimizer(tcfg: VisionTrainConfig) -> optax.GradientTransformation:
 def loss_fn(params, cfg: LMConfig, vcfg: VisionConfig, batch: dict, remat: bool = False):
     """batch: tokens, targets, loss_mask, segment_ids, positions [B, L] int32 and images
     [B, H, W, 3] uint8 (and, for ``vcfg.position_head``, ``target_position`` [B, 3] float32:
-    :func:`~hvla_jax.vision.model.position_target`). Returns (loss, metrics): the answer loss,
+    :func:`~hvla_jax.vision.model.position_target`; ``position_teacher`` [B] bool: those rows'
+    position tokens from ``target_position``). Returns (loss, metrics): the answer loss,
     plus the position head's mean squared error (``position_mse``) when it has one."""
-    visual, pred = vision_model.encode(params, vcfg, batch["images"])
+    teacher = None
+    if "position_teacher" in batch:  # [B] bool: position tokens from the recorded position
+        teacher = (batch["target_position"], batch["position_teacher"])
+    visual, pred = vision_model.encode(params, vcfg, batch["images"], teacher)
     logits, _ = vision_model.apply(
         params, cfg, vcfg, batch["tokens"], visual, batch["positions"], batch["segment_ids"],
         remat=remat,
