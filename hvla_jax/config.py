@@ -249,6 +249,9 @@ class VisionConfig:
       prediction (Fourier features -> MLP -> LayerNorm): an explicit "where is the object"
       token that the cross-attention reads beside the patch tokens, in training and in
       generation. 0: the patch tokens only.
+    patch_tokens: whether the cross-attention reads the encoder's patch tokens (False, with
+      position_tokens: it reads only the position tokens, a bottleneck through the position
+      head: the image reaches the language model only as where the object is).
     """
 
     image_size: int = 96
@@ -263,6 +266,7 @@ class VisionConfig:
     gate_init: float = 0.0
     position_head: bool = False
     position_tokens: int = 0
+    patch_tokens: bool = True
     dtype: str = "float32"
 
     @property
@@ -272,7 +276,7 @@ class VisionConfig:
     @property
     def num_visual_tokens(self) -> int:
         """Visual tokens the cross-attention reads: the patches and the position tokens."""
-        return self.num_patches + self.position_tokens
+        return self.num_patches * self.patch_tokens + self.position_tokens
 
     def validate(self, lm: LMConfig | None = None) -> None:
         if self.image_size % self.patch_size:
@@ -286,6 +290,11 @@ class VisionConfig:
             raise ValueError(
                 f"vision.position_tokens {self.position_tokens}: expected 0, or a positive "
                 "count with vision.position_head=true (they are made from its prediction)"
+            )
+        if not self.patch_tokens and not self.position_tokens:
+            raise ValueError(
+                "vision.patch_tokens=false leaves the cross-attention nothing to read; "
+                "set vision.position_tokens > 0 (with vision.position_head=true)"
             )
         if lm is not None:
             if self.cross_every < 1 or lm.n_layers % self.cross_every:

@@ -255,6 +255,12 @@ def test_teacher_forced_position_tokens():
     expect = vm.PositionTokens(vc).apply({"params": params["vision"]["where"]},
                                          jnp.where(use[:, None], given, pred))  # fmt: skip
     np.testing.assert_allclose(np.asarray(visual[:, -1:]), np.asarray(expect), atol=1e-6)
+    only = dataclasses.replace(vc, patch_tokens=False)
+    assert only.num_visual_tokens == 1
+    np.testing.assert_allclose(np.asarray(vm.encode(params, only, img, (given, use))[0]),
+                               np.asarray(expect), atol=1e-6)  # fmt: skip
+    with pytest.raises(ValueError, match="vision.patch_tokens"):
+        dataclasses.replace(VC, patch_tokens=False).validate()
     rows = {"tokens": np.arange(40).reshape(20, 2), "images": np.zeros((20, 2, 2, 3), np.uint8)}
     a = vr.make_batch(rows, 3, 64, 0, 0.0, teacher_p=0.5)
     b = vr.make_batch(rows, 3, 64, 0, 0.0, teacher_p=0.5)

@@ -206,8 +206,8 @@ class PositionTokens(nn.Module):
 def encode(params: dict, vcfg: VisionConfig, images: jax.Array, teacher=None):
     """images [B, H, W, 3] -> (visual tokens [B, N, Dv], position prediction [B, 3] or None).
 
-    N = ``vcfg.num_visual_tokens``: the encoder's patch tokens, then (``position_tokens``) the
-    tokens made from the position head's prediction. ``params``: the full tree. teacher:
+    N = ``vcfg.num_visual_tokens``: the encoder's patch tokens (unless ``patch_tokens`` is
+    off), then (``position_tokens``) the tokens made from the position head's prediction. ``params``: the full tree. teacher:
     optional (positions [B, 3], use [B] bool): rows where ``use`` is set make their position
     tokens from the given positions instead of the prediction (training's teacher forcing)."""
     vis = params["vision"]
@@ -218,6 +218,8 @@ def encode(params: dict, vcfg: VisionConfig, images: jax.Array, teacher=None):
         if teacher is not None:
             src = jnp.where(teacher[1][:, None], teacher[0].astype(pred.dtype), pred)
         where = PositionTokens(vcfg).apply({"params": vis["where"]}, src)
+        if not vcfg.patch_tokens:
+            return where.astype(patches.dtype), pred
         return jnp.concatenate([patches, where.astype(patches.dtype)], axis=1), pred
     return patches, pred
 
