@@ -107,3 +107,32 @@ def test_streamed_motion_equals_one_shot_generation(pipeline):
     assert joined.shape == (48, 15, 3) and np.isfinite(joined).all()
     assert len(frames[0]) == 3 * tok.frames_per_token  # 5 steps in, 2 held back
     np.testing.assert_allclose(joined[-8:], api.decode(tok, whole)[-8:], atol=1e-5)
+
+
+def test_stream_joints_decodes_few_lengths(monkeypatch):
+    """Streamed decoding pads to bucket_steps (one compiled decoder per bucket, not per
+    chunk); the frames handed out still cover the whole answer once, in order."""
+    import types
+
+    from hvla_jax.lm.generation import stream_joints
+    from hvla_jax.tokenizer import api
+
+    lengths = []
+
+    def fake_decode(tok, tokens):  # frame f of step s holds s: checks the order and coverage
+        lengths.append(len(tokens))
+        return np.repeat(np.arange(len(tokens), dtype=np.float32), 4)[:, None, None] * np.ones(
+            (1, 15, 3), np.float32
+        )
+
+    monkeypatch.setattr(api, "decode", fake_decode)
+    tok = types.SimpleNamespace(frames_per_token=4, codebook=np.zeros((5, 8, 2)))
+    chunks = [np.full((1, 5), i) for i in range(50)]
+    frames = np.concatenate(list(stream_joints(tok, chunks, margin_steps=2)))
+    np.testing.assert_array_equal(frames[:, 0, 0], np.repeat(np.arange(50), 4))
+    assert set(lengths[:-1]) == {16, 32, 48, 64} and lengths[-1] == 50
+    lengths.clear()
+    list(stream_joints(tok, chunks, margin_steps=2, bucket_steps=1))
+    assert len(set(lengths)) == 48  # one per chunk: what bucketing avoids
+    with pytest.raises(ValueError, match="bucket_steps"):
+        list(stream_joints(tok, chunks, bucket_steps=0))

@@ -231,14 +231,21 @@ def stream_motion(
         until = step + P * chunk_steps
 
 
-def stream_joints(tokenizer, chunks, *, margin_steps: int = 2):
+def stream_joints(tokenizer, chunks, *, margin_steps: int = 2, bucket_steps: int = 16):
     """15-joint frames from streamed motion tokens: yields [n, 15, 3] arrays of frames that
     later tokens will not change (the decoder looks ``margin_steps`` token steps ahead: each
     chunk re-decodes every token so far and hands out the frames older than that margin; the
     rest follows at the end). Concatenated, the frames equal a decode of the whole answer up
-    to the decoder's look-ahead at chunk edges."""
+    to the decoder's look-ahead at chunk edges.
+
+    bucket_steps: the tokens so far are decoded padded (their last step repeated) to a
+    multiple of this many steps, so a 50-step stream compiles the decoder for 4 lengths, not
+    one per chunk (what made a first streamed run take minutes); 1: exact lengths. The last
+    decode, at the end of the stream, is never padded."""
     from hvla_jax.tokenizer import api
 
+    if bucket_steps < 1:
+        raise ValueError(f"bucket_steps {bucket_steps}: expected at least 1")
     fpt = tokenizer.frames_per_token
     tokens = np.zeros((0, tokenizer.codebook.shape[0]), np.int32)
     sent = 0
@@ -246,7 +253,8 @@ def stream_joints(tokenizer, chunks, *, margin_steps: int = 2):
         tokens = np.concatenate([tokens, np.asarray(chunk, np.int32)])
         final = max(0, (len(tokens) - margin_steps) * fpt)
         if final > sent:
-            frames = api.decode(tokenizer, tokens)
+            padded = np.pad(tokens, [(0, (-len(tokens)) % bucket_steps), (0, 0)], mode="edge")
+            frames = api.decode(tokenizer, padded)
             yield frames[sent:final]
             sent = final
     if len(tokens):

@@ -12,6 +12,8 @@ or mask it (``MASK``), then decode.
 
 from __future__ import annotations
 
+import functools
+
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -130,12 +132,19 @@ def _check_tokens(tokens, tok: MotionTokenizer) -> np.ndarray:
     return tokens.astype(np.int32)
 
 
+@functools.partial(jax.jit, static_argnames=("fps",))
+def _tokens_to_joints(tok: MotionTokenizer, tokens, fps: float):
+    """One compiled program per token count: decode, unnormalise, integrate the root (run op
+    by op instead, every new length compiled a few hundred small programs)."""
+    x = decode_tokens(tok, tokens)
+    return F.recover_joints(x * tok.std + tok.mean, fps)
+
+
 def decode(tok: MotionTokenizer, tokens, *, num_frames: int | None = None) -> np.ndarray:
     """Tokens [T', P] -> joints [T' * frames_per_token, 15, 3] (or the first ``num_frames``),
     in the canonical frame (root at the origin facing +x at frame 0)."""
     tokens = _check_tokens(tokens, tok)
-    x = decode_tokens(tok, jnp.asarray(tokens[None]))[0]
-    joints = np.asarray(F.recover_joints(x * tok.std + tok.mean, tok.fps))
+    joints = np.asarray(_tokens_to_joints(tok, jnp.asarray(tokens[None]), fps=tok.fps)[0])
     return joints[:num_frames] if num_frames is not None else joints
 
 
