@@ -9,7 +9,8 @@ For each chunk size, ``hvla_jax.lm.generation.stream_motion`` generates a 10 s m
 arrive. Time to the first frame: from the call to the first decoded frames (prefill + the
 first chunk + its decode), compilation excluded (a warm-up run first). Real-time factor:
 seconds of motion produced per second of wall time after the first frame (> 1: faster than
-the motion plays, so a controller fed by the stream never waits). Median of --repeats runs.
+the motion plays, so a controller fed by the stream never waits). Median of --repeats runs; the first run of each chunk size, compilation included, is
+reported beside them (``cold_*``: what a user's first streamed motion costs).
 
 With ``--controller``, the frames go on as they arrive to per-frame retargeting and the
 tracking controller in CPU MuJoCo (``hvla_jax.control.streaming``, what ``hvla run --stream``
@@ -90,10 +91,12 @@ def main():
 
     rows = []
     for c in args.chunks:
-        once(lm, tok, args.prompt, jax.random.PRNGKey(0), c, steps)  # compile
+        cold = once(lm, tok, args.prompt, jax.random.PRNGKey(0), c, steps)  # compiles
         runs = [once(lm, tok, args.prompt, jax.random.PRNGKey(i + 1), c, steps)
                 for i in range(args.repeats)]  # fmt: skip
-        row = {"chunk_steps": c, **{k: float(np.median([r[k] for r in runs])) for k in runs[0]}}
+        row = {"chunk_steps": c, **{k: float(np.median([r[k] for r in runs])) for k in runs[0]},
+               "cold_first_frame_s": float(cold["first_frame_s"]),
+               "cold_total_s": float(cold["total_s"])}  # fmt: skip
         rows.append(row)
         print(json.dumps(row))
     dev = jax.devices()[0]
@@ -106,11 +109,13 @@ def main():
                   f"{r['first_physics_step_s']:.3f} | {r['total_s']:.2f} | "
                   f"{r['real_time_factor']:.2f} |")  # fmt: skip
     else:
-        print("| chunk (token steps) | first frame (s) | whole motion (s) | real-time factor |")
-        print("| ---: | ---: | ---: | ---: |")
+        print("| chunk (token steps) | first frame (s) | whole motion (s) | real-time factor | "
+              "first run, compiling: first frame / whole (s) |")  # fmt: skip
+        print("| ---: | ---: | ---: | ---: | ---: |")
         for r in rows:
             print(f"| {r['chunk_steps']} | {r['first_frame_s']:.3f} | {r['total_s']:.2f} | "
-                  f"{r['real_time_factor']:.1f} |")  # fmt: skip
+                  f"{r['real_time_factor']:.1f} | {r['cold_first_frame_s']:.1f} / "
+                  f"{r['cold_total_s']:.1f} |")  # fmt: skip
     kind = "physics_" if args.controller else ""
     out = args.out or f"experiments/results/bench_stream_{kind}{jax.default_backend()}.json"
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
