@@ -40,9 +40,9 @@ if [[ $stages == *stream* ]]; then
   # generation on the GPU, decoding as chunks arrive; then the same into CPU-MuJoCo physics
   stamp "streaming generation"
   m=hvla_jax/assets/models
-  timeout 60 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
+  timeout 120 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
     --chunks 1 5 10 --repeats 3 --out "$out/bench_stream_gpu.json"
-  timeout 60 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
+  timeout 120 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
     --controller $m/controller --chunks 1 5 --repeats 2 --out "$out/bench_stream_physics_gpu.json"
 fi
 if [[ $stages == *vision* ]]; then
@@ -52,10 +52,10 @@ if [[ $stages == *vision* ]]; then
 fi
 if [[ $stages == *bench* ]]; then
   stamp bench
-  timeout 240 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 50 --repeats 2 \
+  timeout 420 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 50 --repeats 2 \
     --out "$out/bench_env_gpu.json"
   stamp "retargeting throughput"
-  timeout 75 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
+  timeout 150 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
     --out "$out/retarget_gpu.json"
 fi
 if [[ $stages == *train* ]]; then
