@@ -18,7 +18,6 @@ Prints a table (overall and per task) and writes JSON. CPU or GPU.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import time
@@ -74,8 +73,9 @@ def main(argv=None):
 
     lm = load_lm(args.lm)
     tok = load_tokenizer(args.tokenizer)
-    vcfg = VisionConfig(d_model=args.width, n_heads=4, gate_init=args.gate_init,
-                        cross_heads=args.cross_heads)
+    vcfg = VisionConfig(
+        d_model=args.width, n_heads=4, gate_init=args.gate_init, cross_heads=args.cross_heads
+    )
     tcfg = VisionTrainConfig(steps=args.steps, learning_rate=args.learning_rate,
                              batch_size=args.batch_size)  # fmt: skip
     split = {}
@@ -127,7 +127,7 @@ def main(argv=None):
         tot, w = 0.0, 0.0
         idx_all = np.flatnonzero(mask)
         for lo in range(0, len(idx_all), 32):
-            idx = idx_all[lo: lo + 32]
+            idx = idx_all[lo : lo + 32]
             pad = np.concatenate([idx, np.full(32 - len(idx), idx[-1])])
             b = {k: jnp.asarray(v[pad]) for k, v in rows.items()}
             keep = (np.arange(32) < len(idx)).astype(np.int32)

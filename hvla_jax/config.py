@@ -241,7 +241,7 @@ class VisionConfig:
       width, keys/values from the visual tokens).
     gate_init: initial tanh-gate value of each cross-attention and its feed-forward (0: the
       adapted model starts exactly as the language model).
-    position_head: add a linear head on the mean visual token that fine-tuning trains to
+    position_head: add a linear head on the mean patch token that fine-tuning trains to
       predict where the scene's target object is (its direction and distance from the robot,
       :func:`hvla_jax.vision.model.position_target`), an auxiliary loss beside the answers':
       it gives the encoder a direct reason to see the object.

@@ -207,9 +207,10 @@ def encode(params: dict, vcfg: VisionConfig, images: jax.Array, teacher=None):
     """images [B, H, W, 3] -> (visual tokens [B, N, Dv], position prediction [B, 3] or None).
 
     N = ``vcfg.num_visual_tokens``: the encoder's patch tokens (unless ``patch_tokens`` is
-    off), then (``position_tokens``) the tokens made from the position head's prediction. ``params``: the full tree. teacher:
-    optional (positions [B, 3], use [B] bool): rows where ``use`` is set make their position
-    tokens from the given positions instead of the prediction (training's teacher forcing)."""
+    off), then (``position_tokens``) the tokens made from the position head's prediction.
+    ``params``: the full tree. teacher: optional (positions [B, 3], use [B] bool): rows where
+    ``use`` is set make their position tokens from the given positions instead of the
+    prediction (training's teacher forcing)."""
     vis = params["vision"]
     patches = ImageEncoder(vcfg).apply({"params": vis["encoder"]}, images)
     pred = predict_position(params, patches) if vcfg.position_head else None

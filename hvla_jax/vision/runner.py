@@ -147,7 +147,11 @@ def _take(arrays: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, np.ndarra
 
 
 def make_batch(
-    data: dict[str, np.ndarray], step: int, batch_size: int, seed: int, blank_p: float,
+    data: dict[str, np.ndarray],
+    step: int,
+    batch_size: int,
+    seed: int,
+    blank_p: float,
     teacher_p: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Training batch ``step``: a function of (seed, step) only, so a resumed run sees the same
@@ -163,7 +167,8 @@ def make_batch(
             blank[:, None, None, None], blank_images(1, b["images"].shape[1]), b["images"]
         )
     if teacher_p > 0:
-        b["position_teacher"] = np.random.default_rng([seed, step, 0x7EA]).random(batch_size) < teacher_p
+        teach = np.random.default_rng([seed, step, 0x7EA]).random(batch_size)
+        b["position_teacher"] = teach < teacher_p
     return b
 
 
@@ -348,8 +353,14 @@ def train(
     t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
-            host = make_batch(rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p,
-                              tcfg.position_teacher_p if vcfg.position_tokens else 0.0)
+            host = make_batch(
+                rows,
+                step,
+                tcfg.batch_size,
+                tcfg.seed,
+                tcfg.blank_image_p,
+                tcfg.position_teacher_p if vcfg.position_tokens else 0.0,
+            )
             state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
             tok_acc += float((host["segment_ids"] > 0).sum())  # real tokens, padding aside
             done = step + 1
