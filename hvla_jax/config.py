@@ -249,6 +249,10 @@ class VisionConfig:
       prediction (Fourier features -> MLP -> LayerNorm): an explicit "where is the object"
       token that the cross-attention reads beside the patch tokens, in training and in
       generation. 0: the patch tokens only.
+    position_pool: how the position head reads the patch tokens: "mean" (a linear head on
+      their mean) or "attention" (a learned score per patch, softmax over patches, each patch
+      proposing a position from its token and its place in the image: a soft arg-max that
+      keeps where in the image the object is).
     patch_tokens: whether the cross-attention reads the encoder's patch tokens (False, with
       position_tokens: it reads only the position tokens, a bottleneck through the position
       head: the image reaches the language model only as where the object is).
@@ -266,6 +270,7 @@ class VisionConfig:
     gate_init: float = 0.0
     position_head: bool = False
     position_tokens: int = 0
+    position_pool: str = "mean"
     patch_tokens: bool = True
     dtype: str = "float32"
 
@@ -290,6 +295,10 @@ class VisionConfig:
             raise ValueError(
                 f"vision.position_tokens {self.position_tokens}: expected 0, or a positive "
                 "count with vision.position_head=true (they are made from its prediction)"
+            )
+        if self.position_pool not in ("mean", "attention"):
+            raise ValueError(
+                f"vision.position_pool {self.position_pool!r}: expected 'mean' or 'attention'"
             )
         if not self.patch_tokens and not self.position_tokens:
             raise ValueError(

@@ -167,14 +167,21 @@ def test_bad_configs_and_images_are_named():
         vm.encode_images(params, VC, jnp.zeros((1, 32, 32, 3), jnp.uint8))
 
 
-def test_position_head_learns_where_the_object_is():
-    """vision.position_head: a head on the mean visual token, trained beside the answers to
-    predict the target's direction and distance; the tree without it is unchanged."""
-    vc = dataclasses.replace(VC, position_head=True)
+@pytest.mark.parametrize("pool", ["mean", "attention"])
+def test_position_head_learns_where_the_object_is(pool):
+    """vision.position_head: a head on the patch tokens (their mean, or a soft arg-max over
+    them), trained beside the answers to predict the target's direction and distance; the
+    tree without it is unchanged."""
+    vc = dataclasses.replace(VC, position_head=True, position_pool=pool)
     assert "position" not in _params()["vision"]
     params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
               "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
-    assert params["vision"]["position"]["kernel"].shape == (vc.d_model, 3)
+    if pool == "mean":
+        assert params["vision"]["position"]["kernel"].shape == (vc.d_model, 3)
+    else:
+        assert params["vision"]["position"]["place"].shape == (vc.num_patches, 3)
+    with pytest.raises(ValueError, match="vision.position_pool"):
+        dataclasses.replace(vc, position_pool="max").validate()
     # a white 4-px square in one of 4 columns: the object's bearing, left to right
     cols = np.arange(8) % 4
     batch = {k: v for k, v in _batch([0, 1] * 4).items()}
@@ -196,7 +203,7 @@ def test_position_head_learns_where_the_object_is():
         first = float(m["position_mse"]) if first is None else first
     assert float(m["position_mse"]) < 0.2 * first
     visual = vm.encode_images(state.params, vc, batch["images"])
-    pred = np.asarray(vm.predict_position(state.params, visual))
+    pred = np.asarray(vm.predict_position(state.params, vc, visual))
     assert pred.shape == (8, 3)
     outer = (cols == 0) | (cols == 3)  # the far-left and far-right objects told apart
     assert (np.sign(pred[outer, 1]) == np.sign(target[outer, 1])).all()

@@ -165,8 +165,13 @@ def _init_fn(cfg: LMConfig, vcfg: VisionConfig):
         xattn = jax.vmap(lambda k: GatedCrossAttention(cfg, vcfg).init(k, x, vis)["params"])(keys)
         tree = {"encoder": enc, "xattn": xattn}
         if vcfg.position_head:
-            pooled = jnp.zeros((1, vcfg.d_model), jnp.float32)
-            tree["position"] = nn.Dense(3).init(jax.random.fold_in(rng, 7), pooled)["params"]
+            r_p = jax.random.fold_in(rng, 7)
+            if vcfg.position_pool == "mean":
+                pooled = jnp.zeros((1, vcfg.d_model), jnp.float32)
+                tree["position"] = nn.Dense(3).init(r_p, pooled)["params"]
+            else:
+                patches = jnp.zeros((1, vcfg.num_patches, vcfg.d_model), jnp.float32)
+                tree["position"] = SoftArgmaxHead().init(r_p, patches)["params"]
         if vcfg.position_tokens:
             pred = jnp.zeros((1, 3), jnp.float32)
             tree["where"] = PositionTokens(vcfg).init(jax.random.fold_in(rng, 8), pred)["params"]
@@ -213,7 +218,7 @@ def encode(params: dict, vcfg: VisionConfig, images: jax.Array, teacher=None):
     prediction (training's teacher forcing)."""
     vis = params["vision"]
     patches = ImageEncoder(vcfg).apply({"params": vis["encoder"]}, images)
-    pred = predict_position(params, patches) if vcfg.position_head else None
+    pred = predict_position(params, vcfg, patches) if vcfg.position_head else None
     if vcfg.position_tokens:
         src = pred
         if teacher is not None:
@@ -231,12 +236,27 @@ def encode_images(params: dict, vcfg: VisionConfig, images: jax.Array) -> jax.Ar
     return encode(params, vcfg, images)[0]
 
 
-def predict_position(params: dict, patches: jax.Array) -> jax.Array:
-    """The position head (``VisionConfig.position_head``) on the mean patch token:
-    patches [B, N, Dv] (the encoder's tokens) -> [B, 3], the prediction of
-    :func:`position_target`."""
-    pooled = jnp.mean(patches.astype(jnp.float32), axis=1)
-    return nn.Dense(3).apply({"params": params["vision"]["position"]}, pooled)
+class SoftArgmaxHead(nn.Module):
+    """``position_pool="attention"``: patches [B, N, Dv] -> [B, 3]. A score per patch, softmax
+    over patches; each patch proposes a position from its token plus a learned offset for its
+    place in the image; the prediction is the weighted proposal."""
+
+    @nn.compact
+    def __call__(self, patches):
+        x = patches.astype(jnp.float32)
+        w = jax.nn.softmax(nn.Dense(1, name="score")(x)[..., 0], axis=-1)  # [B, N]
+        place = self.param("place", nn.initializers.zeros, (x.shape[1], 3))
+        proposal = nn.Dense(3, name="propose")(x) + place  # [B, N, 3]
+        return jnp.einsum("bn,bnk->bk", w, proposal)
+
+
+def predict_position(params: dict, vcfg: VisionConfig, patches: jax.Array) -> jax.Array:
+    """The position head (``VisionConfig.position_head``) on the encoder's patch tokens:
+    patches [B, N, Dv] -> [B, 3], the prediction of :func:`position_target`."""
+    p = {"params": params["vision"]["position"]}
+    if vcfg.position_pool == "mean":
+        return nn.Dense(3).apply(p, jnp.mean(patches.astype(jnp.float32), axis=1))
+    return SoftArgmaxHead().apply(p, patches)
 
 
 def position_target(xy) -> np.ndarray:
