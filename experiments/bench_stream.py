@@ -9,8 +9,9 @@ For each chunk size, ``hvla_jax.lm.generation.stream_motion`` generates a 10 s m
 arrive. Time to the first frame: from the call to the first decoded frames (prefill + the
 first chunk + its decode), compilation excluded (a warm-up run first). Real-time factor:
 seconds of motion produced per second of wall time after the first frame (> 1: faster than
-the motion plays, so a controller fed by the stream never waits). Median of --repeats runs; the first run of each chunk size, compilation included, is
-reported beside them (``cold_*``: what a user's first streamed motion costs).
+the motion plays, so a controller fed by the stream never waits). Median of --repeats runs;
+the first run of each chunk size, compilation included, is reported beside them
+(``cold_*``: what a user's first streamed motion costs).
 
 With ``--controller``, the frames go on as they arrive to per-frame retargeting and the
 tracking controller in CPU MuJoCo (``hvla_jax.control.streaming``, what ``hvla run --stream``

@@ -3,7 +3,8 @@
 #   bash experiments/gpu_stages.sh STAGES TRAIN_SECONDS
 # STAGES: comma list of stream (time to the first frame and real-time factor of streaming
 # generation, alone and into physics, experiments/bench_stream.py), vision (fine-tuning
-# throughput, experiments/bench_vision.py, SmolLM2 shape, bf16), bench (env steps/s, ours vs Playground's G1 joystick at 1024/4096/8192),
+# throughput, experiments/bench_vision.py, SmolLM2 shape, bf16), bench (env steps/s, ours vs
+# Playground's G1 joystick at 1024/4096/8192),
 # train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS, then stopped;
 # it resumes from its last checkpoint next call), eval (held-out MJX + CPU-MuJoCo metrics).
 # The work directory travels between calls as one tar file: it is read from

@@ -99,13 +99,7 @@ def main(argv=None):
         "vision": {"xattn": vis["xattn"],
                    "oracle": oracle.init(rng, jnp.zeros((1, 3)))["params"]},
     }  # fmt: skip
-    labels = {"lm": jax.tree.map(lambda _: "frozen", params["lm"]),
-              "vision": jax.tree.map(lambda _: "train", params["vision"])}  # fmt: skip
-    tx = optax.multi_transform(
-        {"train": optax.chain(optax.clip_by_global_norm(1.0),
-                              optax.adamw(vt.make_schedule(tcfg), weight_decay=0.01,
-                                          mask=vt.decay_mask)),
-         "frozen": optax.set_to_zero()}, labels)  # fmt: skip
+    tx = vt.make_optimizer(tcfg)  # AdamW on the vision subtree, nothing on the frozen lm
     opt = tx.init(params)
 
     def loss(params, batch):

@@ -300,6 +300,29 @@ def test_whole_body_tokenizer_refuses_part_edits():
         api.mask_part(tok, np.zeros((3, 1), np.int32), "left_arm")
 
 
+def test_decode_compiles_one_program_per_length(trained):
+    """api.decode is one compiled program: a new token count compiles once, a seen one not at
+    all (run op by op, each new length compiled dozens of programs: what made streaming slow)."""
+    tok = runner.load_tokenizer(trained[0])
+    compiles = []
+
+    def listen(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        tokens = np.zeros((13, 5), np.int32)  # a length nothing else in this file decodes
+        first = api.decode(tok, tokens)
+        n_new = len(compiles)
+        again = api.decode(tok, tokens + 1)
+        n_seen = len(compiles) - n_new
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert first.shape == again.shape == (13 * tok.frames_per_token, 15, 3)
+    assert 1 <= n_new <= 2 and n_seen == 0
+
+
 def test_bad_inputs_are_named(trained):
     workdir, _, _ = trained
     tok = runner.load_tokenizer(workdir)

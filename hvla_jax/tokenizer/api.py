@@ -144,7 +144,7 @@ def decode(tok: MotionTokenizer, tokens, *, num_frames: int | None = None) -> np
     """Tokens [T', P] -> joints [T' * frames_per_token, 15, 3] (or the first ``num_frames``),
     in the canonical frame (root at the origin facing +x at frame 0)."""
     tokens = _check_tokens(tokens, tok)
-    joints = np.asarray(_tokens_to_joints(tok, jnp.asarray(tokens[None]), fps=tok.fps)[0])
+    joints = np.asarray(_tokens_to_joints(tok, jnp.asarray(tokens[None]), fps=tok.fps))[0]
     return joints[:num_frames] if num_frames is not None else joints
 
 

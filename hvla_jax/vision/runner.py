@@ -353,14 +353,10 @@ def train(
     t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
-            host = make_batch(
-                rows,
-                step,
-                tcfg.batch_size,
-                tcfg.seed,
-                tcfg.blank_image_p,
-                tcfg.position_teacher_p if vcfg.position_tokens else 0.0,
-            )
+            host = make_batch(  # check_teacher: position_teacher_p is 0 without tokens
+                rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p,
+                tcfg.position_teacher_p,
+            )  # fmt: skip
             state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
             tok_acc += float((host["segment_ids"] > 0).sum())  # real tokens, padding aside
             done = step + 1
