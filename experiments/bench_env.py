@@ -145,32 +145,43 @@ def main(argv=None) -> dict:
             joystick, joystick_desc = make_joystick(args.joystick_sim_dt)
         except Exception as e:  # noqa: BLE001 - reported as the column's reason
             why = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+    out = args.out or os.path.join(
+        os.path.dirname(os.path.abspath(__file__)), "results", f"bench_env_{device.platform}.json"
+    )
     rows = []
+    result = {}
+
+    def write():  # after every batch size, so a run stopped at its time limit keeps its rows
+        load = os.getloadavg() if hasattr(os, "getloadavg") else None
+        result.update({
+            "benchmark": "bench_env",
+            "date": datetime.date.today().isoformat(),
+            "device": f"{device.platform}: {device.device_kind}",
+            "cpu_count": os.cpu_count(),
+            "load_average_before": load_before,
+            "load_average_after": load,
+            "host": platform.processor() or platform.machine(),
+            "jax": jax.__version__,
+            "steps_per_call": args.steps,
+            "repeats": args.repeats,
+            "tracking_env": tracking_desc,
+            "joystick_env": joystick_desc or f"unavailable: {why}",
+            "rows": rows,
+        })  # fmt: skip
+        with open(out, "w") as f:
+            json.dump(result, f, indent=2)
+
     for b in args.batch_sizes:
         row = {"batch": b, "tracking": steps_per_second(tracking, b, args.steps, args.repeats)}
+        print(json.dumps(row), flush=True)
         if joystick is not None:
             row["joystick"] = steps_per_second(joystick, b, args.steps, args.repeats)
             row["ratio_tracking_over_joystick"] = (
                 row["tracking"]["steps_per_s"] / row["joystick"]["steps_per_s"]
             )
         rows.append(row)
-        print(json.dumps(row))
-    load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    result = {
-        "benchmark": "bench_env",
-        "date": datetime.date.today().isoformat(),
-        "device": f"{device.platform}: {device.device_kind}",
-        "cpu_count": os.cpu_count(),
-        "load_average_before": load_before,
-        "load_average_after": load,
-        "host": platform.processor() or platform.machine(),
-        "jax": jax.__version__,
-        "steps_per_call": args.steps,
-        "repeats": args.repeats,
-        "tracking_env": tracking_desc,
-        "joystick_env": joystick_desc or f"unavailable: {why}",
-        "rows": rows,
-    }
+        print(json.dumps(row), flush=True)
+        write()
     print("\n| batch | tracking steps/s | joystick steps/s | tracking / joystick |")
     print("| --- | --- | --- | --- |")
     for r in rows:
@@ -180,11 +191,6 @@ def main(argv=None) -> dict:
             + (f"{j['steps_per_s']:.0f} | {r['ratio_tracking_over_joystick']:.2f} |"
                if j else "unavailable | - |")
         )  # fmt: skip
-    out = args.out or os.path.join(
-        os.path.dirname(os.path.abspath(__file__)), "results", f"bench_env_{device.platform}.json"
-    )
-    with open(out, "w") as f:
-        json.dump(result, f, indent=2)
     print(f"wrote {out}")
     return result
 

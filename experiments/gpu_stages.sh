@@ -4,7 +4,8 @@
 # STAGES: comma list of stream (time to the first frame and real-time factor of streaming
 # generation, alone and into physics, experiments/bench_stream.py), vision (fine-tuning
 # throughput, experiments/bench_vision.py, SmolLM2 shape, bf16), bench (env steps/s, ours vs
-# Playground's G1 joystick at 1024/4096/8192),
+# Playground's G1 joystick at 1024/4096/8192, or $BENCH_BATCHES, capped at $BENCH_CAP s),
+# retarget (retargeting frames/s, experiments/bench_retarget.py),
 # train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS, then stopped;
 # it resumes from its last checkpoint next call), eval (held-out MJX + CPU-MuJoCo metrics).
 # The work directory travels between calls as one tar file: it is read from
@@ -53,8 +54,10 @@ if [[ $stages == *vision* ]]; then
 fi
 if [[ $stages == *bench* ]]; then
   stamp bench
-  timeout 420 python3 experiments/bench_env.py --batch-sizes 1024 4096 8192 --steps 50 --repeats 2 \
-    --out "$out/bench_env_gpu.json"
+  timeout "${BENCH_CAP:-420}" python3 experiments/bench_env.py --batch-sizes ${BENCH_BATCHES:-1024 4096 8192} \
+    --steps 50 --repeats 2 --out "$out/bench_env_gpu.json"
+fi
+if [[ $stages == *retarget* ]]; then
   stamp "retargeting throughput"
   timeout 150 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
     --out "$out/retarget_gpu.json"
