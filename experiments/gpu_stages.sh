@@ -77,6 +77,6 @@ if [[ $stages == *train* ]]; then
 fi
 if [[ $stages == *eval* ]]; then
   stamp eval
-  timeout 240 python3 -m hvla_jax.cli controller eval --workdir $wd --out "$out/controller_eval.json"
+  timeout "${EVAL_CAP:-240}" python3 -m hvla_jax.cli controller eval --workdir $wd --out "$out/controller_eval.json"
 fi
 stamp done
