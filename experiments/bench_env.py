@@ -173,8 +173,8 @@ def main(argv=None) -> dict:
 
     for b in args.batch_sizes:
         row = {"batch": b, "tracking": steps_per_second(tracking, b, args.steps, args.repeats)}
-        print(json.dumps(row), flush=True)
         if joystick is not None:
+            print(json.dumps(row), flush=True)  # before the joystick's (slower) compile
             row["joystick"] = steps_per_second(joystick, b, args.steps, args.repeats)
             row["ratio_tracking_over_joystick"] = (
                 row["tracking"]["steps_per_s"] / row["joystick"]["steps_per_s"]
