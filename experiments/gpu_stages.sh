@@ -6,8 +6,9 @@
 # throughput, experiments/bench_vision.py, SmolLM2 shape, bf16), bench (env steps/s, ours vs
 # Playground's G1 joystick at 1024/4096/8192, or $BENCH_BATCHES, capped at $BENCH_CAP s),
 # retarget (retargeting frames/s, experiments/bench_retarget.py),
-# train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS, then stopped;
-# it resumes from its last checkpoint next call), eval (held-out MJX + CPU-MuJoCo metrics).
+# train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS or until
+# $DEADLINE, then stopped; it resumes from its last checkpoint next call), eval (held-out MJX
+# + CPU-MuJoCo metrics, capped at $EVAL_CAP s).
 # The work directory travels between calls as one tar file: it is read from
 # runs/gpu/controller.tar when carried there and written to $OUT/controller.tar every minute
 # (device calls return at most 8 files, no more than 2 folders deep).
