@@ -7,17 +7,7 @@
 set -euo pipefail
 R=${1:-runs}
 D=data/synth10k
-[ -d $D ] || hvla data synth --num-clips 10000 --seed 0 --out $D
-hvla eval train-evaluator --config experiments/evaluator_default.py --data $D --workdir $R/evaluator_cpu \
-  --set width=128 --set batch_size=64 --set steps=1000 --set learning_rate=1e-3 \
-  --set warmup_steps=50 --set eval_every=500 --no-progress
-for v in "" _whole_body; do
-  hvla tokenizer train --config experiments/tokenizer_cpu_small$v.py --data $D \
-    --workdir $R/tok_cpu_small$v --set tokenizer_train.steps=4000 --no-progress
-  [ -f data/tokens10k$v/info.json ] || hvla lm data --data $D --tokenizer $R/tok_cpu_small$v --out data/tokens10k$v
-  hvla lm train --config experiments/lm_cpu_small.py --tokens data/tokens10k$v \
-    --workdir $R/lm_cpu_small$v --no-progress
-done
+bash experiments/t2m_cpu_prepare.sh $R parts whole_body
 hvla eval t2m --evaluator $R/evaluator_cpu --data $D --split test --limit 128 --max-frames 88 \
   --model parts=$R/lm_cpu_small:$R/tok_cpu_small \
   --model whole_body=$R/lm_cpu_small_whole_body:$R/tok_cpu_small_whole_body \
