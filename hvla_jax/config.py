@@ -228,6 +228,9 @@ class LMTrainConfig:
         return self.low_quality_steps + self.high_quality_steps
 
 
+NUM_OBJECT_KINDS = 6  # len(hvla_jax.vision.scenes.KINDS), which checks it
+
+
 @dataclasses.dataclass(frozen=True)
 class VisionConfig:
     """The vision adapter: an image encoder and gated cross-attention layers over a frozen copy
@@ -256,6 +259,13 @@ class VisionConfig:
     patch_tokens: whether the cross-attention reads the encoder's patch tokens (False, with
       position_tokens: it reads only the position tokens, a bottleneck through the position
       head: the image reaches the language model only as where the object is).
+    position_objects: with position_head, the head predicts every object kind's presence and
+      position in the scene (:data:`hvla_jax.vision.scenes.KINDS`, :func:`object_targets
+      <hvla_jax.vision.model.object_targets>`) instead of the task's target alone, and
+      position_tokens become that many tokens per kind. The image alone cannot say which
+      object is the target (a ball may be the target of "kick" or a distractor of "wave"; any
+      kind may be the target of "turn to"); the instruction, through the cross-attention's
+      queries, picks the kind it names.
     """
 
     image_size: int = 96
@@ -272,7 +282,14 @@ class VisionConfig:
     position_tokens: int = 0
     position_pool: str = "mean"
     patch_tokens: bool = True
+    position_objects: bool = False
     dtype: str = "float32"
+
+    @property
+    def num_position_tokens(self) -> int:
+        """The tokens made from the position head's prediction (position_tokens, per kind
+        with position_objects)."""
+        return self.position_tokens * (NUM_OBJECT_KINDS if self.position_objects else 1)
 
     @property
     def num_patches(self) -> int:
@@ -281,7 +298,7 @@ class VisionConfig:
     @property
     def num_visual_tokens(self) -> int:
         """Visual tokens the cross-attention reads: the patches and the position tokens."""
-        return self.num_patches * self.patch_tokens + self.position_tokens
+        return self.num_patches * self.patch_tokens + self.num_position_tokens
 
     def validate(self, lm: LMConfig | None = None) -> None:
         if self.image_size % self.patch_size:
@@ -299,6 +316,11 @@ class VisionConfig:
         if self.position_pool not in ("mean", "attention"):
             raise ValueError(
                 f"vision.position_pool {self.position_pool!r}: expected 'mean' or 'attention'"
+            )
+        if self.position_objects and not self.position_head:
+            raise ValueError(
+                "vision.position_objects=true describes the position head's targets; "
+                "set vision.position_head=true"
             )
         if not self.patch_tokens and not self.position_tokens:
             raise ValueError(
@@ -329,6 +351,13 @@ class VisionTrainConfig:
       instead of the head's prediction (teacher forcing: the cross-attention learns to read
       clean positions while the head learns to predict them; held-out evaluation and
       generation always use the prediction).
+    position_pretrain_steps: with vision.position_head, the first this many of ``steps`` train
+      the image encoder and the position head alone, on batches of
+      position_pretrain_batch_size images (each mirrored left-right with probability 1/2, its
+      targets with it), before the answers' steps begin: an encoder that already sees where
+      the objects are, at a fraction of a language-model step's cost. The cross-attention
+      layers get no gradient then (only AdamW's decoupled weight decay, ~1e-5 of their size
+      per step at the default rates). 0: no pretraining.
     """
 
     lm: str = ""
@@ -341,6 +370,8 @@ class VisionTrainConfig:
     grad_clip: float = 1.0
     blank_image_p: float = 0.0
     position_teacher_p: float = 0.0
+    position_pretrain_steps: int = 0
+    position_pretrain_batch_size: int = 64
     seed: int = 0
     log_every: int = 50
     eval_every: int = 500

@@ -177,9 +177,9 @@ def test_position_head_learns_where_the_object_is(pool):
     params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
               "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
     if pool == "mean":
-        assert params["vision"]["position"]["kernel"].shape == (vc.d_model, 3)
+        assert params["vision"]["position"]["dense"]["kernel"].shape == (vc.d_model, 3)
     else:
-        assert params["vision"]["position"]["place"].shape == (vc.num_patches, 3)
+        assert params["vision"]["position"]["soft_argmax"]["place"].shape == (vc.num_patches, 3)
     with pytest.raises(ValueError, match="vision.position_pool"):
         dataclasses.replace(vc, position_pool="max").validate()
     # a white 4-px square in one of 4 columns: the object's bearing, left to right
@@ -289,4 +289,122 @@ def test_position_head_without_scene_records_is_refused():
         vr.check_position_targets(dataclasses.replace(VC, position_head=True), rows,
                                   "data/vision/train")  # fmt: skip
     rows["target_position"] = np.zeros((2, 3), np.float32)
+    with pytest.raises(ValueError, match=r"x: vision.position_head"):  # the per-kind targets
+        vr.check_position_targets(dataclasses.replace(VC, position_head=True), rows, "x")
+    rows["object_positions"] = np.zeros((2, 6, 3), np.float32)
+    rows["object_present"] = np.zeros((2, 6), np.float32)
     vr.check_position_targets(dataclasses.replace(VC, position_head=True), rows, "x")
+
+
+def _two_kind_images(n, seed=0):
+    """16-px images holding a red square (kind 0, always) in one of 4 columns and, in half of
+    them, a green square (kind 3) in another; with the per-kind targets."""
+    rng = np.random.default_rng(seed)
+    imgs = np.zeros((n, 16, 16, 3), np.uint8)
+    objects = []
+    for i in range(n):
+        cols = rng.permutation(4)[:2]
+        imgs[i, 2:6, 4 * cols[0] : 4 * cols[0] + 4, 0] = 255
+        objs = {0: (1.0, (1.5 - cols[0]) / 2.0)}  # left columns: y > 0
+        if i % 2:
+            imgs[i, 10:14, 4 * cols[1] : 4 * cols[1] + 4, 1] = 255
+            objs[3] = (1.0, (1.5 - cols[1]) / 2.0)
+        objects.append(objs)
+    pos, present = vm.object_targets(objects)
+    return imgs, pos, present
+
+
+def test_object_position_head_sees_each_kind():
+    """vision.position_objects: the head predicts every object kind's presence and position;
+    one position token per kind; teacher forcing and the position-pretraining step (encoder
+    and head alone, the cross-attention and the language model untouched) on those targets."""
+    from hvla_jax.vision import runner as vr
+
+    with pytest.raises(ValueError, match="vision.position_objects"):
+        dataclasses.replace(VC, position_objects=True).validate()
+    vc = dataclasses.replace(
+        VC,
+        position_head=True,
+        position_objects=True,
+        position_tokens=1,
+        position_pool="attention",
+        patch_tokens=False,
+        gate_init=0.5,
+    )
+    assert vc.num_visual_tokens == vc.num_position_tokens == 6
+    params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
+              "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
+    imgs, pos, present = _two_kind_images(32)
+    np.testing.assert_array_equal(present.sum(0), [32, 0, 0, 16, 0, 0])
+    np.testing.assert_allclose(pos[0, 0, :2], vm.position_target(
+        [[1.0, (1.5 - np.argmax(imgs[0, 3, ::4, 0])) / 2.0]])[0, :2])  # fmt: skip
+    visual, pred = vm.encode(params, vc, jnp.asarray(imgs))
+    assert pred.shape == (32, 6, 4) and visual.shape == (32, 6, vc.d_model)
+    # the recorded positions as the prediction: presence logits of +-8
+    true = np.asarray(vm.teacher_prediction(vc, (pos, present)))
+    np.testing.assert_array_equal(true[..., 3], np.where(present > 0, 8.0, -8.0))
+    forced, _ = vm.encode(params, vc, jnp.asarray(imgs), ((pos, present), jnp.ones(32, bool)))
+    expect = vm.PositionTokens(vc).apply({"params": params["vision"]["where"]}, true)
+    np.testing.assert_allclose(np.asarray(forced), np.asarray(expect), atol=1e-6)
+    # kinds are told apart even at the same position and presence
+    assert float(jnp.abs(expect[:, 1] - expect[:, 2]).mean()) > 0.1
+
+    rows = {"images": imgs, "object_positions": pos, "object_present": present,
+            "target_position": pos[:, 0].copy()}  # fmt: skip
+    tcfg = VisionTrainConfig(steps=400, learning_rate=3e-3, warmup_ratio=0.05,
+                             weight_decay=0.0)  # fmt: skip
+    tx = vt.make_optimizer(tcfg)
+    state = vt.init_state(params, tx, 0)
+    step = vt.make_position_step(vc, tx)
+    before = jax.device_get(state.params)
+    first = None
+    for s in range(150):
+        b = vr.make_position_batch(rows, s, 16, 0)
+        state, m = step(state, {k: jnp.asarray(v) for k, v in b.items()})
+        first = float(m["position_mse"]) if first is None else first
+    assert float(m["position_mse"]) < 0.3 * first
+    after = jax.device_get(state.params)
+    for tree in ("xattn", "where"):  # no gradient, no decay: bit-identical
+        jax.tree.map(np.testing.assert_array_equal, before["vision"][tree], after["vision"][tree])
+    jax.tree.map(np.testing.assert_array_equal, before["lm"], after["lm"])
+    pred = np.asarray(vr.predict_positions(state.params, vc, imgs, batch_size=8))
+    assert ((pred[:, 3, 3] > 0) == (present[:, 3] > 0)).mean() > 0.9  # the green one, or not
+    met = vm.position_metrics(vc, pred, rows)
+    assert met["presence_accuracy"] > 0.9 and met["bearing_correlation"] > 0.8
+
+
+def test_position_pretraining_batches_mirror_images_and_targets():
+    """vision_train.position_pretrain_steps: batches are a function of (seed, step); a mirrored
+    row has its image columns reversed and y negated in every target; the count is checked."""
+    from hvla_jax.vision import runner as vr
+
+    imgs, pos, present = _two_kind_images(8)
+    imgs[:, 0, 0, 2] = np.arange(1, 9)  # each image's index, in a corner a mirror moves
+    rows = {
+        "images": imgs,
+        "object_positions": pos,
+        "object_present": present,
+        "target_position": pos[:, 0].copy(),
+        "tokens": np.zeros((8, 4), np.int32),
+    }
+    a, b = vr.make_position_batch(rows, 5, 64, 0), vr.make_position_batch(rows, 5, 64, 0)
+    jax.tree.map(np.testing.assert_array_equal, a, b)
+    assert set(a) == {"images", "object_positions", "object_present", "target_position"}
+    assert not np.shares_memory(a["target_position"], rows["target_position"])
+    flipped = 0
+    for i in range(64):
+        img = a["images"][i]
+        mirrored = img[0, 0, 2] == 0
+        j = int(img[0, -1, 2] if mirrored else img[0, 0, 2]) - 1
+        sign = np.array([1.0, -1.0, 1.0]) if mirrored else np.ones(3)
+        np.testing.assert_array_equal(img, imgs[j][:, ::-1] if mirrored else imgs[j])
+        np.testing.assert_array_equal(a["object_positions"][i], pos[j] * sign)
+        np.testing.assert_array_equal(a["target_position"][i], pos[j, 0] * sign)
+        np.testing.assert_array_equal(a["object_present"][i], present[j])
+        flipped += int(mirrored)
+    assert 16 < flipped < 48
+    head = dataclasses.replace(VC, position_head=True)
+    vr.check_teacher(VisionTrainConfig(steps=10, position_pretrain_steps=5), head)
+    for bad, v in [(5, VC), (10, head), (-1, head)]:
+        with pytest.raises(ValueError, match="vision_train.position_pretrain_steps"):
+            vr.check_teacher(VisionTrainConfig(steps=10, position_pretrain_steps=bad), v)

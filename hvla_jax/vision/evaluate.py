@@ -11,6 +11,9 @@ and the scene). Columns, per task:
 * ``vision``: the adapted model given the image;
 * ``no_image``: the same model given a blank image (the text-only model: it knows the task
   but not where the object is, so it should fail where the position matters);
+* ``true_position`` (adapters with position tokens): the same model with its position
+  tokens made from the scene's recorded object positions instead of the head's prediction:
+  what perfect sight of where the objects are would give this adapter;
 * ``vision_physics`` (with a ``track_fn``, i.e. a tracking controller): the criterion on the
   G1's simulated keypoints while it tracks the ``vision`` motion (retargeted), mapped back to
   the scene's human scale.
@@ -30,6 +33,7 @@ import numpy as np
 from hvla_jax.vision import tasks as vtasks
 
 COLUMNS = ("scripted", "scripted_tokenized", "vision", "no_image")
+TRUE_POSITION = "true_position"
 PHYSICS = "vision_physics"
 
 
@@ -72,7 +76,7 @@ def evaluate(
     once (adds the ``vision_physics`` column).
     """
     from hvla_jax.tokenizer import api
-    from hvla_jax.vision.runner import blank_images, generate_motions
+    from hvla_jax.vision.runner import blank_images, generate_motions, position_rows
 
     fps = float(tokenizer.fps)
     trials: list[dict[str, Any]] = []
@@ -88,6 +92,14 @@ def evaluate(
         opts = dict(max_steps=max_steps, temperature=temperature, top_k=top_k, top_p=top_p)
         with_image = generate_motions(vlm, texts, images, k1, **opts)
         blank = generate_motions(vlm, texts, blank_images(batch_size, size), k2, **opts)
+        oracle = None
+        if vlm.vcfg.position_tokens:
+            rows = position_rows([e["scene"] for e in pad])
+            true = rows["target_position"]
+            if vlm.vcfg.position_objects:
+                true = (rows["object_positions"], rows["object_present"])
+            rng, k3 = jax.random.split(rng)
+            oracle = generate_motions(vlm, texts, images, k3, true_positions=true, **opts)
         scripted_tok = api.encode_many(tokenizer, [e["joints"] for e in chunk])
         for i, e in enumerate(chunk):
             scene = e["scene"]
@@ -100,6 +112,8 @@ def evaluate(
                 "vision": _judge(scene, api.decode(tokenizer, with_image[i]), fps),
                 "no_image": _judge(scene, api.decode(tokenizer, blank[i]), fps),
             }
+            if oracle is not None:
+                row[TRUE_POSITION] = _judge(scene, api.decode(tokenizer, oracle[i]), fps)
             if track_fn is not None:
                 generated.append((len(trials), api.decode(tokenizer, with_image[i])))
             trials.append(row)
@@ -114,7 +128,8 @@ def evaluate(
 
 
 def _columns(trials) -> tuple[str, ...]:
-    return COLUMNS + ((PHYSICS,) if trials and PHYSICS in trials[0] else ())
+    extra = (TRUE_POSITION, PHYSICS)
+    return COLUMNS + tuple(c for c in extra if trials and c in trials[0])
 
 
 def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -16,7 +16,8 @@ Parameter tree (two subtrees: ``lm`` is frozen, ``vision`` trains)::
     vision/encoder/pos                     [N, Dv]                  learned positions
     vision/encoder/block_i/...             ViT blocks (LayerNorm, attention, GELU MLP)
     vision/encoder/out_norm/...
-    vision/position/{kernel,bias}          [Dv, 3], [3]   the position head (position_head)
+    vision/position/...                    the position head (position_head): dense/ on the
+                                           mean patch, or soft_argmax/; present/ per kind
     vision/where/...                       its prediction -> position tokens (position_tokens)
     vision/xattn/...                       [G, ...] one cross-attention layer per group of
                                            ``cross_every`` language-model layers (G = L / k)
@@ -36,8 +37,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
-from hvla_jax.config import LMConfig, VisionConfig
+from hvla_jax.config import NUM_OBJECT_KINDS, LMConfig, VisionConfig
 from hvla_jax.lm import model as lm_model
 
 _INIT = nn.initializers.normal(stddev=0.02)
@@ -166,14 +168,10 @@ def _init_fn(cfg: LMConfig, vcfg: VisionConfig):
         tree = {"encoder": enc, "xattn": xattn}
         if vcfg.position_head:
             r_p = jax.random.fold_in(rng, 7)
-            if vcfg.position_pool == "mean":
-                pooled = jnp.zeros((1, vcfg.d_model), jnp.float32)
-                tree["position"] = nn.Dense(3).init(r_p, pooled)["params"]
-            else:
-                patches = jnp.zeros((1, vcfg.num_patches, vcfg.d_model), jnp.float32)
-                tree["position"] = SoftArgmaxHead().init(r_p, patches)["params"]
+            patches = jnp.zeros((1, vcfg.num_patches, vcfg.d_model), jnp.float32)
+            tree["position"] = PositionHead(vcfg).init(r_p, patches)["params"]
         if vcfg.position_tokens:
-            pred = jnp.zeros((1, 3), jnp.float32)
+            pred = jnp.zeros((1, *_prediction_shape(vcfg)), jnp.float32)
             tree["where"] = PositionTokens(vcfg).init(jax.random.fold_in(rng, 8), pred)["params"]
         return nn.meta.unbox(tree)
 
@@ -188,23 +186,38 @@ def init_vision_params(cfg: LMConfig, vcfg: VisionConfig, rng: jax.Array) -> dic
 
 
 class PositionTokens(nn.Module):
-    """The position head's prediction [B, 3] -> ``n`` visual tokens [B, n, Dv]: Fourier
-    features of the predicted direction and distance, a GELU MLP, LayerNorm (the scale of the
-    encoder's own output tokens), so where the object is becomes a token that differs a lot
-    between scenes rather than a small shift of every patch token."""
+    """The position head's prediction -> visual tokens: Fourier features of the predicted
+    direction and distance, a GELU MLP, LayerNorm (the scale of the encoder's own output
+    tokens), so where the object is becomes a token that differs a lot between scenes rather
+    than a small shift of every patch token.
+
+    [B, 3] (the target) -> [B, position_tokens, Dv]; with ``position_objects``, [B, K, 4]
+    (each kind's position and presence logit) -> [B, K * position_tokens, Dv], the kind's
+    learned embedding added to its tokens' features so the cross-attention can tell them apart.
+    """
 
     vcfg: VisionConfig
 
     @nn.compact
-    def __call__(self, pos):
+    def __call__(self, pred):
         v = self.vcfg
         dt = jnp.dtype(v.dtype)
-        ang = pos.astype(jnp.float32)[..., None] * (jnp.pi * 2.0 ** jnp.arange(4.0))
-        b = pos.shape[0]
-        f = jnp.concatenate([pos, jnp.sin(ang).reshape(b, -1), jnp.cos(ang).reshape(b, -1)], -1)
-        h = nn.gelu(nn.Dense(v.d_ff, kernel_init=_INIT, name="mlp_in")(f))
+        pred = pred.astype(jnp.float32)
+        b = pred.shape[0]
+        pos = pred[..., :3]
+        ang = pos[..., None] * (jnp.pi * 2.0 ** jnp.arange(4.0))
+        lead = pos.shape[:-1]
+        f = jnp.concatenate(
+            [pos, jnp.sin(ang).reshape(*lead, -1), jnp.cos(ang).reshape(*lead, -1)], -1
+        )
+        if v.position_objects:  # [B, K, F]: with the presence probability and the kind
+            f = jnp.concatenate([f, jax.nn.sigmoid(pred[..., 3:4])], -1)
+        h = nn.Dense(v.d_ff, kernel_init=_INIT, name="mlp_in")(f)
+        if v.position_objects:
+            h = h + self.param("kind", _INIT, (NUM_OBJECT_KINDS, v.d_ff))
+        h = nn.gelu(h)
         h = nn.Dense(v.position_tokens * v.d_model, kernel_init=_INIT, name="mlp_out")(h)
-        h = h.reshape(b, v.position_tokens, v.d_model)
+        h = h.reshape(b, v.num_position_tokens, v.d_model)
         return nn.LayerNorm(dtype=dt, name="norm")(h).astype(dt)
 
 
@@ -215,14 +228,18 @@ def encode(params: dict, vcfg: VisionConfig, images: jax.Array, teacher=None):
     off), then (``position_tokens``) the tokens made from the position head's prediction.
     ``params``: the full tree. teacher: optional (positions [B, 3], use [B] bool): rows where
     ``use`` is set make their position tokens from the given positions instead of the
-    prediction (training's teacher forcing)."""
+    prediction (training's teacher forcing). With ``position_objects`` the prediction is
+    [B, K, 4] and the given positions are :func:`object_targets`' (positions [B, K, 3],
+    present [B, K]), presence as a logit of +-8."""
     vis = params["vision"]
     patches = ImageEncoder(vcfg).apply({"params": vis["encoder"]}, images)
     pred = predict_position(params, vcfg, patches) if vcfg.position_head else None
     if vcfg.position_tokens:
         src = pred
         if teacher is not None:
-            src = jnp.where(teacher[1][:, None], teacher[0].astype(pred.dtype), pred)
+            true = teacher_prediction(vcfg, teacher[0]).astype(pred.dtype)
+            use = teacher[1].reshape(-1, *([1] * (pred.ndim - 1)))
+            src = jnp.where(use, true, pred)
         where = PositionTokens(vcfg).apply({"params": vis["where"]}, src)
         if not vcfg.patch_tokens:
             return where.astype(patches.dtype), pred
@@ -237,26 +254,53 @@ def encode_images(params: dict, vcfg: VisionConfig, images: jax.Array) -> jax.Ar
 
 
 class SoftArgmaxHead(nn.Module):
-    """``position_pool="attention"``: patches [B, N, Dv] -> [B, 3]. A score per patch, softmax
-    over patches; each patch proposes a position from its token plus a learned offset for its
-    place in the image; the prediction is the weighted proposal."""
+    """``position_pool="attention"``: patches [B, N, Dv] -> [B, heads, 3]. Per head, a score per
+    patch, softmax over patches; each patch proposes a position from its token plus a learned
+    offset for its place in the image; the prediction is the weighted proposal."""
+
+    heads: int = 1
 
     @nn.compact
     def __call__(self, patches):
         x = patches.astype(jnp.float32)
-        w = jax.nn.softmax(nn.Dense(1, name="score")(x)[..., 0], axis=-1)  # [B, N]
-        place = self.param("place", nn.initializers.zeros, (x.shape[1], 3))
-        proposal = nn.Dense(3, name="propose")(x) + place  # [B, N, 3]
-        return jnp.einsum("bn,bnk->bk", w, proposal)
+        h = self.heads
+        w = jax.nn.softmax(nn.Dense(h, name="score")(x), axis=1)  # [B, N, h]
+        place = self.param("place", nn.initializers.zeros, (x.shape[1], h * 3))
+        proposal = nn.Dense(h * 3, name="propose")(x) + place  # [B, N, h * 3]
+        proposal = proposal.reshape(*proposal.shape[:2], h, 3)
+        return jnp.einsum("bnh,bnhk->bhk", w, proposal)
+
+
+class PositionHead(nn.Module):
+    """patches [B, N, Dv] -> the prediction: [B, 3] (the target), or with ``position_objects``
+    [B, K, 4] (each kind's direction and distance, then its presence logit)."""
+
+    vcfg: VisionConfig
+
+    @nn.compact
+    def __call__(self, patches):
+        v = self.vcfg
+        x = patches.astype(jnp.float32)
+        k = NUM_OBJECT_KINDS if v.position_objects else 1
+        if v.position_pool == "mean":
+            pos = nn.Dense(k * 3, name="dense")(jnp.mean(x, axis=1)).reshape(-1, k, 3)
+        else:
+            pos = SoftArgmaxHead(k, name="soft_argmax")(x)
+        if not v.position_objects:
+            return pos[:, 0]
+        present = nn.Dense(k, name="present")(jnp.max(x, axis=1))  # [B, K] logits
+        return jnp.concatenate([pos, present[..., None]], axis=-1)
+
+
+def _prediction_shape(vcfg: VisionConfig) -> tuple[int, ...]:
+    return (NUM_OBJECT_KINDS, 4) if vcfg.position_objects else (3,)
 
 
 def predict_position(params: dict, vcfg: VisionConfig, patches: jax.Array) -> jax.Array:
     """The position head (``VisionConfig.position_head``) on the encoder's patch tokens:
-    patches [B, N, Dv] -> [B, 3], the prediction of :func:`position_target`."""
-    p = {"params": params["vision"]["position"]}
-    if vcfg.position_pool == "mean":
-        return nn.Dense(3).apply(p, jnp.mean(patches.astype(jnp.float32), axis=1))
-    return SoftArgmaxHead().apply(p, patches)
+    patches [B, N, Dv] -> [B, 3], the prediction of :func:`position_target`; with
+    ``position_objects`` [B, K, 4], of :func:`object_targets` (presence as a logit)."""
+    return PositionHead(vcfg).apply({"params": params["vision"]["position"]}, patches)
 
 
 def position_target(xy) -> np.ndarray:
@@ -265,6 +309,67 @@ def position_target(xy) -> np.ndarray:
     xy = np.asarray(xy, np.float32)
     d = np.linalg.norm(xy, axis=-1, keepdims=True)
     return np.concatenate([xy / np.maximum(d, 1e-6), d / 3.0], axis=-1)
+
+
+def object_targets(scenes_objects) -> tuple[np.ndarray, np.ndarray]:
+    """What the ``position_objects`` head learns: for each scene a mapping {kind index: xy}
+    of the objects in it -> (positions [N, K, 3] (:func:`position_target`, zeros where a kind
+    is absent), present [N, K] float32 0/1)."""
+    n = len(scenes_objects)
+    pos = np.zeros((n, NUM_OBJECT_KINDS, 3), np.float32)
+    present = np.zeros((n, NUM_OBJECT_KINDS), np.float32)
+    for i, objs in enumerate(scenes_objects):
+        for k, xy in objs.items():
+            if not 0 <= int(k) < NUM_OBJECT_KINDS:
+                raise ValueError(f"object kind index {k}: expected 0..{NUM_OBJECT_KINDS - 1}")
+            pos[i, int(k)] = position_target(xy)
+            present[i, int(k)] = 1.0
+    return pos, present
+
+
+def teacher_prediction(vcfg: VisionConfig, true) -> jax.Array:
+    """Recorded positions in the shape of the head's prediction (teacher forcing, and the
+    oracle evaluation): the target [B, 3] as it is; with ``position_objects`` (positions
+    [B, K, 3], present [B, K]) -> [B, K, 4], presence as a logit of +-8."""
+    if not vcfg.position_objects:
+        return jnp.asarray(true, jnp.float32)
+    pos, present = true
+    logit = (jnp.asarray(present, jnp.float32) * 2.0 - 1.0) * 8.0
+    return jnp.concatenate([jnp.asarray(pos, jnp.float32), logit[..., None]], -1)
+
+
+def position_loss(vcfg: VisionConfig, pred: jax.Array, batch: dict) -> jax.Array:
+    """The position head's loss: the mean squared error of the target's prediction; with
+    ``position_objects``, the presence cross-entropy plus the squared error of the present
+    kinds' positions (summed over the 3 components, averaged over present objects / 3)."""
+    if not vcfg.position_objects:
+        return jnp.mean(jnp.square(pred - batch["target_position"]))
+    present = batch["object_present"]
+    bce = optax.sigmoid_binary_cross_entropy(pred[..., 3], present)
+    se = jnp.sum(jnp.square(pred[..., :3] - batch["object_positions"]), -1)
+    return jnp.mean(bce) + jnp.sum(se * present) / (3.0 * jnp.maximum(jnp.sum(present), 1.0))
+
+
+def position_metrics(vcfg: VisionConfig, pred: np.ndarray, rows: dict) -> dict[str, float]:
+    """How well the head sees, on held-out rows: the median bearing error (degrees) and the
+    bearings' correlation, of the target or (``position_objects``) of every present object,
+    the distance's median error (m), and (``position_objects``) presence accuracy."""
+    pred = np.asarray(pred, np.float64)
+    if vcfg.position_objects:
+        present = np.asarray(rows["object_present"]) > 0.5
+        true = np.asarray(rows["object_positions"])[present]
+        out = {"presence_accuracy": float(np.mean((pred[..., 3] > 0) == present))}
+        pred = pred[..., :3][present]
+    else:
+        true, out = np.asarray(rows["target_position"]), {}
+    b_pred = np.degrees(np.arctan2(pred[:, 1], pred[:, 0]))
+    b_true = np.degrees(np.arctan2(true[:, 1], true[:, 0]))
+    err = np.abs((b_pred - b_true + 180.0) % 360.0 - 180.0)
+    out["bearing_error_median_deg"] = float(np.median(err))
+    out["bearing_spread_deg"] = float(np.std(b_true))
+    out["bearing_correlation"] = float(np.corrcoef(b_pred, b_true)[0, 1]) if len(err) > 1 else 0.0
+    out["distance_error_median_m"] = float(np.median(np.abs(pred[:, 2] - true[:, 2]) * 3.0))
+    return out
 
 
 def _grouped(tree, g: int, k: int):

@@ -62,10 +62,13 @@ MUST_MATCH = (
     "vision_train.weight_decay",
     "vision_train.blank_image_p",
     "vision_train.position_teacher_p",
+    "vision_train.position_pretrain_steps",
+    "vision_train.position_pretrain_batch_size",
     "vision_train.seed",
 )
 CONSOLE_KEYS = ("train/loss", "train/answer_accuracy", "train/position_mse", "eval/loss",
-                "eval/answer_accuracy", "eval/image_gain", "train/examples_per_s")  # fmt: skip
+                "eval/answer_accuracy", "eval/image_gain", "train/examples_per_s",
+                "pretrain/position_mse", "eval/position/bearing_error_median_deg")  # fmt: skip
 _LM_FILES = ("vocab.json", "text_tokenizer.json", "text_tokenizer.ref")
 
 
@@ -79,15 +82,31 @@ class VisionLM(LanguageMotionModel):
     def apply_fn(self):
         return vision_model.make_apply_fn(self.vcfg)
 
-    def visual_tokens(self, images) -> dict:
+    def visual_tokens(self, images, true_positions=None) -> dict:
         """[B, H, W, 3] uint8 -> decoding's context: every cross-attention layer's keys and
-        values of the images' visual tokens ({'k', 'v': [G, B, N, heads, head_dim]})."""
-        return _context(self.params, self.cfg, self.vcfg, jnp.asarray(images))
+        values of the images' visual tokens ({'k', 'v': [G, B, N, heads, head_dim]}).
+
+        true_positions: with ``vcfg.position_tokens``, make the position tokens from these
+        recorded positions instead of the head's prediction (the oracle evaluation): [B, 3]
+        target positions, or with ``position_objects`` (positions [B, K, 3], present [B, K])."""
+        images = jnp.asarray(images)
+        if true_positions is None:
+            return _context(self.params, self.cfg, self.vcfg, images)
+        if not self.vcfg.position_tokens:
+            raise ValueError("true_positions: this adapter has no position tokens")
+        use = jnp.ones((images.shape[0],), bool)
+        return _context_true(self.params, self.cfg, self.vcfg, images, true_positions, use)
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2))
 def _context(params, cfg, vcfg, images):
     visual = vision_model.encode_images(params, vcfg, images)
+    return vision_model.cross_keys_values(params, cfg, visual)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _context_true(params, cfg, vcfg, images, true, use):
+    visual = vision_model.encode(params, vcfg, images, (true, use))[0]
     return vision_model.cross_keys_values(params, cfg, visual)
 
 
@@ -194,14 +213,49 @@ def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarr
     rows["images"] = np.stack([np.asarray(it["image"], np.uint8) for it in items])
     scenes = [it.get("scene") for it in items]
     if all(hasattr(sc, "target") for sc in scenes):  # what the position head learns
-        rows["target_position"] = vision_model.position_target([sc.target.xy for sc in scenes])
+        rows.update(position_rows(scenes))
     return rows
+
+
+def position_rows(scenes) -> dict[str, np.ndarray]:
+    """The position head's targets for scenes: target_position [N, 3], object_positions
+    [N, K, 3] and object_present [N, K] (:func:`hvla_jax.vision.model.object_targets`)."""
+    from hvla_jax.vision.scenes import KINDS
+
+    pos, present = vision_model.object_targets(
+        [{KINDS.index(o.kind): o.xy for o in sc.objects} for sc in scenes]
+    )
+    return {
+        "target_position": vision_model.position_target([sc.target.xy for sc in scenes]),
+        "object_positions": pos,
+        "object_present": present,
+    }
+
+
+_POSITION_KEYS = ("target_position", "object_positions", "object_present")
+
+
+def make_position_batch(
+    data: dict[str, np.ndarray], step: int, batch_size: int, seed: int
+) -> dict[str, np.ndarray]:
+    """Position-pretraining batch ``step`` (a function of (seed, step) only): images and the
+    head's targets, each row mirrored left-right with probability 1/2 (image columns
+    reversed, y -> -y in the targets: image column 0 is the robot's left)."""
+    n = len(data["images"])
+    rng = np.random.default_rng([seed, step, 0x905])
+    idx = rng.choice(n, batch_size, replace=n < batch_size)
+    flip = rng.random(batch_size) < 0.5
+    b = {k: data[k][idx].copy() for k in ("images", *_POSITION_KEYS) if k in data}
+    b["images"][flip] = b["images"][flip][:, :, ::-1]
+    b["target_position"][flip, 1] *= -1.0
+    b["object_positions"][flip, :, 1] *= -1.0
+    return b
 
 
 def check_position_targets(vcfg, rows: dict, path: str) -> None:
     """vision.position_head needs every example's target position (from its scene record);
     without them the head would silently train on nothing."""
-    if vcfg.position_head and "target_position" not in rows:
+    if vcfg.position_head and not all(k in rows for k in _POSITION_KEYS):
         raise ValueError(
             f"{path}: vision.position_head needs every example's scene (its target object's "
             "position), and some examples have none; set vision.position_head=false"
@@ -210,7 +264,18 @@ def check_position_targets(vcfg, rows: dict, path: str) -> None:
 
 def check_teacher(tcfg, vcfg) -> None:
     """vision_train.position_teacher_p is a fraction, and means something only with
-    vision.position_tokens."""
+    vision.position_tokens; position_pretrain_steps needs the head and leaves answer steps."""
+    n = tcfg.position_pretrain_steps
+    if n < 0 or (n and not vcfg.position_head) or n >= max(tcfg.steps, 1):
+        raise ValueError(
+            f"vision_train.position_pretrain_steps {n}: expected 0, or fewer than "
+            f"vision_train.steps ({tcfg.steps}) with vision.position_head=true"
+        )
+    if n and tcfg.position_pretrain_batch_size < 1:
+        raise ValueError(
+            "vision_train.position_pretrain_batch_size "
+            f"{tcfg.position_pretrain_batch_size}: expected a positive batch size"
+        )
     p = tcfg.position_teacher_p
     if not 0.0 <= p <= 1.0 or (p and not vcfg.position_tokens):
         raise ValueError(
@@ -248,7 +313,28 @@ def evaluate(
         other = dict(data, images=np.roll(data["images"], 1, axis=0))
         out["loss_other_image"] = _evaluate(params, lm_cfg, vcfg, other, batch_size)["loss"]
         out["image_gain"] = out["loss_other_image"] - out["loss"]
+    if vcfg.position_head and all(k in data for k in _POSITION_KEYS):
+        pred = predict_positions(params, vcfg, data["images"], batch_size)
+        out.update({f"position/{k}": v for k, v in
+                    vision_model.position_metrics(vcfg, pred, data).items()})  # fmt: skip
     return out
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def _predict(params, vcfg, images):
+    return vision_model.encode(params, vcfg, images)[1]
+
+
+def predict_positions(params, vcfg, images: np.ndarray, batch_size: int = 32) -> np.ndarray:
+    """The position head's predictions for images [N, H, W, 3], in batches of one shape."""
+    out = []
+    for lo in range(0, len(images), batch_size):
+        chunk = images[lo : lo + batch_size]
+        pad = np.concatenate([chunk, np.repeat(chunk[-1:], batch_size - len(chunk), 0)])
+        out.append(
+            np.asarray(jax.device_get(_predict(params, vcfg, jnp.asarray(pad))))[: len(chunk)]
+        )
+    return np.concatenate(out)
 
 
 def _evaluate(params, lm_cfg, vcfg, data, batch_size: int) -> dict[str, float]:
@@ -340,6 +426,8 @@ def train(
     else:
         state = fresh()
     step_fn = vt.make_train_step(lm.cfg, vcfg, tx)
+    pretrain = tcfg.position_pretrain_steps
+    position_fn = vt.make_position_step(vcfg, tx) if pretrain else None
     logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
     progress_fn, close_log = make_progress_fn(
         logdir, console_keys=CONSOLE_KEYS, print_fn=tqdm.write
@@ -353,15 +441,26 @@ def train(
     t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
     try:
         for step in range(start, tcfg.steps):
-            host = make_batch(  # check_teacher: position_teacher_p is 0 without tokens
-                rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p,
-                tcfg.position_teacher_p,
-            )  # fmt: skip
-            state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
-            tok_acc += float((host["segment_ids"] > 0).sum())  # real tokens, padding aside
             done = step + 1
-            bar.update(1)
-            if done % tcfg.log_every == 0 or done == tcfg.steps:
+            if step < pretrain:  # the encoder and the position head alone
+                host = make_position_batch(rows, step, tcfg.position_pretrain_batch_size,
+                                           tcfg.seed)  # fmt: skip
+                state, m = position_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
+                bar.update(1)
+                if done % tcfg.log_every == 0 or done == pretrain:
+                    logged = {f"pretrain/{k}": float(v) for k, v in jax.device_get(m).items()}
+                    progress_fn(done, logged)
+                if done == pretrain:
+                    t_last, s_last, tok_acc = time.perf_counter(), done, 0.0
+            else:
+                host = make_batch(  # check_teacher: position_teacher_p is 0 without tokens
+                    rows, step, tcfg.batch_size, tcfg.seed, tcfg.blank_image_p,
+                    tcfg.position_teacher_p,
+                )  # fmt: skip
+                state, m = step_fn(state, {k: jnp.asarray(v) for k, v in host.items()})
+                tok_acc += float((host["segment_ids"] > 0).sum())  # real tokens, padding aside
+                bar.update(1)
+            if step >= pretrain and (done % tcfg.log_every == 0 or done == tcfg.steps):
                 logged = {f"train/{k}": float(v) for k, v in jax.device_get(m).items()}
                 now = time.perf_counter()
                 logged["train/examples_per_s"] = (done - s_last) * tcfg.batch_size / (now - t_last)
@@ -480,15 +579,17 @@ def generate_motions(
     temperature: float = 1.0,
     top_k: int = 0,
     top_p: float = 1.0,
+    true_positions=None,
 ) -> list[np.ndarray]:
-    """Motion tokens [T', P] for each (instruction, image) pair, grammar-constrained."""
+    """Motion tokens [T', P] for each (instruction, image) pair, grammar-constrained.
+    true_positions: see :meth:`VisionLM.visual_tokens` (the oracle evaluation)."""
     images = np.asarray(images)
     if images.ndim != 4 or len(images) != len(instructions):
         raise ValueError(
             f"images: expected [{len(instructions)}, H, W, 3] (one per instruction), "
             f"got {list(images.shape)}"
         )
-    visual = vlm.visual_tokens(images)
+    visual = vlm.visual_tokens(images, true_positions)
     prompts = [generation.caption_prompt(t) for t in instructions]
     answers = generation.generate_answers(
         vlm, prompts, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,

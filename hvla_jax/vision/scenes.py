@@ -43,7 +43,11 @@ from typing import Any
 
 import numpy as np
 
+from hvla_jax.config import NUM_OBJECT_KINDS
+
 KINDS: tuple[str, ...] = ("ball", "box", "obstacle", "person", "marker", "hurdle")
+if len(KINDS) != NUM_OBJECT_KINDS:  # the position head's per-kind outputs are sized by it
+    raise RuntimeError(f"config.NUM_OBJECT_KINDS {NUM_OBJECT_KINDS} != len(KINDS) {len(KINDS)}")
 
 CAMERA_NAME = "head_cam"
 CAMERA_BODY = "torso_link"

@@ -57,23 +57,60 @@ def make_optimizer(tcfg: VisionTrainConfig) -> optax.GradientTransformation:
 def loss_fn(params, cfg: LMConfig, vcfg: VisionConfig, batch: dict, remat: bool = False):
     """batch: tokens, targets, loss_mask, segment_ids, positions [B, L] int32 and images
     [B, H, W, 3] uint8 (and, for ``vcfg.position_head``, ``target_position`` [B, 3] float32:
-    :func:`~hvla_jax.vision.model.position_target`; ``position_teacher`` [B] bool: those rows'
-    position tokens from ``target_position``). Returns (loss, metrics): the answer loss,
+    :func:`~hvla_jax.vision.model.position_target`, or with ``position_objects``
+    ``object_positions`` [B, K, 3] and ``object_present`` [B, K]; ``position_teacher`` [B]
+    bool: those rows' position tokens from the recorded positions). Returns (loss, metrics): the answer loss,
     plus the position head's mean squared error (``position_mse``) when it has one."""
     teacher = None
     if "position_teacher" in batch:  # [B] bool: position tokens from the recorded position
-        teacher = (batch["target_position"], batch["position_teacher"])
+        true = batch["target_position"]
+        if vcfg.position_objects:
+            true = (batch["object_positions"], batch["object_present"])
+        teacher = (true, batch["position_teacher"])
     visual, pred = vision_model.encode(params, vcfg, batch["images"], teacher)
     logits, _ = vision_model.apply(
         params, cfg, vcfg, batch["tokens"], visual, batch["positions"], batch["segment_ids"],
         remat=remat,
     )  # fmt: skip
     loss, metrics = answer_loss(logits, batch)
-    if vcfg.position_head and "target_position" in batch:
-        mse = jax.numpy.mean(jax.numpy.square(pred - batch["target_position"]))
-        metrics["position_mse"] = mse
-        loss = loss + mse
+    if vcfg.position_head and _has_position_targets(vcfg, batch):
+        pl = vision_model.position_loss(vcfg, pred, batch)
+        metrics["position_mse"] = pl
+        loss = loss + pl
     return loss, metrics
+
+
+def _has_position_targets(vcfg: VisionConfig, batch: dict) -> bool:
+    return ("object_present" if vcfg.position_objects else "target_position") in batch
+
+
+def position_loss_fn(params, vcfg: VisionConfig, batch: dict):
+    """The position head's loss alone (``vision_train.position_pretrain_steps``): batch holds
+    images and the head's targets; the language model is not run."""
+    patches = vision_model.ImageEncoder(vcfg).apply(
+        {"params": params["vision"]["encoder"]}, batch["images"]
+    )
+    pred = vision_model.predict_position(params, vcfg, patches)
+    loss = vision_model.position_loss(vcfg, pred, batch)
+    return loss, {"position_mse": loss}
+
+
+def position_step(state: LMTrainState, batch: dict, *, vcfg, tx):
+    (_, metrics), grads = jax.value_and_grad(position_loss_fn, has_aux=True)(
+        state.params, vcfg, batch
+    )
+    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    params = dict(
+        state.params, vision=optax.apply_updates(state.params["vision"], updates["vision"])
+    )
+    metrics["grad_norm"] = optax.global_norm(grads["vision"])
+    return state.replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
+
+
+def make_position_step(vcfg: VisionConfig, tx):
+    """The jitted position-pretraining step (same state and optimiser as the main step's,
+    so a run resumes across the two phases); donates the state."""
+    return jax.jit(functools.partial(position_step, vcfg=vcfg, tx=tx), donate_argnums=0)
 
 
 def train_step(state: LMTrainState, batch: dict, *, cfg, vcfg, tx, remat=False):
