@@ -357,7 +357,8 @@ class VisionTrainConfig:
       targets with it), before the answers' steps begin: an encoder that already sees where
       the objects are, at a fraction of a language-model step's cost. The cross-attention
       layers get no gradient then (only AdamW's decoupled weight decay, ~1e-5 of their size
-      per step at the default rates). 0: no pretraining.
+      per step at the default rates). Each phase has its own warm-up + cosine (the answer
+      steps run as they would without pretraining). 0: no pretraining.
     """
 
     lm: str = ""

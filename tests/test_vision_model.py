@@ -408,3 +408,16 @@ def test_position_pretraining_batches_mirror_images_and_targets():
     for bad, v in [(5, VC), (10, head), (-1, head)]:
         with pytest.raises(ValueError, match="vision_train.position_pretrain_steps"):
             vr.check_teacher(VisionTrainConfig(steps=10, position_pretrain_steps=bad), v)
+
+
+def test_pretraining_gets_its_own_schedule():
+    """With position_pretrain_steps P, the answer steps run the same warm-up + cosine as a
+    run without pretraining of steps - P steps."""
+    plain = vt.make_schedule(VisionTrainConfig(steps=100, learning_rate=1e-3))
+    both = vt.make_schedule(
+        VisionTrainConfig(steps=160, position_pretrain_steps=60, learning_rate=1e-3)
+    )
+    pre = vt.make_schedule(VisionTrainConfig(steps=60, learning_rate=1e-3))
+    for s in range(0, 160, 7):
+        want = pre(s) if s < 60 else plain(s - 60)
+        np.testing.assert_allclose(float(both(s)), float(want), rtol=1e-6, atol=1e-12)

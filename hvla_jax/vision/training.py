@@ -22,10 +22,22 @@ from hvla_jax.vision import model as vision_model
 __all__ = ["LMTrainState", "init_state", "make_optimizer", "loss_fn", "make_train_step"]
 
 
-def make_schedule(tcfg: VisionTrainConfig) -> optax.Schedule:
-    warmup = max(1, int(round(tcfg.steps * tcfg.warmup_ratio)))
+def _warmup_cosine(tcfg: VisionTrainConfig, steps: int) -> optax.Schedule:
+    warmup = max(1, int(round(steps * tcfg.warmup_ratio)))
     return optax.warmup_cosine_decay_schedule(
-        0.0, tcfg.learning_rate, warmup, max(tcfg.steps, warmup + 1), 0.0
+        0.0, tcfg.learning_rate, warmup, max(steps, warmup + 1), 0.0
+    )
+
+
+def make_schedule(tcfg: VisionTrainConfig) -> optax.Schedule:
+    """Warm-up + cosine over ``steps``; with ``position_pretrain_steps`` P, one over the first
+    P steps (the position pretraining) and a fresh one over the remaining answer steps, so
+    the answers train at the same rates whether or not pretraining came first."""
+    p = tcfg.position_pretrain_steps
+    if p <= 0:
+        return _warmup_cosine(tcfg, tcfg.steps)
+    return optax.join_schedules(
+        [_warmup_cosine(tcfg, p), _warmup_cosine(tcfg, tcfg.steps - p)], [p]
     )
 
 
