@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # before anything imports mujoco (its import picks the GL backend): headless rendering
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One persistent XLA compilation cache per test session, shared by the xdist workers and the
+# CLI subprocesses the tests start (many compile the same tiny programs again): a fresh folder
+# per run, so nothing outlives it.
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR",
+    os.path.join(
+        tempfile.gettempdir(),
+        f"hvla_jax_test_cache_{os.environ.get('PYTEST_XDIST_TESTRUNUID', os.getpid())}",
+    ),
+)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import numpy as np
 import pytest
