@@ -162,6 +162,14 @@ def _add_lm_parser(sub) -> None:
     ev.add_argument("--batch-size", type=int, default=8)
     ev.add_argument("--seq-len", type=int, default=512)
     ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument(
+        "--gains",
+        default="default",
+        help="comma list of subtasks whose prompt-swap gain (how much the answers depend on "
+        "the prompt, nats per answer token) is measured on the split's clips; 'default': one "
+        "of each condition kind (hvla_jax.lm.probe.DEFAULT_SUBTASKS); 'none' to skip",
+    )
+    ev.add_argument("--gain-clips", type=int, default=128, help="clips per prompt-swap gain")
     ev.add_argument("--out", help="write the metrics as JSON here")
 
 

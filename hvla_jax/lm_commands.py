@@ -92,6 +92,7 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     from data_pipelines.instructions import PackedBatches, TokenDataset
     from hvla_jax.lm.runner import evaluate, load_lm
 
+    names = _gain_subtasks(args.gains)  # before any loading: a misspelt name costs nothing
     lm = load_lm(args.workdir)
     data = TokenDataset(args.tokens)
     idx = data.indices(args.split, split_key=args.split_key)
@@ -105,11 +106,42 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     print(
         ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in result.items())
     )
+    if names:
+        from hvla_jax.lm import probe
+
+        clips = [data.clip(i) for i in idx[: args.gain_clips]]
+        gains = probe.prompt_gains(lm, clips, names, seed=args.seed, seq_len=args.seq_len,
+                                   batch_size=32)  # fmt: skip
+        result["prompt_gain"] = gains
+        print("prompt-swap gain (answer loss after another clip's prompt - after its own, "
+              "nats/token):")  # fmt: skip
+        for name, g in gains.items():
+            print(f"  {name:34s} {g['gain']:+.4f} (95% {g['gain_lo']:+.4f} .. "
+                  f"{g['gain_hi']:+.4f}), loss {g['loss']:.3f}, {g['examples']} examples")  # fmt: skip
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)
         print(f"wrote {args.out}")
     return 0
+
+
+def _gain_subtasks(spec: str) -> tuple[str, ...]:
+    from hvla_jax import tasks
+    from hvla_jax.lm import probe
+
+    if spec.strip() in ("", "none"):
+        return ()
+    if spec.strip() == "default":
+        return probe.DEFAULT_SUBTASKS
+    names = tuple(n.strip() for n in spec.split(",") if n.strip())
+    known = {s.name for s in tasks.SUBTASKS}
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(
+            f"--gains: unknown subtask(s) {', '.join(bad)}; expected names such as "
+            f"{', '.join(probe.DEFAULT_SUBTASKS[:3])} (hvla_jax.tasks.SUBTASKS)"
+        )
+    return names
 
 
 def _load_pair(args):

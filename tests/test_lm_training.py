@@ -58,6 +58,8 @@ def test_loss_goes_down_and_eval_is_written(trained, token_data):
     # lengths, eos) is learnt: the answer loss on training examples falls by a quarter
     assert final["loss"] < 0.75 * init["loss"], (init, final)
     assert ev is not None and np.isfinite(ev["loss"])
+    # the caption's prompt-swap gain on the held-out captioned clips (hvla_jax.lm.probe)
+    assert np.isfinite(ev["caption_gain"])
 
 
 def _eval_batches(token_data, lm):

@@ -36,6 +36,7 @@ from hvla_jax.checkpoint import (
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import flops as lm_flops
 from hvla_jax.lm import model as lm_model
+from hvla_jax.lm import probe
 from hvla_jax.lm.training import eval_step, init_state, make_optimizer, make_train_step
 from hvla_jax.progress import make_progress_fn
 from hvla_jax.text_tokenizer import TextTokenizer
@@ -65,9 +66,14 @@ CONSOLE_KEYS = (
     "train/answer_accuracy",
     "eval/loss",
     "eval/answer_accuracy",
+    "eval/caption_gain",
     "train/tokens_per_s",
     "train/mfu",
 )
+# eval/caption_gain: the caption-to-motion answers' prompt-swap gain (hvla_jax.lm.probe) on
+# this many held-out captioned clips, nats per answer token (0: the text is not read)
+CAPTION_SUBTASK = "caption_to_motion/plain"
+GAIN_CLIPS = 64
 # Dense bf16 peak FLOP/s by device kind, for model-FLOPs utilisation (None: not reported).
 PEAK_FLOPS = {"H100": 989e12, "H200": 989e12, "A100": 312e12}
 
@@ -205,6 +211,11 @@ def train(
     if held_out:
         ev = PackedBatches(data, held_out, seed=10_000 + tcfg.seed, **common)
         evals = [ev.batch(i) for i in range(tcfg.eval_batches)]
+    # held-out captioned clips for the caption's prompt-swap gain (does the model read text?);
+    # one process only (its rows are host arrays, its losses read back whole)
+    gain_clips = []
+    if jax.process_count() == 1:
+        gain_clips = [data.clip(i) for i in held_out if data.index[i]["captions"]][:GAIN_CLIPS]
 
     tx = make_optimizer(tcfg)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(lm_cfg, rng))
@@ -291,6 +302,14 @@ def train(
                 last_eval = (under_mesh(evaluate, mesh) if mesh is not None else evaluate)(
                     state.params, lm_cfg, evals
                 )
+                if len(gain_clips) >= 2:
+                    gains = (under_mesh(probe.prompt_gains, mesh) if mesh is not None
+                             else probe.prompt_gains)(  # fmt: skip
+                        LanguageMotionModel(state.params, lm_cfg, vocab, text), gain_clips,
+                        (CAPTION_SUBTASK,), seed=tcfg.seed, seq_len=tcfg.seq_len,
+                    )  # fmt: skip
+                    if CAPTION_SUBTASK in gains:
+                        last_eval["caption_gain"] = gains[CAPTION_SUBTASK]["gain"]
                 progress_fn(done, {f"eval/{k}": v for k, v in last_eval.items()})
             if stop_at is not None and done >= stop_at:
                 return state, last_eval
@@ -349,9 +368,9 @@ def under_mesh(fn, mesh):
 
     from hvla_jax.lm import sharding
 
-    def call(*a):
+    def call(*a, **kw):
         with jax.set_mesh(mesh), nn.logical_axis_rules(sharding.RULES):
-            return fn(*a)
+            return fn(*a, **kw)
 
     return call
 

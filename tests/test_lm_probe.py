@@ -1,0 +1,95 @@
+"""Prompt-swap gains: how much a language model's answers depend on each condition."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hvla_jax import shipped, tasks
+from hvla_jax.cli import main
+from hvla_jax.lm import probe, runner
+
+
+@pytest.fixture(scope="module")
+def shipped_lm_and_clips(tmp_path_factory):
+    """The shipped LM, and 48 synthetic clips tokenised by the shipped tokenizer."""
+    from data_pipelines.instructions import TokenDataset
+
+    root = tmp_path_factory.mktemp("probe")
+    ds, tokens = str(root / "ds"), str(root / "tokens")
+    assert main(["data", "synth", "--num-clips", "48", "--seed", "5", "--out", ds,
+                 "--workers", "1"]) == 0  # fmt: skip
+    assert main(["lm", "data", "--data", ds, "--tokenizer", shipped.path("tokenizer"),
+                 "--out", tokens, "--no-progress"]) == 0  # fmt: skip
+    data = TokenDataset(tokens)
+    lm = runner.load_lm(shipped.path("lm"))
+    return lm, [data.clip(i) for i in range(len(data))], tokens
+
+
+def test_derangement_moves_every_row():
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 17):
+        p = probe.derangement(n, rng)
+        assert sorted(p) == list(range(n)) and not (p == np.arange(n)).any()
+    with pytest.raises(ValueError, match="at least 2"):
+        probe.derangement(1, rng)
+
+
+def test_answer_loss_is_the_training_loss(shipped_lm_and_clips):
+    lm, clips, _ = shipped_lm_and_clips
+    sub = tasks.get_subtask("caption_to_motion/plain")
+    clip = next(c for c in clips if c.captions and c.steps <= 40)
+    prompt, answer = tasks.tokenize_example(sub.make(clip, np.random.default_rng(0)), lm.vocab,
+                                            lm.text)  # fmt: skip
+    seq = np.concatenate([prompt, answer])
+    n, L = len(seq) - 1, 384
+    batch = {k: np.zeros((1, L), np.int32) for k in ("tokens", "targets", "loss_mask",
+                                                       "segment_ids", "positions")}  # fmt: skip
+    batch["tokens"][0, :n], batch["targets"][0, :n] = seq[:-1], seq[1:]
+    batch["loss_mask"][0, len(prompt) - 1 : n] = 1
+    batch["segment_ids"][0, :n], batch["positions"][0, :n] = 1, np.arange(n)
+    want = runner.evaluate(lm.params, lm.cfg, [{k: jnp.asarray(v) for k, v in batch.items()}])
+    got = probe.answer_nll(lm.params, lm.cfg, [(prompt, answer)], seq_len=L, batch_size=4)
+    assert got.shape == (1,) and got[0] == pytest.approx(want["loss"], rel=1e-5)
+
+
+def test_a_model_that_cannot_attend_gains_nothing(shipped_lm_and_clips):
+    lm, clips, _ = shipped_lm_and_clips
+    p = jax.tree.map(lambda a: a, lm.params)
+    p["layers"]["attn"]["o"] = jnp.zeros_like(p["layers"]["attn"]["o"])  # each token sees itself
+    blind = dataclasses.replace(lm, params=p)
+    gains = probe.prompt_gains(blind, clips[:24], ("caption_to_motion/plain",
+                                                    "occlusion_to_motion/arms"))  # fmt: skip
+    assert set(gains) == {"caption_to_motion/plain", "occlusion_to_motion/arms"}
+    for g in gains.values():
+        assert abs(g["gain"]) < 1e-5 and g["examples"] >= 2
+
+
+def test_the_shipped_model_reads_occluded_motion(shipped_lm_and_clips):
+    # the visible parts of an occluded motion are in the prompt: swapping it costs the model
+    # (RESULTS.md: +0.063 nats/token on 128 held-out clips); the interval must clear zero
+    lm, clips, _ = shipped_lm_and_clips
+    g = probe.prompt_gains(lm, clips, ("occlusion_to_motion/arms",))["occlusion_to_motion/arms"]
+    assert g["gain_lo"] > 0.01, g
+    assert g["loss_swapped"] > g["loss"] and g["gain_lo"] < g["gain"] < g["gain_hi"]
+
+
+def test_lm_eval_reports_gains_and_rejects_unknown_subtasks(shipped_lm_and_clips, tmp_path,
+                                                            capsys):  # fmt: skip
+    _, _, tokens = shipped_lm_and_clips
+    out = str(tmp_path / "eval.json")
+    args = ["lm", "eval", "--workdir", shipped.path("lm"), "--tokens", tokens, "--split", "train",
+            "--batches", "1", "--seq-len", "384"]  # fmt: skip
+    assert main([*args, "--gains", "time_to_motion/frames", "--gain-clips", "8",
+                 "--out", out]) == 0  # fmt: skip
+    with open(out) as f:
+        rep = json.load(f)
+    g = rep["prompt_gain"]["time_to_motion/frames"]
+    assert g["examples"] == 8 and np.isfinite(g["gain"]) and np.isfinite(rep["loss"])
+    capsys.readouterr()
+    assert main([*args, "--gains", "caption_to_motion/fancy"]) == 2
+    err = capsys.readouterr().err
+    assert "--gains" in err and "caption_to_motion/fancy" in err
