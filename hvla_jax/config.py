@@ -191,7 +191,10 @@ class LMTrainConfig:
     init: "" for random initialisation, or a pretrained Llama-architecture checkpoint (a
       ``.gguf`` file or a Hugging Face folder with ``config.json`` + ``model.safetensors``);
       its text tokenizer is then used and its vocabulary grown by the motion tokens. The
-      seed's learning rate for a pretrained start is 2e-5.
+      seed's learning rate for a pretrained start is 2e-5. Or an hvla language model (an
+      ``hvla lm train`` work directory or its ``hvla export``): training continues from its
+      parameters (not its optimiser state or step) on this run's data, stages and mixture;
+      the token data must come from the same motion tokenizer (the vocabularies must match).
     mixture: (family, weight) pairs of :mod:`hvla_jax.tasks` (empty: the default mixture).
     """
 

@@ -91,6 +91,36 @@ def test_resume_refuses_another_config(trained, token_data):
         runner.train(cfg, token_data, workdir, progress=False, tensorboard=False)
 
 
+def test_training_continues_from_an_hvla_model(trained, token_data, tmp_path):
+    import json
+    import shutil
+
+    workdir, state, _ = trained
+    cfg = get_config()
+    # learning rate 0: the new run's parameters are the source's, bit for bit, after its steps
+    t = dataclasses.replace(cfg.lm_train, init=workdir, low_quality_steps=0, high_quality_steps=2,
+                            learning_rate=0.0, eval_every=100)  # fmt: skip
+    cont, _ = runner.train(dataclasses.replace(cfg, lm_train=t), token_data, str(tmp_path / "c"),
+                           progress=False, tensorboard=False)  # fmt: skip
+    assert int(cont.step) == 2
+    for a, b in zip(jax.tree.leaves(cont.params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert runner.load_lm(str(tmp_path / "c")).vocab == runner.load_lm(workdir).vocab
+    # token data of another motion tokenizer (another codebook size) is refused by name
+    other = str(tmp_path / "tokens512")
+    shutil.copytree(token_data, other)
+    with open(os.path.join(other, "info.json")) as f:
+        info = json.load(f)
+    with open(os.path.join(other, "info.json"), "w") as f:
+        json.dump({**info, "num_codes": 512}, f)
+    with pytest.raises(
+        ValueError,
+        match=r"lm_train.init .*not the one of the token data.* x 512, .*motion tokenizer",
+    ):
+        runner.train(dataclasses.replace(cfg, lm_train=t), other, str(tmp_path / "d"),
+                     progress=False, tensorboard=False)  # fmt: skip
+
+
 def test_empty_high_quality_pool_is_a_clear_error(token_data, tmp_path):
     cfg = get_config()
     cfg = dataclasses.replace(

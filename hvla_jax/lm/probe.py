@@ -20,7 +20,6 @@ import functools
 from collections.abc import Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -56,7 +55,12 @@ def _row_nll(params, cfg, tokens, targets, mask, segment_ids):
 
 
 def answer_nll(
-    params, cfg, pairs: Sequence[tuple[np.ndarray, np.ndarray]], *, seq_len: int, batch_size: int = 32
+    params,
+    cfg,
+    pairs: Sequence[tuple[np.ndarray, np.ndarray]],
+    *,
+    seq_len: int,
+    batch_size: int = 32,
 ) -> np.ndarray:
     """Mean answer-token loss of each (prompt ids, answer ids) pair, one example per row (the
     layout of :class:`data_pipelines.instructions.PackedBatches`); one compiled shape."""
@@ -119,8 +123,8 @@ def prompt_gains(
             "loss": float(true.mean()),
             "loss_swapped": float(swapped.mean()),
             "gain": float(d.mean()),
-            "gain_lo": float(d.mean()) - half,
-            "gain_hi": float(d.mean()) + half,
+            "gain_lo": float(d.mean() - half),
+            "gain_hi": float(d.mean() + half),
             "examples": len(rows),
         }
     return out

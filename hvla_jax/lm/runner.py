@@ -95,23 +95,47 @@ class LanguageMotionModel:
     fps: float = 20.0
 
 
+def is_hvla_model(path: str) -> bool:
+    """An hvla language model: an ``hvla lm train`` work directory or an ``hvla export``."""
+    return os.path.isdir(path) and all(
+        os.path.exists(os.path.join(path, n)) for n in ("config.json", "vocab.json")
+    )
+
+
 def _pretrained(init: str):
-    """(params, lm cfg, text tokenizer) of a pretrained Llama-architecture checkpoint."""
+    """(params, lm cfg, text tokenizer, text-tokenizer side file) of the checkpoint
+    ``lm_train.init`` names. The side file is what a work directory started from it keeps:
+    ``("text_tokenizer.json", its JSON)`` or ``("text_tokenizer.ref", the pretrained file)``."""
     from third_party_models import llama_import
     from third_party_models import text_tokenizer as tt
 
     if init.endswith(".gguf"):
         params, cfg = llama_import.load_gguf(init)
-        return params, cfg, tt.load_gguf_tokenizer(init)
+        return (
+            params,
+            cfg,
+            tt.load_gguf_tokenizer(init),
+            ("text_tokenizer.ref", os.path.abspath(init)),
+        )
+    if is_hvla_model(init):  # a model of this project: continue training it (new data, stage)
+        lm = load_lm(init)
+        ref = os.path.join(init, "text_tokenizer.ref")
+        if os.path.exists(os.path.join(init, "text_tokenizer.json")):
+            side = ("text_tokenizer.json", lm.text.to_json())
+        else:
+            with open(ref) as f:
+                side = ("text_tokenizer.ref", f.read().strip())
+        return jax.device_get(lm.params), lm.cfg, lm.text, side
     if os.path.isdir(init):
         params, cfg = llama_import.load_hf_safetensors(init)
         loader = getattr(tt, "load_hf_tokenizer", None)
         if loader is None or not os.path.exists(os.path.join(init, "tokenizer.json")):
             raise ValueError(f"lm_train.init {init}: needs a tokenizer.json beside the weights")
-        return params, cfg, loader(init)
+        return params, cfg, loader(init), ("text_tokenizer.ref", os.path.abspath(init))
     raise ValueError(
-        f"lm_train.init {init!r}: expected a .gguf file or a Hugging Face folder "
-        f"(config.json + model.safetensors)"
+        f"lm_train.init {init!r}: expected a .gguf file, a Hugging Face folder "
+        f"(config.json + model.safetensors) or an hvla language model (an `hvla lm train` "
+        f"work directory or an `hvla export` of one)"
     )
 
 
@@ -140,8 +164,17 @@ def train(
     # logs and progress bar are process 0's
     primary = jax.process_index() == 0
     if tcfg.init:
-        params, lm_cfg, text = _pretrained(tcfg.init)
+        params, lm_cfg, text, (side_name, side_text) = _pretrained(tcfg.init)
         vocab = _vocab(text, data)
+        if is_hvla_model(tcfg.init):
+            have = read_vocab_and_text(tcfg.init)["vocab"]
+            if have != vocab:
+                raise ValueError(
+                    f"lm_train.init {tcfg.init}: its vocabulary ({have.num_parts} parts x "
+                    f"{have.num_codes} codes, {have.size} ids) is not the one of the token data "
+                    f"{token_data} ({vocab.num_parts} x {vocab.num_codes}, {vocab.size} ids): "
+                    f"tokenise the data with the model's own motion tokenizer"
+                )
         from third_party_models.llama_import import extend_vocab
 
         params, lm_cfg = extend_vocab(params, lm_cfg, vocab.size - lm_cfg.vocab_size, rng)
@@ -153,8 +186,8 @@ def train(
             param_dtype=cfg.lm.param_dtype,
         )
         if primary:
-            with open(os.path.join(workdir, "text_tokenizer.ref"), "w") as f:
-                f.write(os.path.abspath(tcfg.init))
+            with open(os.path.join(workdir, side_name), "w") as f:
+                f.write(side_text)
     else:
         text = data.text
         vocab = _vocab(text, data)
