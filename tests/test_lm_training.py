@@ -106,6 +106,12 @@ def test_training_continues_from_an_hvla_model(trained, token_data, tmp_path):
     for a, b in zip(jax.tree.leaves(cont.params), jax.tree.leaves(state.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert runner.load_lm(str(tmp_path / "c")).vocab == runner.load_lm(workdir).vocab
+    # a Hugging Face folder may hold config.json and vocab.json too: it is not taken for ours
+    hf = tmp_path / "hf"
+    hf.mkdir()
+    for n in ("config.json", "vocab.json", "tokenizer.json"):
+        (hf / n).write_text("{}")
+    assert runner.is_hvla_model(workdir) and not runner.is_hvla_model(str(hf))
     # token data of another motion tokenizer (another codebook size) is refused by name
     other = str(tmp_path / "tokens512")
     shutil.copytree(token_data, other)

@@ -96,9 +96,18 @@ class LanguageMotionModel:
 
 
 def is_hvla_model(path: str) -> bool:
-    """An hvla language model: an ``hvla lm train`` work directory or an ``hvla export``."""
-    return os.path.isdir(path) and all(
-        os.path.exists(os.path.join(path, n)) for n in ("config.json", "vocab.json")
+    """An hvla language model: an ``hvla lm train`` work directory or an ``hvla export``
+    (config.json, vocab.json and our text-tokenizer side file; a Hugging Face folder may hold a
+    config.json and a vocab.json too, but never a text_tokenizer.json or .ref)."""
+
+    def has(n):
+        return os.path.exists(os.path.join(path, n))
+
+    return (
+        os.path.isdir(path)
+        and has("config.json")
+        and has("vocab.json")
+        and (has("text_tokenizer.json") or has("text_tokenizer.ref"))
     )
 
 
