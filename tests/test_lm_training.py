@@ -112,6 +112,10 @@ def test_training_continues_from_an_hvla_model(trained, token_data, tmp_path):
     for n in ("config.json", "vocab.json", "tokenizer.json"):
         (hf / n).write_text("{}")
     assert runner.is_hvla_model(workdir) and not runner.is_hvla_model(str(hf))
+    missing = dataclasses.replace(t, init=str(tmp_path / "nowhere"))
+    with pytest.raises(ValueError, match="lm_train.init .*nowhere.*no such file or folder"):
+        runner.train(dataclasses.replace(cfg, lm_train=missing), token_data, str(tmp_path / "e"),
+                     progress=False, tensorboard=False)  # fmt: skip
     # token data of another motion tokenizer (another codebook size) is refused by name
     other = str(tmp_path / "tokens512")
     shutil.copytree(token_data, other)

@@ -118,6 +118,8 @@ def _pretrained(init: str):
     from third_party_models import llama_import
     from third_party_models import text_tokenizer as tt
 
+    if not os.path.exists(init):
+        raise ValueError(f"lm_train.init {init!r}: no such file or folder")
     if init.endswith(".gguf"):
         params, cfg = llama_import.load_gguf(init)
         return (
