@@ -32,8 +32,14 @@ def main(argv=None) -> int:
     from data_pipelines.instructions import TokenDataset
     from hvla_jax.lm import probe
     from hvla_jax.lm.runner import load_lm
+    from hvla_jax.lm_commands import gain_subtasks
 
-    names = [n.strip() for n in args.subtasks.split(",") if n.strip()]
+    try:
+        names = gain_subtasks(args.subtasks, "--subtasks")
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    if not names:
+        raise SystemExit("--subtasks: name at least one subtask")
     data = TokenDataset(args.tokens)
     idx = [i for i in data.indices(args.split) if data.index[i]["captions"]][: args.clips]
     if len(idx) < 2:

@@ -92,7 +92,9 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     from data_pipelines.instructions import PackedBatches, TokenDataset
     from hvla_jax.lm.runner import evaluate, load_lm
 
-    names = _gain_subtasks(args.gains)  # before any loading: a misspelt name costs nothing
+    names = gain_subtasks(args.gains)  # before any loading: a misspelt name costs nothing
+    if names and args.gain_clips < 2:
+        raise ValueError(f"--gain-clips {args.gain_clips}: a prompt swap needs at least 2 clips")
     lm = load_lm(args.workdir)
     data = TokenDataset(args.tokens)
     idx = data.indices(args.split, split_key=args.split_key)
@@ -125,7 +127,8 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     return 0
 
 
-def _gain_subtasks(spec: str) -> tuple[str, ...]:
+def gain_subtasks(spec: str, flag: str = "--gains") -> tuple[str, ...]:
+    """Subtask names from a comma list ('default': probe.DEFAULT_SUBTASKS, 'none': none)."""
     from hvla_jax import tasks
     from hvla_jax.lm import probe
 
@@ -138,7 +141,7 @@ def _gain_subtasks(spec: str) -> tuple[str, ...]:
     bad = [n for n in names if n not in known]
     if bad:
         raise ValueError(
-            f"--gains: unknown subtask(s) {', '.join(bad)}; expected names such as "
+            f"{flag}: unknown subtask(s) {', '.join(bad)}; expected names such as "
             f"{', '.join(probe.DEFAULT_SUBTASKS[:3])} (hvla_jax.tasks.SUBTASKS)"
         )
     return names

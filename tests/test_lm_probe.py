@@ -70,7 +70,8 @@ def test_a_model_that_cannot_attend_gains_nothing(shipped_lm_and_clips):
 
 def test_the_shipped_model_reads_occluded_motion(shipped_lm_and_clips):
     # the visible parts of an occluded motion are in the prompt: swapping it costs the model
-    # (RESULTS.md: +0.063 nats/token on 128 held-out clips); the interval must clear zero
+    # (RESULTS.md: +0.22 nats/token for the shipped model on 128 held-out clips, +0.06 for
+    # the 700-step model it replaced); the interval must clear zero
     lm, clips, _ = shipped_lm_and_clips
     g = probe.prompt_gains(lm, clips, ("occlusion_to_motion/arms",))["occlusion_to_motion/arms"]
     assert g["gain_lo"] > 0.01, g
@@ -93,3 +94,5 @@ def test_lm_eval_reports_gains_and_rejects_unknown_subtasks(shipped_lm_and_clips
     assert main([*args, "--gains", "caption_to_motion/fancy"]) == 2
     err = capsys.readouterr().err
     assert "--gains" in err and "caption_to_motion/fancy" in err
+    assert main([*args, "--gain-clips", "1"]) == 2
+    assert "--gain-clips 1" in capsys.readouterr().err
