@@ -2,10 +2,11 @@
 # GPU work for one device call, by stage, logged to $OUT/log.txt as it goes.
 #   bash experiments/gpu_stages.sh STAGES TRAIN_SECONDS
 # STAGES: comma list of stream (time to the first frame and real-time factor of streaming
-# generation, alone and into physics, experiments/bench_stream.py), vision (fine-tuning
+# generation, alone and into physics, experiments/bench_stream.py; STREAM_GEN=0 or
+# STREAM_PHYSICS=0 skips one, STREAM_CAP caps each), vision (fine-tuning
 # throughput, experiments/bench_vision.py, SmolLM2 shape, bf16), bench (env steps/s, ours vs
 # Playground's G1 joystick at 1024/4096/8192, or $BENCH_BATCHES, capped at $BENCH_CAP s),
-# retarget (retargeting frames/s, experiments/bench_retarget.py),
+# retarget (retargeting frames/s, experiments/bench_retarget.py, capped at $RETARGET_CAP s),
 # train (Brax PPO, experiments/controller_default.py, for at most TRAIN_SECONDS or until
 # $DEADLINE, then stopped; it resumes from its last checkpoint next call), eval (held-out MJX
 # + CPU-MuJoCo metrics, capped at $EVAL_CAP s).
@@ -43,10 +44,15 @@ if [[ $stages == *stream* ]]; then
   # generation on the GPU, decoding as chunks arrive; then the same into CPU-MuJoCo physics
   stamp "streaming generation"
   m=hvla_jax/assets/models
-  timeout 120 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
-    --chunks 1 5 10 --repeats 3 --out "$out/bench_stream_gpu.json"
-  timeout 120 python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
-    --controller $m/controller --chunks 1 5 --repeats 2 --out "$out/bench_stream_physics_gpu.json"
+  # STREAM_CAP caps each of the two runs; STREAM_PHYSICS=0 skips the physics one.
+  if [ "${STREAM_GEN:-1}" != 0 ]; then
+    timeout "${STREAM_CAP:-120}" python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
+      --chunks 1 5 10 --repeats 3 --out "$out/bench_stream_gpu.json"
+  fi
+  if [ "${STREAM_PHYSICS:-1}" != 0 ]; then
+    timeout "${STREAM_CAP:-120}" python3 experiments/bench_stream.py --lm $m/lm --tokenizer $m/tokenizer \
+      --controller $m/controller --chunks 1 5 --repeats 2 --out "$out/bench_stream_physics_gpu.json"
+  fi
 fi
 if [[ $stages == *vision* ]]; then
   stamp "vision fine-tuning throughput"
@@ -60,8 +66,9 @@ if [[ $stages == *bench* ]]; then
 fi
 if [[ $stages == *retarget* ]]; then
   stamp "retargeting throughput"
-  timeout 150 python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
-    --out "$out/retarget_gpu.json"
+  # lengths padded to multiples of 100 frames: two compiled shapes (100 and 200 frames)
+  timeout "${RETARGET_CAP:-150}" python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
+    --bucket 100 --out "$out/retarget_gpu.json"
 fi
 if [[ $stages == *train* ]]; then
   # DEADLINE (seconds since the script started) caps the train stage, e.g. DEADLINE=540.

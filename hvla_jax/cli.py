@@ -148,6 +148,9 @@ def _add_lm_parser(sub) -> None:
     gen.add_argument("--top-k", type=int, default=0)
     gen.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass")
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
+    gen.add_argument("--guidance", type=float, default=1.0,
+                     help="caption guidance weight w (1 = off): log p(no caption) + w * (log p(prompt) "
+                        "- log p(no caption)); twice the decoding work")  # fmt: skip
     desc = lsub.add_parser("describe", help="the model's caption and duration of a motion clip")
     desc.add_argument("clip", help="a motion file or DATASET_DIR:INDEX")
     desc.add_argument("--workdir", required=True)
@@ -196,6 +199,9 @@ def _add_eval_parser(sub) -> None:
     t.add_argument("--repeats", type=int, default=20)
     t.add_argument("--batch", type=int, default=64)
     t.add_argument("--temperature", type=float, default=1.0)
+    t.add_argument("--guidance", type=float, default=1.0,
+                   help="caption guidance weight w (1 = off): sample from log p(x | prompt "
+                        "without its caption) + w * its difference to log p(x | prompt)")  # fmt: skip
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, help="folder for t2m.md and t2m.json")
     from hvla_jax.vision_commands import add_eval_vision_parser
@@ -254,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--top-k", type=int, default=0)
     gen.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass")
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
+    gen.add_argument("--guidance", type=float, default=1.0,
+                     help="caption guidance weight w (1 = off): log p(no caption) + w * (log p(prompt) "
+                        "- log p(no caption)); twice the decoding work")  # fmt: skip
 
     show = sub.add_parser("show", help="render a clip to GIF/MP4")
     show.add_argument("clip", help="a .npy/.npz/.bvh file, or DATASET_DIR:INDEX")

@@ -75,11 +75,12 @@ def t2m(args: argparse.Namespace) -> int:
         models[name] = _load_pair(argparse.Namespace(workdir=lm_dir, tokenizer=tok_dir))
     results = t2m_tables.run_tables(
         models, evaluator, held, tiers=tiers, repeats=args.repeats, batch=args.batch,
-        temperature=args.temperature, progress=print,
+        temperature=args.temperature, guidance=args.guidance, progress=print,
     )  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     meta = {"data": args.data, "split": args.split, "split_key": args.split_key, "clips": len(idx),
-            "repeats": args.repeats, "evaluator": args.evaluator, "models": args.model}  # fmt: skip
+            "repeats": args.repeats, "evaluator": args.evaluator, "models": args.model,
+            "temperature": args.temperature, "guidance": args.guidance}  # fmt: skip
     with open(os.path.join(args.out, "t2m.json"), "w") as f:
         json.dump({"meta": meta, "results": results}, f, indent=2)
     md = t2m_tables.to_markdown(results, tiers=tiers)

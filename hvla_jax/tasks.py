@@ -149,6 +149,14 @@ def caption_span(text: str) -> tuple:
     return ("caption", text)
 
 
+def without_caption(segments: Sequence[Segment]) -> tuple:
+    """The segments with every caption span emptied: the unconditional twin of a prompt for
+    caption guidance (the instruction's wording and its other conditions stay)."""
+    return tuple(
+        caption_span("") if not isinstance(s, str) and s[0] == "caption" else s for s in segments
+    )
+
+
 def render_segments(segments: Sequence[Segment], vocab: Vocabulary, text) -> list[int]:
     """Segments -> token ids (text through the text tokenizer, spans as vocab.py lays out)."""
     ids: list[int] = []

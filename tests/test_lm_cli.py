@@ -107,6 +107,12 @@ def test_streamed_motion_equals_one_shot_generation(pipeline):
     assert joined.shape == (48, 15, 3) and np.isfinite(joined).all()
     assert len(frames[0]) == 3 * tok.frames_per_token  # 5 steps in, 2 held back
     np.testing.assert_allclose(joined[-8:], api.decode(tok, whole)[-8:], atol=1e-5)
+    # caption guidance (the twin prompt has its caption emptied) streams the same way
+    guided = generate_motion(lm, "a person walks", key, min_steps=12, max_steps=12, guidance=3.0)
+    streamed = np.concatenate(list(stream_motion(lm, "a person walks", key, chunk_steps=5,
+                                                 min_steps=12, max_steps=12, guidance=3.0)))  # fmt: skip
+    assert guided.shape == (12, 5) and not np.array_equal(guided, whole)
+    np.testing.assert_array_equal(streamed, guided)
 
 
 def test_stream_joints_decodes_few_lengths(monkeypatch):

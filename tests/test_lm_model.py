@@ -270,3 +270,37 @@ def test_chunked_decoding_gives_the_one_shot_tokens():
         assert int(state.step) == until
     out = decode.finish(state)
     np.testing.assert_array_equal(np.asarray(out.tokens), np.asarray(whole.tokens))
+
+
+def test_guidance_weights_zero_and_one_sample_from_one_half(params):
+    """Classifier-free guidance over [A; B] rows: w = 1 samples from A's distribution and w = 0
+    from B's (each half fed the same tokens), so with one key they give exactly the unguided
+    tokens of A alone and of B alone; a twin equal to its prompt leaves any w without effect."""
+    a = jnp.asarray([[1, 2, 3, 4, 5, 6], [7, 8, 9, 10, 0, 0]], jnp.int32)
+    b = jnp.asarray([[11, 12, 13, 0, 0, 0], [14, 15, 16, 17, 18, 19]], jnp.int32)
+    la, lb = jnp.asarray([6, 4], jnp.int32), jnp.asarray([3, 6], jnp.int32)
+    both, lengths = jnp.concatenate([a, b]), jnp.concatenate([la, lb])
+    opts = dict(max_new_tokens=8, temperature=1.0, top_k=8)
+    key = jax.random.key(5)
+    alone_a = decode.generate(params, TINY, a, la, key, **opts).tokens
+    alone_b = decode.generate(params, TINY, b, lb, key, **opts).tokens
+    assert not np.array_equal(alone_a, alone_b)
+    # guidance 1.0 is "off", so 1 + 1e-9 takes the guided program with the same mathematics
+    w1 = decode.generate(params, TINY, both, lengths, key, guidance=1.0 + 1e-9, **opts)
+    w0 = decode.generate(params, TINY, both, lengths, key, guidance=0.0, **opts)
+    assert w1.tokens.shape == (2, 8)
+    np.testing.assert_array_equal(w1.tokens, alone_a)
+    np.testing.assert_array_equal(w0.tokens, alone_b)
+    same = decode.generate(params, TINY, jnp.concatenate([a, a]), jnp.concatenate([la, la]), key,
+                           guidance=3.0, **opts)  # fmt: skip
+    np.testing.assert_array_equal(same.tokens, alone_a)
+    with pytest.raises(ValueError, match="2B rows"):
+        decode.generate(params, TINY, both[:3], lengths[:3], key, guidance=2.0, **opts)
+
+
+def test_guided_logits_extrapolate_from_the_unconditional_rows():
+    cond = jnp.log(jnp.asarray([[0.7, 0.2, 0.1]]))
+    uncond = jnp.log(jnp.asarray([[0.4, 0.4, 0.2]]))
+    g = decode.guided_logits(jnp.concatenate([cond, uncond]), 2.0)
+    np.testing.assert_allclose(g, uncond + 2.0 * (cond - uncond), rtol=1e-5)
+    assert int(jnp.argmax(g)) == 0 and float(g[0, 1]) < float(uncond[0, 1])

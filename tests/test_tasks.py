@@ -259,3 +259,11 @@ def test_token_dataset_errors(tmp_path, text):
     np.save(tmp_path / "tok" / "tracks.npy", np.zeros((3, 3, 3), np.float32))
     with pytest.raises(MotionDataError, match="tracks.npy.*token steps"):
         TokenDataset(str(tmp_path / "tok"))
+
+
+def test_without_caption_empties_only_the_caption_spans():
+    track = tasks.track_span(np.zeros((3, 3), np.float32), 0)
+    segs = ("make ", tasks.caption_span("a person waves"), " along ", track)
+    twin = tasks.without_caption(segs)
+    assert twin[0] == "make " and twin[1] == ("caption", "") and twin[2] == " along "
+    assert twin[3] is track

@@ -16,6 +16,13 @@ steps that stops when every row has emitted an EOS id or ``max_new_tokens`` were
 ``logits_fn(logits, StepState) -> logits`` runs before every sampling step: the hook for
 constrained decoding (e.g. letting position k of a motion frame emit only part k's codes).
 
+**Guidance** (``guidance`` w != 1, classifier-free guidance as Sanchez et al. 2023 apply it to
+language models): the batch holds 2B rows, rows [0, B) the prompts and rows [B, 2B) the same
+prompts without their condition (e.g. the caption emptied). Each step samples from
+``log p_u + w (log p_c - log p_u)`` for the B rows and feeds the same token to both halves, so
+w = 1 is plain sampling and w > 1 makes the answer depend more on what the two prompts differ
+in. ``logits_fn``, ``logits_aux`` and the outputs are the B conditional rows'.
+
 ``apply_fn(params, cfg, tokens, cache, prefill, context) -> (logits, cache)`` is the model
 (default :func:`lm_apply`, the language model alone); a model conditioned on something else
 (the vision adapter, :mod:`hvla_jax.vision.model`) passes its own and that condition as
@@ -154,7 +161,24 @@ LogitsFn = Callable[[jax.Array, StepState], jax.Array]
 
 
 _STATIC = ("cfg", "max_new_tokens", "eos_ids", "temperature", "top_k", "top_p", "logits_fn",
-           "cache_len", "pad_id", "apply_fn")  # fmt: skip
+           "cache_len", "pad_id", "apply_fn", "guidance")  # fmt: skip
+
+
+def guided_logits(logits: jax.Array, guidance: float) -> jax.Array:
+    """[2B, V] logits (conditional rows, then unconditional) -> [B, V] guided log-probabilities
+    ``log p_u + w (log p_c - log p_u)`` (w = guidance)."""
+    lp = jax.nn.log_softmax(logits.astype(jnp.float32), axis=-1)
+    b = lp.shape[0] // 2
+    cond, uncond = lp[:b], lp[b:]
+    return uncond + guidance * (cond - uncond)
+
+
+def _check_guided_batch(rows: int, guidance: float) -> None:
+    if guidance != 1.0 and rows % 2:
+        raise ValueError(
+            f"guidance {guidance}: the batch needs 2B rows (prompts, then the same prompts "
+            f"without their condition); got {rows}"
+        )
 
 
 @struct.dataclass
@@ -196,12 +220,14 @@ def start(
     logits_aux: Any = None,
     apply_fn: ApplyFn | None = None,
     context: Any = None,
+    guidance: float = 1.0,
 ) -> DecodeState:
     """Prefill the prompts: the state :func:`advance` continues from (arguments as
     :func:`generate`; the sampling ones only fix the signature :func:`advance` must repeat)."""
     del eos_ids, temperature, top_k, top_p, logits_fn
     apply_fn = apply_fn or lm_apply
     b, t = prompt.shape
+    _check_guided_batch(b, guidance)
     s = cache_len or t + max_new_tokens
     if s < t + max_new_tokens:
         raise ValueError(f"cache_len {s} < prompt length {t} + max_new_tokens {max_new_tokens}")
@@ -231,12 +257,16 @@ def advance(
     cache_len: int | None = None,
     pad_id: int = 0,
     apply_fn: ApplyFn | None = None,
+    guidance: float = 1.0,
 ) -> DecodeState:
     """Sample until ``state.step`` reaches ``until`` (a traced int: one compilation serves
     every chunk size), ``max_new_tokens`` or every row's EOS. Chunks of :func:`advance` from
     :func:`start` give exactly the tokens of one :func:`generate` call."""
     del cache_len
     apply_fn = apply_fn or lm_apply
+    guided = guidance != 1.0
+    _check_guided_batch(state.last.shape[0], guidance)
+    b = state.last.shape[0] // 2 if guided else state.last.shape[0]
     eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
     stop = jnp.minimum(jnp.asarray(until, jnp.int32), max_new_tokens)
 
@@ -245,11 +275,14 @@ def advance(
 
     def body(st):
         rng, key = jax.random.split(st.rng)
-        logits = st.logits
+        logits = guided_logits(st.logits, guidance) if guided else st.logits
         if logits_fn is not None:
-            view = StepState(st.step, st.cache["end_index"][0], st.last, st.tokens, st.done, st.aux)
+            view = StepState(st.step, st.cache["end_index"][0, :b], st.last[:b], st.tokens[:b],
+                             st.done[:b], st.aux)  # fmt: skip
             logits = logits_fn(logits, view)
-        tok = jnp.where(st.done, pad_id, sample_logits(logits, key, temperature, top_k, top_p))
+        tok = jnp.where(st.done[:b], pad_id, sample_logits(logits, key, temperature, top_k, top_p))
+        if guided:  # the unconditional rows continue with the conditional rows' tokens
+            tok = jnp.concatenate([tok, tok])
         tokens = st.tokens.at[:, st.step].set(tok)
         done = st.done | jnp.any(tok[:, None] == eos[None, :], axis=-1)
         # One step past the last sampled token is wasted work, but keeps the loop body uniform.
@@ -260,10 +293,14 @@ def advance(
     return jax.lax.while_loop(cond, body, state)
 
 
-def finish(state: DecodeState, eos_ids: Sequence[int] = ()) -> GenerateOutput:
-    """The output of a (finished or partial) generation."""
+def finish(
+    state: DecodeState, eos_ids: Sequence[int] = (), guidance: float = 1.0
+) -> GenerateOutput:
+    """The output of a (finished or partial) generation (the conditional rows when guided)."""
     eos = jnp.asarray(tuple(eos_ids) or (-1,), jnp.int32)
     tokens, done = state.tokens, state.done
+    if guidance != 1.0:
+        tokens, done = tokens[: tokens.shape[0] // 2], done[: done.shape[0] // 2]
     is_eos = jnp.any(tokens[..., None] == eos, axis=-1)
     first_eos = jnp.argmax(is_eos, axis=-1)
     num = jnp.where(done, first_eos + 1, jnp.minimum(state.step, tokens.shape[1])).astype(jnp.int32)
@@ -289,6 +326,7 @@ def generate(
     logits_aux: Any = None,
     apply_fn: ApplyFn | None = None,
     context: Any = None,
+    guidance: float = 1.0,
 ) -> GenerateOutput:
     """Continue each prompt by up to ``max_new_tokens`` tokens.
 
@@ -300,14 +338,16 @@ def generate(
       compilation.
     apply_fn / context: the model and its extra input (module docstring; default: the
       language model alone). apply_fn is static: pass the same function object.
+    guidance: classifier-free guidance weight (module docstring); with w != 1 the batch is the
+      B prompts then their B unconditional twins, and the output has B rows.
     For output as it is produced, call :func:`start`, then :func:`advance` chunk by chunk.
     """
     opts = dict(max_new_tokens=max_new_tokens, eos_ids=eos_ids, temperature=temperature,
                 top_k=top_k, top_p=top_p, logits_fn=logits_fn, cache_len=cache_len,
-                pad_id=pad_id, apply_fn=apply_fn)  # fmt: skip
+                pad_id=pad_id, apply_fn=apply_fn, guidance=guidance)  # fmt: skip
     state = start(params, cfg, prompt, lengths, rng, logits_aux=logits_aux, context=context,
                   **opts)  # fmt: skip
     state = advance(params, cfg, state, jnp.int32(max_new_tokens), **opts)
-    out = finish(state, eos_ids)
+    out = finish(state, eos_ids, guidance)
     # a row that never emitted an EOS ran the whole budget
     return out.replace(num_tokens=jnp.where(out.done, out.num_tokens, max_new_tokens))

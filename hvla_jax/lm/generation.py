@@ -47,6 +47,27 @@ def _check_context(lm, context) -> None:
         )
 
 
+def _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context):
+    """Prompt ids (and context rows) for ``guidance``: the prompts alone at w = 1, else the
+    prompts then their unconditional twins (``uncond_prompts``, default the prompts with their
+    captions emptied; ``uncond_context``, default the same context)."""
+    ids = [prompt_ids(lm, p) for p in prompts]
+    if guidance == 1.0:
+        return ids, context
+    if guidance < 0:
+        raise ValueError(f"guidance {guidance}: expected a weight of at least 0 (1 = off)")
+    twins = (
+        [tasks.without_caption(p) for p in prompts] if uncond_prompts is None else uncond_prompts
+    )
+    if len(twins) != len(prompts):
+        raise ValueError(f"uncond_prompts: {len(twins)} prompts for {len(prompts)}")
+    ids += [prompt_ids(lm, p) for p in twins]
+    if context is not None:
+        other = context if uncond_context is None else uncond_context
+        context = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), context, other)
+    return ids, context
+
+
 def _padded(lm, ids: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Prompts right-padded to a bucketed common length: (batch [B, T], lengths [B])."""
     t = _bucket(max(len(x) for x in ids))
@@ -71,6 +92,9 @@ def generate_answers(
     row_min_steps: Sequence[int] | None = None,
     row_max_steps: Sequence[int] | None = None,
     context=None,
+    guidance: float = 1.0,
+    uncond_prompts: Sequence[Sequence] | None = None,
+    uncond_context=None,
 ) -> list[np.ndarray]:
     """Answer ids (span tags included, eos excluded) for each prompt; one jitted program
     (prompts padded to a bucketed common length).
@@ -80,9 +104,15 @@ def generate_answers(
 
     A model with an extra input (the vision adapter's :class:`~hvla_jax.vision.runner.VisionLM`)
     carries its ``apply_fn``; ``context`` is that input, one row per prompt (its
-    ``visual_tokens(images)``)."""
+    ``visual_tokens(images)``).
+
+    guidance: classifier-free guidance weight w (:mod:`hvla_jax.lm.decode`; 1 = off). Each
+    prompt gets an unconditional twin, ``uncond_prompts`` (default: the prompt with its captions
+    emptied, i.e. guidance on the caption) with ``uncond_context`` (default: the same context;
+    a blank image's visual tokens guide on the image), and tokens are sampled from
+    ``log p_u + w (log p_c - log p_u)``: twice the decoding work."""
     _check_context(lm, context)
-    ids = [prompt_ids(lm, p) for p in prompts]
+    ids, context = _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context)
     batch, lengths = _padded(lm, ids)
     t = batch.shape[1]
     P = lm.vocab.num_parts
@@ -92,14 +122,14 @@ def generate_answers(
     aux = None
     if row_min_steps is not None or row_max_steps is not None:
         lo = np.asarray(
-            row_min_steps if row_min_steps is not None else [min_steps] * len(ids), np.int32
+            row_min_steps if row_min_steps is not None else [min_steps] * len(prompts), np.int32
         )
         hi = np.asarray(
-            row_max_steps if row_max_steps is not None else [max_steps] * len(ids), np.int32
+            row_max_steps if row_max_steps is not None else [max_steps] * len(prompts), np.int32
         )
         if (
-            lo.shape != (len(ids),)
-            or hi.shape != (len(ids),)
+            lo.shape != (len(prompts),)
+            or hi.shape != (len(prompts),)
             or (hi > max_steps).any()
             or (lo > hi).any()
         ):
@@ -120,11 +150,11 @@ def generate_answers(
         max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
         top_k=int(top_k),
         top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id, logits_aux=aux,
-        apply_fn=getattr(lm, "apply_fn", None), context=context,
+        apply_fn=getattr(lm, "apply_fn", None), context=context, guidance=float(guidance),
     )  # fmt: skip
     toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
     res = []
-    for row in range(len(ids)):
+    for row in range(len(prompts)):
         a = toks[row, : num[row]]
         res.append(a[:-1] if len(a) and a[-1] == lm.vocab.eos_id else a)
     return res
@@ -154,14 +184,15 @@ def generate_motion(
     top_k: int = 0,
     top_p: float = 1.0,
     context=None,
+    guidance: float = 1.0,
 ) -> np.ndarray | list[np.ndarray]:
     """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1).
     context: the model's extra input for the ``num`` rows (e.g. a vision model's
-    ``visual_tokens`` of ``num`` images)."""
+    ``visual_tokens`` of ``num`` images). guidance: caption guidance (:func:`generate_answers`)."""
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
     answers = generate_answers(
         lm, [segments] * num, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
-        temperature=temperature, top_k=top_k, top_p=top_p, context=context,
+        temperature=temperature, top_k=top_k, top_p=top_p, context=context, guidance=guidance,
     )  # fmt: skip
     motions = [answer_to_motion(lm, a) for a in answers]
     return motions[0] if num == 1 else motions
@@ -186,17 +217,23 @@ def stream_motion(
     top_k: int = 0,
     top_p: float = 1.0,
     context=None,
+    guidance: float = 1.0,
+    uncond_prompt: Sequence | None = None,
+    uncond_context=None,
 ):
     """Motion tokens as they are generated: yields [n, P] arrays of newly completed token
     steps, ``chunk_steps`` at a time (the last chunk may be shorter), for one prompt.
 
     The same tokens as :func:`generate_motion` with the same key (one KV cache carried from
     chunk to chunk, :func:`hvla_jax.lm.decode.start` / ``advance``); each chunk is one call of
-    a program compiled once.
+    a program compiled once. guidance / uncond_prompt / uncond_context: as
+    :func:`generate_answers` (one twin).
     """
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
     _check_context(lm, context)
-    batch, lengths = _padded(lm, [prompt_ids(lm, segments)])
+    twins = None if uncond_prompt is None else [tuple(uncond_prompt)]
+    ids, context = _with_twins(lm, [segments], guidance, twins, context, uncond_context)
+    batch, lengths = _padded(lm, ids)
     t = batch.shape[1]
     P = lm.vocab.num_parts
     max_new = P * max_steps + 3
@@ -210,7 +247,7 @@ def stream_motion(
     )  # fmt: skip
     opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
                 top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
-                apply_fn=getattr(lm, "apply_fn", None))  # fmt: skip
+                apply_fn=getattr(lm, "apply_fn", None), guidance=float(guidance))  # fmt: skip
     state = decode.start(lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
                          context=context, **opts)  # fmt: skip
     sent = 0
