@@ -19,6 +19,7 @@ example); the loss mask covers answer tokens only.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Sequence
@@ -211,6 +212,10 @@ class TokenDataset:
         return out
 
 
+def _has_caption(segments) -> bool:
+    return any(not isinstance(s, str) and s[0] == "caption" and s[1] for s in segments)
+
+
 class PackedBatches:
     """Deterministic packed batches of instruction examples.
 
@@ -220,6 +225,10 @@ class PackedBatches:
 
     A clip longer than ``max_steps`` token steps is cropped at a random step; an example longer
     than L (rare; only with very long captions) is dropped and another drawn.
+
+    caption_drop: fraction of clips whose captions are removed before the subtask is drawn (so
+    one without a caption is); caption_blank: fraction of drawn examples with a caption in the
+    prompt whose caption is emptied instead (the unconditional twin that caption guidance uses).
     """
 
     def __init__(
@@ -234,6 +243,7 @@ class PackedBatches:
         seed: int = 0,
         mixture: Sequence[tuple[str, float]] = tasks.DEFAULT_MIXTURE,
         caption_drop: float = 0.0,
+        caption_blank: float = 0.0,
         max_steps: int | None = None,
     ):
         if not indices:
@@ -246,6 +256,9 @@ class PackedBatches:
         self.mixture = tuple(mixture)
         tasks.mixture_weights(self.mixture)
         self.caption_drop = float(caption_drop)
+        if not 0.0 <= caption_blank <= 1.0:
+            raise ValueError(f"caption_blank {caption_blank}: expected a fraction in [0, 1]")
+        self.caption_blank = float(caption_blank)
         # the longest example: an occluded motion in, the motion out (2 P ids per step), plus
         # text; tracks add 3 ids a step to 5
         p = int(data.info["num_parts"])
@@ -263,6 +276,10 @@ class PackedBatches:
             if self.caption_drop and rng.random() < self.caption_drop:
                 clip = tasks.dataclasses.replace(clip, captions=())
             ex = tasks.sample_example(clip, rng, self.mixture)
+            # (the draw only when blanking is on, so the example stream is otherwise unchanged)
+            if self.caption_blank and _has_caption(ex.prompt):
+                if rng.random() < self.caption_blank:
+                    ex = dataclasses.replace(ex, prompt=tasks.without_caption(ex.prompt))
             prompt, answer = tasks.tokenize_example(ex, self.vocab, self.text)
             if len(prompt) + len(answer) <= self.seq_len + 1:
                 return prompt, answer, ex.subtask

@@ -196,6 +196,10 @@ class LMTrainConfig:
       parameters (not its optimiser state or step) on this run's data, stages and mixture;
       the token data must come from the same motion tokenizer (the vocabularies must match).
     mixture: (family, weight) pairs of :mod:`hvla_jax.tasks` (empty: the default mixture).
+    caption_blank: in both stages, the fraction of examples with a caption in their prompt
+      whose caption is emptied (the instruction and answer kept), so that the model also learns
+      the unconditional answer that classifier-free caption guidance
+      (``hvla eval t2m --guidance``) extrapolates from; 0.1 is the usual choice, 0 = off.
     """
 
     low_quality_steps: int = 2000
@@ -204,6 +208,7 @@ class LMTrainConfig:
     high_quality: tuple[str, ...] = ("mocap",)
     high_quality_captioned_only: bool = True
     caption_drop: float = 0.3
+    caption_blank: float = 0.0
     batch_size: int = 32
     seq_len: int = 512
     learning_rate: float = 3e-4

@@ -249,6 +249,42 @@ def test_packed_batches(tmp_path, text):
         PackedBatches(data, [], vocab=vocab, text=data.text, seq_len=256, batch_size=1)
 
 
+def test_caption_blank_empties_some_captions_and_keeps_the_answers(tmp_path, text):
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text)
+    data = TokenDataset(str(tmp_path / "tok"))
+    vocab = data.vocabulary()
+    captioned = data.indices("train", captioned_only=True)
+    mix = (("caption_to_motion", 1.0),)
+    opts = dict(vocab=vocab, text=data.text, seq_len=256, batch_size=1, mixture=mix)
+    off = PackedBatches(data, captioned, seed=3, **opts)
+    again = PackedBatches(data, captioned, seed=3, caption_blank=0.0, **opts)
+    half = PackedBatches(data, captioned, seed=3, caption_blank=0.5, **opts)
+    every = PackedBatches(data, captioned, seed=3, caption_blank=1.0, **opts)
+    open_, close = vocab.open("Caption"), vocab.close("Caption")
+
+    def caption_len(prompt):  # ids between the caption tags
+        p = list(prompt)
+        return p.index(close) - p.index(open_) - 1
+
+    lens = {"off": [], "half": [], "every": []}
+    for k in range(40):
+        rng = lambda: np.random.default_rng([9, k])  # noqa: E731
+        p0, a0, _ = off.example(rng())
+        np.testing.assert_array_equal(again.example(rng())[0], p0)  # 0 leaves the stream as it was
+        for name, pb in (("off", off), ("half", half), ("every", every)):
+            p, a, sub = pb.example(rng())
+            assert sub.startswith("caption_to_motion")
+            lens[name].append(caption_len(p))
+            np.testing.assert_array_equal(a, a0)  # the same motion answer, captioned or not
+    assert min(lens["off"]) > 0 and max(lens["every"]) == 0
+    blanked = sum(n == 0 for n in lens["half"])
+    assert 8 <= blanked <= 32
+    with pytest.raises(ValueError, match="caption_blank"):
+        PackedBatches(data, captioned, caption_blank=1.5, **opts)
+
+
 def test_token_dataset_errors(tmp_path, text):
     from data_pipelines.instructions import TokenDataset
     from hvla_jax.errors import MotionDataError

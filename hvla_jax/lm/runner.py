@@ -50,6 +50,7 @@ MUST_MATCH = (
     "lm_train.high_quality",
     "lm_train.high_quality_captioned_only",
     "lm_train.caption_drop",
+    "lm_train.caption_blank",
     "lm_train.batch_size",
     "lm_train.seq_len",
     "lm_train.learning_rate",
@@ -246,7 +247,8 @@ def train(
             )
         drop = tcfg.caption_drop if stage == 0 else 0.0
         pools.append(
-            PackedBatches(data, idx or [0], seed=tcfg.seed * 2 + stage, caption_drop=drop, **common)
+            PackedBatches(data, idx or [0], seed=tcfg.seed * 2 + stage, caption_drop=drop,
+                          caption_blank=tcfg.caption_blank, **common)  # fmt: skip
             if idx
             else None
         )
