@@ -39,20 +39,15 @@ def _parse_model(spec: str) -> tuple[str, str, str]:
     return name, lm, tok
 
 
-def t2m(args: argparse.Namespace) -> int:
+def load_held_out(args: argparse.Namespace):
+    """(t2m_tables.HeldOut, dataset indices) of ``--data``'s captioned ``--split`` clips (at most
+    ``--limit``, cropped to ``--max-frames``, one caption each drawn with ``--seed``)."""
     import numpy as np
 
     from data_pipelines.dataset import MotionDataset
     from hvla_jax.clip import canonicalize
     from hvla_jax.eval import t2m_tables
-    from hvla_jax.eval.evaluator_runner import load_evaluator
-    from hvla_jax.lm_commands import _load_pair
 
-    tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
-    bad = [t for t in tiers if t not in t2m_tables.TIERS]
-    if bad:
-        raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
-    evaluator = load_evaluator(args.evaluator)
     ds = MotionDataset(args.data)
     idx = [i for i in ds.indices(args.split, args.split_key) if ds.index[i]["captions"]][
         : args.limit
@@ -69,6 +64,21 @@ def t2m(args: argparse.Namespace) -> int:
         ],
         fps=ds.fps,
     )
+    return held, idx
+
+
+def t2m(args: argparse.Namespace) -> int:
+
+    from hvla_jax.eval import t2m_tables
+    from hvla_jax.eval.evaluator_runner import load_evaluator
+    from hvla_jax.lm_commands import _load_pair
+
+    tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
+    bad = [t for t in tiers if t not in t2m_tables.TIERS]
+    if bad:
+        raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
+    evaluator = load_evaluator(args.evaluator)
+    held, idx = load_held_out(args)
     models = {}
     for spec in args.model:
         name, lm_dir, tok_dir = _parse_model(spec)

@@ -42,6 +42,9 @@ def add_eval_vision_parser(esub) -> None:
     e.add_argument("--temperature", type=float, default=1.0)
     e.add_argument("--top-k", type=int, default=0)
     e.add_argument("--top-p", type=float, default=1.0)
+    e.add_argument("--image-guidance", type=float, default=1.0,
+                   help="guidance weight on the image for the vision columns (1 = off): "
+                        "log p(blank image) + w * (log p(image) - log p(blank image))")  # fmt: skip
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--controller", help="also track each motion with this controller in "
                    "physics (CPU MuJoCo) and judge the robot (column vision_physics)")  # fmt: skip
@@ -201,7 +204,7 @@ def eval_vision(args: argparse.Namespace) -> int:
     result = ve.evaluate(
         vlm, tok, examples, jax.random.PRNGKey(args.seed), batch_size=args.batch_size,
         temperature=args.temperature, top_k=args.top_k, top_p=args.top_p, progress=bar.update,
-        track_fn=track_fn,
+        track_fn=track_fn, image_guidance=args.image_guidance,
     )  # fmt: skip
     bar.close()
     dev = jax.devices()[0]
@@ -209,7 +212,7 @@ def eval_vision(args: argparse.Namespace) -> int:
         "date": datetime.date.today().isoformat(), "device": f"{dev.platform}: {dev.device_kind}",
         "workdir": args.workdir, "tokenizer": args.tokenizer, "data": args.data,
         "temperature": args.temperature, "top_k": args.top_k, "top_p": args.top_p,
-        "seed": args.seed,
+        "image_guidance": args.image_guidance, "seed": args.seed,
     }  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     md = ve.markdown(result)

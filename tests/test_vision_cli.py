@@ -90,6 +90,23 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
     z = np.load(os.path.join(gen, "motion_00.npz"))
     assert z["joints"].shape == (40, 15, 3) and np.isfinite(z["joints"]).all()
 
+    # guidance on the image: a blank image is its own unconditional twin, so guiding on it
+    # changes nothing; a real image under guidance still gives grammatical motion
+    from hvla_jax.vision.runner import blank_images, generate_motions
+    from hvla_jax.vision_commands import load_pair
+
+    vlm, _ = load_pair(work, tok)
+    texts, key = ["kick the ball", "turn to the box"], jax.random.PRNGKey(4)
+    blank = blank_images(2, img.shape[0])
+    plain = generate_motions(vlm, texts, blank, key, max_steps=6, min_steps=6)
+    guided = generate_motions(vlm, texts, blank, key, max_steps=6, min_steps=6,
+                              image_guidance=3.0)  # fmt: skip
+    for a, b in zip(plain, guided, strict=True):
+        np.testing.assert_array_equal(a, b)
+    seen = generate_motions(vlm, texts, np.stack([img, img]), key, max_steps=6, min_steps=6,
+                            image_guidance=3.0)  # fmt: skip
+    assert [m.shape for m in seen] == [(6, 5), (6, 5)]
+
     capsys.readouterr()
     np.save(tmp_path / "bad.npy", np.zeros((32, 20, 3), np.uint8))
     assert main(["generate", "kick", "--workdir", work, "--tokenizer", tok, "--image",

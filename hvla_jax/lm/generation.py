@@ -64,7 +64,8 @@ def _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context):
     ids += [prompt_ids(lm, p) for p in twins]
     if context is not None:
         other = context if uncond_context is None else uncond_context
-        context = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), context, other)
+        axis = getattr(lm, "context_batch_axis", 0)  # where the context's rows are
+        context = jax.tree.map(lambda a, b: jnp.concatenate([a, b], axis), context, other)
     return ids, context
 
 

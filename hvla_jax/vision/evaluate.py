@@ -66,6 +66,7 @@ def evaluate(
     top_p: float = 1.0,
     progress=None,
     track_fn=None,
+    image_guidance: float = 1.0,
 ) -> dict[str, Any]:
     """{'per_task': {task: {column: {rate, successes, n, ci95}}}, 'overall': {...}, 'trials': [...]}.
 
@@ -74,6 +75,8 @@ def evaluate(
     track_fn: optional ``[joints [T_i, 15, 3]] -> ([keypoints [T'_i, 15, 3] at human scale, or
     None where the robot did not finish], fps)`` of the robot in physics, for all motions at
     once (adds the ``vision_physics`` column).
+    image_guidance: guidance on the image for the columns that see one (``vision``, the true
+    positions): :func:`~hvla_jax.vision.runner.generate_motions`; ``no_image`` stays unguided.
     """
     from hvla_jax.tokenizer import api
     from hvla_jax.vision.runner import blank_images, generate_motions, position_rows
@@ -90,7 +93,7 @@ def evaluate(
         images = np.stack([np.asarray(e["image"], np.uint8) for e in pad])
         rng, k1, k2 = jax.random.split(rng, 3)
         opts = dict(max_steps=max_steps, temperature=temperature, top_k=top_k, top_p=top_p)
-        with_image = generate_motions(vlm, texts, images, k1, **opts)
+        with_image = generate_motions(vlm, texts, images, k1, image_guidance=image_guidance, **opts)
         blank = generate_motions(vlm, texts, blank_images(batch_size, size), k2, **opts)
         oracle = None
         if vlm.vcfg.position_tokens:
@@ -99,7 +102,8 @@ def evaluate(
             if vlm.vcfg.position_objects:
                 true = (rows["object_positions"], rows["object_present"])
             rng, k3 = jax.random.split(rng)
-            oracle = generate_motions(vlm, texts, images, k3, true_positions=true, **opts)
+            oracle = generate_motions(vlm, texts, images, k3, true_positions=true,
+                                      image_guidance=image_guidance, **opts)  # fmt: skip
         scripted_tok = api.encode_many(tokenizer, [e["joints"] for e in chunk])
         for i, e in enumerate(chunk):
             scene = e["scene"]

@@ -77,6 +77,8 @@ class VisionLM(LanguageMotionModel):
     """A language-motion model with the vision adapter: what generation needs, plus vcfg."""
 
     vcfg: cfg_lib.VisionConfig = cfg_lib.VisionConfig()
+    # the batch axis of visual_tokens' arrays ([G, B, N, heads, head_dim])
+    context_batch_axis = 1
 
     @property
     def apply_fn(self):
@@ -580,9 +582,13 @@ def generate_motions(
     top_k: int = 0,
     top_p: float = 1.0,
     true_positions=None,
+    image_guidance: float = 1.0,
 ) -> list[np.ndarray]:
     """Motion tokens [T', P] for each (instruction, image) pair, grammar-constrained.
-    true_positions: see :meth:`VisionLM.visual_tokens` (the oracle evaluation)."""
+    true_positions: see :meth:`VisionLM.visual_tokens` (the oracle evaluation).
+    image_guidance: classifier-free guidance on the image (1 = off): each row's twin is the
+    same instruction with a blank image, and tokens are sampled from
+    ``log p(blank) + w (log p(image) - log p(blank))``."""
     images = np.asarray(images)
     if images.ndim != 4 or len(images) != len(instructions):
         raise ValueError(
@@ -591,8 +597,12 @@ def generate_motions(
         )
     visual = vlm.visual_tokens(images, true_positions)
     prompts = [generation.caption_prompt(t) for t in instructions]
+    guided = {}
+    if image_guidance != 1.0:
+        blank = vlm.visual_tokens(blank_images(len(images), images.shape[1]))
+        guided = dict(guidance=image_guidance, uncond_prompts=prompts, uncond_context=blank)
     answers = generation.generate_answers(
         vlm, prompts, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
-        temperature=temperature, top_k=top_k, top_p=top_p, context=visual,
+        temperature=temperature, top_k=top_k, top_p=top_p, context=visual, **guided,
     )  # fmt: skip
     return [generation.answer_to_motion(vlm, a) for a in answers]
