@@ -99,7 +99,8 @@ def _markdown(real, rows) -> str:
     lines = [head, "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     r = real["D"] if "D" in real else real
     lines.append("| real | | " + " | ".join(_cell(r[k]) for k in keys) + " |")
-    for row in rows:
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    for row in sorted(rows, key=lambda r: (models.index(r["model"]), r["guidance"])):
         lines.append(f"| {row['model']} | {row['guidance']:g} | "
                      + " | ".join(_cell(row[k]) for k in keys) + " |")  # fmt: skip
     return "\n".join(lines) + "\n"
@@ -113,7 +114,7 @@ def _plot(rows, real, path) -> None:
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for name in dict.fromkeys(r["model"] for r in rows):
-        mine = [r for r in rows if r["model"] == name]
+        mine = sorted((r for r in rows if r["model"] == name), key=lambda r: r["guidance"])
         w = [r["guidance"] for r in mine]
         for a, key, label in (
             (ax[0], "r_precision_top3", "R-precision top-3"),
