@@ -63,11 +63,12 @@ def main(argv: list[str] | None = None) -> int:
             temperature=args.temperature, guidance=w, progress=lambda m, w=w: print(f"w={w}: {m}"),
         )  # fmt: skip
         real = res.pop("real")
+        reconstructed = res.pop("reconstructed", {})
         for name, tiers in res.items():
             rows.append({"model": name, "guidance": w, **tiers["D"]})
         with open(os.path.join(args.out, "guidance.json"), "w") as f:  # after every weight
-            json.dump(_payload(args, idx, real, rows, res), f, indent=2)
-    md = _markdown(real, rows)
+            json.dump(_payload(args, idx, real, rows, reconstructed), f, indent=2)
+    md = _markdown(real, rows, {n: r["D"] for n, r in reconstructed.items()})
     with open(os.path.join(args.out, "guidance.md"), "w") as f:
         f.write(md)
     print(md)
@@ -76,13 +77,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _payload(args, idx, real, rows, res) -> dict:
+def _payload(args, idx, real, rows, reconstructed) -> dict:
     dev = jax.devices()[0]
     return {
         "meta": {"date": datetime.date.today().isoformat(), "device": f"{dev.platform}: {dev.device_kind}",
                  "data": args.data, "split": args.split, "clips": len(idx), "repeats": args.repeats,
                  "evaluator": args.evaluator, "models": args.model, "temperature": args.temperature},
         "real": real["D"] if "D" in real else real,
+        "reconstructed": {n: r["D"] for n, r in reconstructed.items()},
         "rows": rows,
     }  # fmt: skip
 
@@ -91,7 +93,7 @@ def _cell(est) -> str:
     return f"{est['mean']:.3f} ± {est['ci95']:.3f}"
 
 
-def _markdown(real, rows) -> str:
+def _markdown(real, rows, reconstructed=None) -> str:
     keys = ("fid", "diversity", "r_precision_top1", "r_precision_top3", "mm_dist")
     head = (
         "| model | guidance w | FID ↓ | Diversity → | R-precision top-1 ↑ | top-3 ↑ | MM-Dist ↓ |"
@@ -99,6 +101,9 @@ def _markdown(real, rows) -> str:
     lines = [head, "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     r = real["D"] if "D" in real else real
     lines.append("| real | | " + " | ".join(_cell(r[k]) for k in keys) + " |")
+    for name, rr in (reconstructed or {}).items():
+        lines.append(f"| real, {name}'s tokenizer round trip | | "
+                     + " | ".join(_cell(rr[k]) for k in keys) + " |")  # fmt: skip
     models = list(dict.fromkeys(r["model"] for r in rows))
     for row in sorted(rows, key=lambda r: (models.index(r["model"]), r["guidance"])):
         lines.append(f"| {row['model']} | {row['guidance']:g} | "

@@ -385,3 +385,19 @@ def test_t2m_tier_prompts_carry_their_conditions():
             (st,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "state"]
             np.testing.assert_array_equal(st[0], tokens[n])
             assert lo >= n + 1
+
+
+def test_t2m_markdown_puts_the_tokenizer_round_trip_beside_real_motion():
+    from hvla_jax.eval import t2m_tables
+
+    def row(v):
+        keys = ("fid", "diversity", "r_precision_top1", "r_precision_top2", "r_precision_top3",
+                "mm_dist")  # fmt: skip
+        return {"D": {k: {"mean": v, "ci95": 0.0} for k in keys}}
+
+    results = {"real": row(0.0), "reconstructed": {"parts": row(0.5)}, "parts": row(1.0)}
+    lines = t2m_tables.to_markdown(results, tiers=("D",)).splitlines()
+    assert lines[2].startswith("| real |")
+    assert lines[3].startswith("| real, parts's tokenizer round trip | 0.500")
+    assert lines[4].startswith("| parts | 1.000")
+    assert not any(ln.startswith("| reconstructed") for ln in lines)

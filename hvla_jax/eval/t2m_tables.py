@@ -155,7 +155,12 @@ def run_tables(
     repeats: int = 20, batch: int = 64, temperature: float = 1.0, guidance: float = 1.0,
     progress=print,
 ) -> dict:  # fmt: skip
-    """{model: {tier: {metric: Estimate-dict}}} plus the real-data reference row."""
+    """{model: {tier: {metric: Estimate-dict}}} plus the real-data reference row ("real") and,
+    under "reconstructed", the real clips after each model's tokenizer round trip
+    ({model: {"D": ...}}, one per distinct tokenizer): what the model's best possible answers,
+    its tokenizer's codes of the real motion, would score."""
+    import hashlib
+
     from hvla_jax.tokenizer import api
 
     real_emb = evaluator.embed_motion(held.joints)
@@ -166,8 +171,16 @@ def run_tables(
     results["real"]["D"]["fid_noise_floor"] = t2m.fid_noise_floor(
         real_emb, repeats=repeats
     ).as_dict()
+    results["reconstructed"] = {}
+    seen_tokenizers = set()
     for name, (lm, tok) in models.items():
         clip_tokens = api.encode_many(tok, held.joints)
+        tok_id = hashlib.sha1(np.ascontiguousarray(np.asarray(tok.codebook))).hexdigest()
+        if tok_id not in seen_tokenizers:
+            seen_tokenizers.add(tok_id)
+            rec = [api.decode(tok, t) for t in clip_tokens]
+            est = t2m.evaluate_t2m(text_emb, evaluator.embed_motion(rec), real_emb, repeats=repeats)
+            results["reconstructed"][name] = {"D": _as_dict(est)}
         results[name] = {}
         for tier in tiers:
             if tier.endswith("A") and lm.vocab.num_parts != skeleton.NUM_PARTS:
@@ -204,7 +217,10 @@ def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
 
     lines = ["| model | FID ↓ | Diversity → | R-precision top-1 ↑ | top-2 | top-3 | MM-Dist ↓ |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
-    for name, rows in results.items():
+    named = [(n, rows) for n, rows in results.items() if n != "reconstructed"]
+    rec = [(f"real, {n}'s tokenizer round trip", rows)
+           for n, rows in results.get("reconstructed", {}).items()]  # fmt: skip
+    for name, rows in named[:1] + rec + named[1:]:
         if "D" not in rows:
             continue
         r = rows["D"]
@@ -218,7 +234,7 @@ def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
     if extra:
         lines += ["", "| model | tier | FID ↓ | R-precision top-3 ↑ | condition error |",
                   "| --- | --- | ---: | ---: | ---: |"]  # fmt: skip
-        for name, rows in results.items():
+        for name, rows in named:
             for t in tiers:
                 if t not in rows or name == "real":
                     continue
