@@ -45,6 +45,9 @@ def add_eval_vision_parser(esub) -> None:
     e.add_argument("--image-guidance", type=float, default=1.0,
                    help="guidance weight on the image for the vision columns (1 = off): "
                         "log p(blank image) + w * (log p(image) - log p(blank image))")  # fmt: skip
+    e.add_argument("--guidance", type=float, default=1.0,
+                   help="guidance weight on the instruction, every column (1 = off; the twin "
+                        "has the instruction emptied); not with --image-guidance")  # fmt: skip
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--controller", help="also track each motion with this controller in "
                    "physics (CPU MuJoCo) and judge the robot (column vision_physics)")  # fmt: skip
@@ -184,6 +187,8 @@ def eval_vision(args: argparse.Namespace) -> int:
     from hvla_jax.vision import evaluate as ve
     from hvla_jax.vision.runner import open_split
 
+    if args.guidance != 1.0 and args.image_guidance != 1.0:
+        raise ValueError("--guidance and --image-guidance: guide on one of them (the other 1)")
     vlm, tok = load_pair(args.workdir, args.tokenizer)
     ds = open_split(args.data, "test", vlm.vcfg.image_size)
     if abs(float(ds.info["fps"]) - float(tok.fps)) > 1e-6:
@@ -204,7 +209,7 @@ def eval_vision(args: argparse.Namespace) -> int:
     result = ve.evaluate(
         vlm, tok, examples, jax.random.PRNGKey(args.seed), batch_size=args.batch_size,
         temperature=args.temperature, top_k=args.top_k, top_p=args.top_p, progress=bar.update,
-        track_fn=track_fn, image_guidance=args.image_guidance,
+        track_fn=track_fn, image_guidance=args.image_guidance, guidance=args.guidance,
     )  # fmt: skip
     bar.close()
     dev = jax.devices()[0]
@@ -212,7 +217,7 @@ def eval_vision(args: argparse.Namespace) -> int:
         "date": datetime.date.today().isoformat(), "device": f"{dev.platform}: {dev.device_kind}",
         "workdir": args.workdir, "tokenizer": args.tokenizer, "data": args.data,
         "temperature": args.temperature, "top_k": args.top_k, "top_p": args.top_p,
-        "image_guidance": args.image_guidance, "seed": args.seed,
+        "image_guidance": args.image_guidance, "guidance": args.guidance, "seed": args.seed,
     }  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     md = ve.markdown(result)

@@ -67,6 +67,7 @@ def evaluate(
     progress=None,
     track_fn=None,
     image_guidance: float = 1.0,
+    guidance: float = 1.0,
 ) -> dict[str, Any]:
     """{'per_task': {task: {column: {rate, successes, n, ci95}}}, 'overall': {...}, 'trials': [...]}.
 
@@ -77,6 +78,7 @@ def evaluate(
     once (adds the ``vision_physics`` column).
     image_guidance: guidance on the image for the columns that see one (``vision``, the true
     positions): :func:`~hvla_jax.vision.runner.generate_motions`; ``no_image`` stays unguided.
+    guidance: guidance on the instruction, for every generated column.
     """
     from hvla_jax.tokenizer import api
     from hvla_jax.vision.runner import blank_images, generate_motions, position_rows
@@ -92,7 +94,8 @@ def evaluate(
         texts = [e["instruction"] for e in pad]
         images = np.stack([np.asarray(e["image"], np.uint8) for e in pad])
         rng, k1, k2 = jax.random.split(rng, 3)
-        opts = dict(max_steps=max_steps, temperature=temperature, top_k=top_k, top_p=top_p)
+        opts = dict(max_steps=max_steps, temperature=temperature, top_k=top_k, top_p=top_p,
+                    guidance=guidance)  # fmt: skip
         with_image = generate_motions(vlm, texts, images, k1, image_guidance=image_guidance, **opts)
         blank = generate_motions(vlm, texts, blank_images(batch_size, size), k2, **opts)
         oracle = None

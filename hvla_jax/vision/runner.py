@@ -583,12 +583,14 @@ def generate_motions(
     top_p: float = 1.0,
     true_positions=None,
     image_guidance: float = 1.0,
+    guidance: float = 1.0,
 ) -> list[np.ndarray]:
     """Motion tokens [T', P] for each (instruction, image) pair, grammar-constrained.
     true_positions: see :meth:`VisionLM.visual_tokens` (the oracle evaluation).
     image_guidance: classifier-free guidance on the image (1 = off): each row's twin is the
     same instruction with a blank image, and tokens are sampled from
-    ``log p(blank) + w (log p(image) - log p(blank))``."""
+    ``log p(blank) + w (log p(image) - log p(blank))``. guidance: guidance on the instruction
+    instead (the twin has the same image and an empty instruction); one of the two at a time."""
     images = np.asarray(images)
     if images.ndim != 4 or len(images) != len(instructions):
         raise ValueError(
@@ -598,6 +600,13 @@ def generate_motions(
     visual = vlm.visual_tokens(images, true_positions)
     prompts = [generation.caption_prompt(t) for t in instructions]
     guided = {}
+    if image_guidance != 1.0 and guidance != 1.0:
+        raise ValueError(
+            f"image_guidance {image_guidance} and guidance {guidance}: guide on the image or on "
+            "the instruction, not both"
+        )
+    if guidance != 1.0:
+        guided = dict(guidance=guidance)
     if image_guidance != 1.0:
         blank = vlm.visual_tokens(blank_images(len(images), images.shape[1]))
         guided = dict(guidance=image_guidance, uncond_prompts=prompts, uncond_context=blank)
