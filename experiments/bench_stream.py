@@ -35,11 +35,12 @@ from hvla_jax.lm.runner import load_lm
 from hvla_jax.tokenizer.runner import load_tokenizer
 
 
-def run_once(lm, tok, prompt, key, chunk_steps, steps):
+def run_once(lm, tok, prompt, key, chunk_steps, steps, guidance=1.0):
     t0 = time.perf_counter()
     first, frames = None, 0
     for out in stream_joints(tok, stream_motion(lm, prompt, key, chunk_steps=chunk_steps,
-                                                  min_steps=steps, max_steps=steps)):  # fmt: skip
+                                                  min_steps=steps, max_steps=steps,
+                                                  guidance=guidance)):  # fmt: skip
         if first is None:
             first = time.perf_counter() - t0
             first_frames = len(out)
@@ -50,12 +51,13 @@ def run_once(lm, tok, prompt, key, chunk_steps, steps):
             "real_time_factor": rest_s / max(total - first, 1e-9)}  # fmt: skip
 
 
-def run_physics(lm, tok, tracker, prompt, key, chunk_steps, steps):
+def run_physics(lm, tok, tracker, prompt, key, chunk_steps, steps, guidance=1.0):
     from hvla_jax.control.streaming import track_stream
 
     tracker.restart()
     chunks = stream_joints(tok, stream_motion(lm, prompt, key, chunk_steps=chunk_steps,
-                                              min_steps=steps, max_steps=steps))  # fmt: skip
+                                              min_steps=steps, max_steps=steps,
+                                              guidance=guidance))  # fmt: skip
     out = track_stream(chunks, tracker)
     t = out["times"]
     seconds = len(out["joints"]) / tok.fps
@@ -73,6 +75,7 @@ def main():
     ap.add_argument("--chunks", type=int, nargs="+", default=[1, 5, 10])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--controller", default=None, help="also track the stream in physics")
+    ap.add_argument("--guidance", type=float, default=1.0, help="caption guidance weight")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     lm, tok = load_lm(args.lm), load_tokenizer(args.tokenizer)
@@ -87,13 +90,13 @@ def main():
         tracker = StreamingTracker(env, policy, max_frames=steps * tok.frames_per_token,
                                    fps=tok.fps)  # fmt: skip
 
-        def once(lm, tok, prompt, key, c, steps):
-            return run_physics(lm, tok, tracker, prompt, key, c, steps)
+        def once(lm, tok, prompt, key, c, steps, guidance=1.0):
+            return run_physics(lm, tok, tracker, prompt, key, c, steps, guidance)
 
     rows = []
     for c in args.chunks:
-        cold = once(lm, tok, args.prompt, jax.random.PRNGKey(0), c, steps)  # compiles
-        runs = [once(lm, tok, args.prompt, jax.random.PRNGKey(i + 1), c, steps)
+        cold = once(lm, tok, args.prompt, jax.random.PRNGKey(0), c, steps, args.guidance)
+        runs = [once(lm, tok, args.prompt, jax.random.PRNGKey(i + 1), c, steps, args.guidance)
                 for i in range(args.repeats)]  # fmt: skip
         row = {"chunk_steps": c, **{k: float(np.median([r[k] for r in runs])) for k in runs[0]},
                "cold_first_frame_s": float(cold["first_frame_s"]),
@@ -101,7 +104,8 @@ def main():
         rows.append(row)
         print(json.dumps(row))
     dev = jax.devices()[0]
-    print(f"\n{dev.device_kind}: {args.seconds:.0f} s of motion, model {args.lm}")
+    print(f"\n{dev.device_kind}: {args.seconds:.0f} s of motion, model {args.lm}, "
+          f"guidance {args.guidance:g}")
     if args.controller:
         print("| chunk (token steps) | first frame (s) | first physics step (s) | whole (s) | "
               "real-time factor |\n| ---: | ---: | ---: | ---: | ---: |")  # fmt: skip
@@ -122,7 +126,8 @@ def main():
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump({"date": datetime.date.today().isoformat(), "device": dev.device_kind,
-                   "lm": args.lm, "controller": args.controller, "seconds": args.seconds, "load_average": os.getloadavg(),
+                   "lm": args.lm, "controller": args.controller, "seconds": args.seconds,
+                   "guidance": args.guidance, "load_average": os.getloadavg(),
                    "rows": rows}, f, indent=2)  # fmt: skip
     print(f"wrote {out}")
 
