@@ -7,6 +7,8 @@ its 30 layers and BPE tokenizer, the vocabulary grown by the motion tokens, lear
 
 ``lm_train.init`` is found in the installed package; give another Llama-architecture
 checkpoint with ``--set lm_train.init=PATH`` (a .gguf file or a Hugging Face folder).
+A tenth of the captioned prompts have their caption emptied (``caption_blank``), so that
+caption guidance (``--guidance``) has a twin the model knows (RESULTS.md, "Caption guidance").
 """
 
 import dataclasses
@@ -34,5 +36,6 @@ def get_config():
             init=_smollm2(), learning_rate=2e-5, warmup_ratio=0.01,
             low_quality_steps=20000, high_quality_steps=5000, high_quality=("synthetic",),
             batch_size=32, seq_len=1024, log_every=100, eval_every=2000, checkpoint_every=1000,
+            caption_blank=0.1,
         ),
     )  # fmt: skip
