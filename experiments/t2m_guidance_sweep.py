@@ -27,8 +27,7 @@ import jax
 def main(argv: list[str] | None = None) -> int:
     from hvla_jax.eval import t2m_tables
     from hvla_jax.eval.evaluator_runner import load_evaluator
-    from hvla_jax.eval_commands import _parse_model, load_held_out
-    from hvla_jax.lm_commands import _load_pair
+    from hvla_jax.eval_commands import load_held_out, load_models
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--evaluator", required=True)
@@ -51,10 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
-    models = {}
-    for spec in args.model:
-        name, lm_dir, tok_dir = _parse_model(spec)
-        models[name] = _load_pair(argparse.Namespace(workdir=lm_dir, tokenizer=tok_dir))
+    models = load_models(args.model)
     os.makedirs(args.out, exist_ok=True)
     rows, real = [], None
     for w in args.weights:

@@ -39,6 +39,17 @@ def _parse_model(spec: str) -> tuple[str, str, str]:
     return name, lm, tok
 
 
+def load_models(specs) -> dict:
+    """{name: (language model, tokenizer)} of ``--model NAME=LM_DIR:TOKENIZER_DIR`` specs."""
+    from hvla_jax.lm_commands import _load_pair
+
+    models = {}
+    for spec in specs:
+        name, lm_dir, tok_dir = _parse_model(spec)
+        models[name] = _load_pair(argparse.Namespace(workdir=lm_dir, tokenizer=tok_dir))
+    return models
+
+
 def load_held_out(args: argparse.Namespace):
     """(t2m_tables.HeldOut, dataset indices) of ``--data``'s captioned ``--split`` clips (at most
     ``--limit``, cropped to ``--max-frames``, one caption each drawn with ``--seed``)."""
@@ -71,18 +82,16 @@ def t2m(args: argparse.Namespace) -> int:
 
     from hvla_jax.eval import t2m_tables
     from hvla_jax.eval.evaluator_runner import load_evaluator
-    from hvla_jax.lm_commands import _load_pair
 
     tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
     bad = [t for t in tiers if t not in t2m_tables.TIERS]
     if bad:
         raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
+    if args.guidance < 0:
+        raise ValueError(f"--guidance {args.guidance}: expected a weight of at least 0 (1 = off)")
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
-    models = {}
-    for spec in args.model:
-        name, lm_dir, tok_dir = _parse_model(spec)
-        models[name] = _load_pair(argparse.Namespace(workdir=lm_dir, tokenizer=tok_dir))
+    models = load_models(args.model)
     results = t2m_tables.run_tables(
         models, evaluator, held, tiers=tiers, repeats=args.repeats, batch=args.batch,
         temperature=args.temperature, guidance=args.guidance, progress=print,

@@ -187,6 +187,9 @@ def eval_vision(args: argparse.Namespace) -> int:
     from hvla_jax.vision import evaluate as ve
     from hvla_jax.vision.runner import open_split
 
+    for flag, w in (("--guidance", args.guidance), ("--image-guidance", args.image_guidance)):
+        if w < 0:
+            raise ValueError(f"{flag} {w}: expected a weight of at least 0 (1 = off)")
     if args.guidance != 1.0 and args.image_guidance != 1.0:
         raise ValueError("--guidance and --image-guidance: guide on one of them (the other 1)")
     vlm, tok = load_pair(args.workdir, args.tokenizer)

@@ -270,7 +270,10 @@ def test_caption_blank_empties_some_captions_and_keeps_the_answers(tmp_path, tex
 
     lens = {"off": [], "half": [], "every": []}
     for k in range(40):
-        rng = lambda: np.random.default_rng([9, k])  # noqa: E731
+
+        def rng(k=k):  # the same draws for every pool
+            return np.random.default_rng([9, k])
+
         p0, a0, _ = off.example(rng())
         np.testing.assert_array_equal(again.example(rng())[0], p0)  # 0 leaves the stream as it was
         for name, pb in (("off", off), ("half", half), ("every", every)):
