@@ -575,12 +575,30 @@ class Subtask:
     min_steps: int
     build: Callable[[TaskClip, np.random.Generator], tuple[dict, tuple]]
 
+    @property
+    def needs_parts(self) -> bool:
+        """Whether the subtask hides body parts (a clip of one token stream has none)."""
+        return "occlusion" in self.family
+
+    def supports(self, clip: TaskClip) -> bool:
+        """Whether :meth:`make` can build an example of ``clip`` (captions, length, parts)."""
+        return (
+            clip.steps >= self.min_steps
+            and (bool(clip.captions) or not self.needs_caption)
+            and not (self.needs_parts and clip.tokens.shape[1] == 1)
+        )
+
     def make(self, clip: TaskClip, rng: np.random.Generator) -> Example:
         if self.needs_caption and not clip.captions:
             raise ValueError(f"subtask {self.name} needs a captioned clip")
         if clip.steps < self.min_steps:
             raise ValueError(
                 f"subtask {self.name} needs at least {self.min_steps} token steps, got {clip.steps}"
+            )
+        if self.needs_parts and clip.tokens.shape[1] == 1:
+            raise ValueError(
+                f"subtask {self.name} hides body parts; this clip has one token stream "
+                "(a whole-body tokenizer's), not one per part"
             )
         spans, answer = self.build(clip, rng)
         template = self.templates[int(rng.integers(len(self.templates)))]
@@ -893,15 +911,7 @@ def sample_example(
     A clip of one token stream (the whole-body baseline tokenizer) has no parts to occlude, so
     the occlusion families are left out for it."""
     weights = mixture_weights(mixture)
-    single_stream = clip.tokens.shape[1] == 1
-    ok = [
-        s
-        for s in SUBTASKS
-        if weights.get(s.family, 0.0) > 0
-        and clip.steps >= s.min_steps
-        and (clip.captions or not s.needs_caption)
-        and not (single_stream and "occlusion" in s.family)
-    ]
+    ok = [s for s in SUBTASKS if weights.get(s.family, 0.0) > 0 and s.supports(clip)]
     if not ok:
         raise ValueError(f"no subtask of the mixture applies to a clip of {clip.steps} steps")
     per_family = {}

@@ -1,5 +1,6 @@
 """Instruction tasks, the unified vocabulary, the text tokenizer and packed batches."""
 
+import dataclasses
 import json
 import os
 
@@ -87,6 +88,19 @@ def test_uncaptioned_clip_gets_only_tasks_without_captions():
     with pytest.raises(ValueError, match="needs a captioned clip"):
         tasks.get_subtask("caption_to_motion/plain").make(clip, np.random.default_rng(0))
 
+
+
+def test_one_stream_clip_gets_no_occlusion_and_a_clear_error():
+    # a whole-body tokenizer's clip has one token column: nothing to hide part by part
+    parts = _clip()
+    one = dataclasses.replace(parts, tokens=parts.tokens[:, :1])
+    occ = [s for s in tasks.SUBTASKS if s.needs_parts]
+    assert occ and all(s.supports(parts) for s in occ)
+    assert not any(s.supports(one) for s in occ)
+    names = {tasks.sample_example(one, np.random.default_rng(i)).subtask for i in range(300)}
+    assert names and not any(tasks.get_subtask(n).needs_parts for n in names)
+    with pytest.raises(ValueError, match="one token stream"):
+        occ[0].make(one, np.random.default_rng(0))
 
 def test_occlusion_masks_exactly_the_named_parts(vocab):
     clip = _clip()

@@ -92,7 +92,7 @@ def prompt_gains(
 ) -> dict[str, dict[str, float]]:
     """Per subtask: ``loss`` (true prompts), ``loss_swapped``, ``gain`` (their difference,
     nats / answer token), ``gain_lo`` / ``gain_hi`` (a 95% normal interval over the rows) and
-    ``examples``. A subtask no clip supports (too short, no captions) is left out.
+    ``examples``. A subtask no clip supports (too short, no captions, no body parts) is left out.
 
     Clips longer than fits ``seq_len`` (an occluded motion in, the motion out) are cropped to
     their first steps, as training crops them."""
@@ -106,7 +106,7 @@ def prompt_gains(
         rows = [
             tasks.tokenize_example(sub.make(c, rng), lm.vocab, lm.text)
             for c in clips
-            if c.steps >= sub.min_steps and (c.captions or not sub.needs_caption)
+            if sub.supports(c)
         ]
         rows = [r for r in rows if len(r[0]) + len(r[1]) <= seq_len + 1]
         if len(rows) < 2:
