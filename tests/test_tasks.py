@@ -89,7 +89,6 @@ def test_uncaptioned_clip_gets_only_tasks_without_captions():
         tasks.get_subtask("caption_to_motion/plain").make(clip, np.random.default_rng(0))
 
 
-
 def test_one_stream_clip_gets_no_occlusion_and_a_clear_error():
     # a whole-body tokenizer's clip has one token column: nothing to hide part by part
     parts = _clip()
@@ -101,6 +100,7 @@ def test_one_stream_clip_gets_no_occlusion_and_a_clear_error():
     assert names and not any(tasks.get_subtask(n).needs_parts for n in names)
     with pytest.raises(ValueError, match="one token stream"):
         occ[0].make(one, np.random.default_rng(0))
+
 
 def test_occlusion_masks_exactly_the_named_parts(vocab):
     clip = _clip()
