@@ -2,7 +2,8 @@
 caption-heavy stage-2 steps, so that it has seen about as many examples as the whole-body
 baseline of table (a) saw in its 3,000 steps (a packed batch holds 17.4 compositional examples
 against 39.7 whole-body ones): does the compositional model read captions once it has seen as
-many? (RESULTS.md, "Table (a) again".) About 70 min on the 2-core CPU; resumes when killed.
+many? (RESULTS.md, "Table (a) again".) About 50 min on the 2-core CPU
+(1.3 steps/s, cores otherwise free); resumes when killed.
 
     hvla lm train --config experiments/lm_cpu_caption_ft_long.py --tokens data/tokens10k \
         --workdir runs/lm_ft_heavy_long --set lm_train.init=runs/lm_ft_heavy

@@ -580,12 +580,15 @@ class Subtask:
         """Whether the subtask hides body parts (a clip of one token stream has none)."""
         return "occlusion" in self.family
 
+    def _lacks_parts(self, clip: TaskClip) -> bool:
+        return self.needs_parts and clip.tokens.shape[1] == 1
+
     def supports(self, clip: TaskClip) -> bool:
         """Whether :meth:`make` can build an example of ``clip`` (captions, length, parts)."""
         return (
             clip.steps >= self.min_steps
             and (bool(clip.captions) or not self.needs_caption)
-            and not (self.needs_parts and clip.tokens.shape[1] == 1)
+            and not self._lacks_parts(clip)
         )
 
     def make(self, clip: TaskClip, rng: np.random.Generator) -> Example:
@@ -595,7 +598,7 @@ class Subtask:
             raise ValueError(
                 f"subtask {self.name} needs at least {self.min_steps} token steps, got {clip.steps}"
             )
-        if self.needs_parts and clip.tokens.shape[1] == 1:
+        if self._lacks_parts(clip):
             raise ValueError(
                 f"subtask {self.name} hides body parts; this clip has one token stream "
                 "(a whole-body tokenizer's), not one per part"

@@ -228,3 +228,12 @@ def test_a_clip_shorter_than_two_frames_is_refused_by_name(walk):
         t2m.completion_mpjpe([walk, walk[:1]], [walk, walk[:1]], "legs")
     with pytest.raises(ValueError, match=r"generated\[0\]: expected \[T, 15, 3\]"):
         t2m.state_error([walk[:, :10]], [walk[0]], [0])
+
+
+def test_t2m_refuses_a_negative_guidance_before_loading_anything(tmp_path, capsys):
+    from hvla_jax.cli import main
+
+    nowhere = str(tmp_path / "nowhere")
+    assert main(["eval", "t2m", "--evaluator", nowhere, "--data", nowhere, "--model",
+                 f"m={nowhere}:{nowhere}", "--guidance", "-0.5", "--out", nowhere]) == 2  # fmt: skip
+    assert "--guidance -0.5: expected a weight of at least 0" in capsys.readouterr().err

@@ -115,6 +115,9 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
     assert main(["eval", "vision", "--workdir", work, "--data", vis, "--tokenizer", tok,
                  "--out", out, "--guidance", "2", "--image-guidance", "2"]) == 2  # fmt: skip
     assert "--guidance and --image-guidance" in capsys.readouterr().err
+    assert main(["eval", "vision", "--workdir", work, "--data", vis, "--tokenizer", tok,
+                 "--out", out, "--image-guidance", "-1"]) == 2  # fmt: skip
+    assert "--image-guidance -1.0: expected a weight of at least 0" in capsys.readouterr().err
     assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data",
                  str(tmp_path / "nowhere"), "--tokenizer", tok, "--lm", lm, "--workdir",
                  str(tmp_path / "w2"), "--no-progress"]) == 2  # fmt: skip
