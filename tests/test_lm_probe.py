@@ -66,6 +66,8 @@ def test_a_model_that_cannot_attend_gains_nothing(shipped_lm_and_clips):
     assert set(gains) == {"caption_to_motion/plain", "occlusion_to_motion/arms"}
     for g in gains.values():
         assert abs(g["gain"]) < 1e-5 and g["examples"] >= 2
+        assert len(g["gain_by_part"]) == lm.vocab.num_parts
+        assert all(v is not None and abs(v) < 1e-5 for v in g["gain_by_part"])
 
 
 def test_the_shipped_model_reads_occluded_motion(shipped_lm_and_clips):
@@ -76,6 +78,9 @@ def test_the_shipped_model_reads_occluded_motion(shipped_lm_and_clips):
     g = probe.prompt_gains(lm, clips, ("occlusion_to_motion/arms",))["occlusion_to_motion/arms"]
     assert g["gain_lo"] > 0.01, g
     assert g["loss_swapped"] > g["loss"] and g["gain_lo"] < g["gain"] < g["gain_hi"]
+    # the parts it can copy (legs, torso: visible in the prompt) gain more than the hidden arms
+    legs_torso, arms = g["gain_by_part"][:3], g["gain_by_part"][3:]
+    assert min(legs_torso) > max(arms), g["gain_by_part"]
 
 
 def test_lm_eval_reports_gains_and_rejects_unknown_subtasks(shipped_lm_and_clips, tmp_path,

@@ -80,7 +80,19 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
     assert res["overall"]["vision"]["n"] == len(TASKS)
     # the scripted motions pass their own criteria (the table's ceiling column)
     assert res["overall"]["scripted"]["rate"] >= 0.85
-    assert "| kick |" in open(os.path.join(out, "vision.md")).read()
+    md = open(os.path.join(out, "vision.md")).read()
+    assert "| kick |" in md and "| kick | foot_distance |" in md
+    # each trial keeps what its criterion measured, per column: the reason behind the verdict
+    from hvla_jax.vision.tasks import KICK_REACH, TURN_TOLERANCE_DEG
+
+    for t in res["trials"]:
+        assert set(t["measures"]) == {c for c in t if c in res["overall"]}
+        if t["task"] == "turn_to":
+            for c, m in t["measures"].items():
+                assert t[c] == (m["facing_error_deg"] <= TURN_TOLERANCE_DEG)
+        if t["task"] == "kick" and t["scripted"]:
+            assert t["measures"]["scripted"]["foot_distance"] <= KICK_REACH
+    assert set(res["measures"]) == set(TASKS)
 
     img = np.load(os.path.join(vis, "test", "images.npy"))[0]
     np.save(tmp_path / "view.npy", img)
@@ -122,6 +134,26 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
                  str(tmp_path / "nowhere"), "--tokenizer", tok, "--lm", lm, "--workdir",
                  str(tmp_path / "w2"), "--no-progress"]) == 2  # fmt: skip
     assert "nowhere" in capsys.readouterr().err
+
+
+def test_measured_quantities_are_medians_over_finite_values():
+    from hvla_jax.vision import evaluate as ve
+
+    def row(ok, clear, seconds):
+        m = {"foot_clearance": clear, "crossed": 1.0}
+        return {"task": "jump_over", "seed": 0, "instruction": "", "scripted": True,
+                "scripted_tokenized": ok, "vision": ok, "no_image": False,
+                "measures": {"scripted": {"foot_clearance": 0.2, "crossed": 1.0},
+                             "scripted_tokenized": m, "vision": m,
+                             "no_image": {"foot_clearance": seconds, "crossed": 0.0}}}  # fmt: skip
+
+    res = ve.summarize([row(True, 0.1, None), row(False, None, None), row(True, 0.3, None)])
+    med = res["measures"]["jump_over"]
+    assert med["vision"]["foot_clearance"] == pytest.approx(0.2)  # the None is left out
+    assert med["no_image"]["foot_clearance"] is None  # nothing finite: no median
+    assert res["per_task"]["jump_over"]["vision"]["successes"] == 2
+    md = ve.markdown(res)
+    assert "| jump_over | foot_clearance | 0.2 | 0.2 | 0.2 | — |" in md
 
 
 def test_hvla_run_from_a_scene_writes_the_report(pipeline, tmp_path):

@@ -48,10 +48,36 @@ def derangement(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
-def _row_nll(params, cfg, tokens, targets, mask, segment_ids):
+def _token_nll(params, cfg, tokens, targets, segment_ids):
     logits = lm_model.forward(params, cfg, tokens, None, segment_ids)
-    ce = optax.softmax_cross_entropy_with_integer_labels(logits, targets)
-    return (ce * mask).sum(-1), mask.sum(-1)
+    return optax.softmax_cross_entropy_with_integer_labels(logits, targets)
+
+
+def answer_token_nll(
+    params,
+    cfg,
+    pairs: Sequence[tuple[np.ndarray, np.ndarray]],
+    *,
+    seq_len: int,
+    batch_size: int = 32,
+) -> list[np.ndarray]:
+    """Loss of each answer token (nats), one array [len(answer)] per (prompt ids, answer ids)
+    pair, one example per row (the layout of
+    :class:`data_pipelines.instructions.PackedBatches`); one compiled shape."""
+    out = []
+    for lo in range(0, len(pairs), batch_size):
+        chunk = pairs[lo : lo + batch_size]
+        arrs = {k: np.zeros((batch_size, seq_len), np.int32) for k in ("t", "g", "s")}
+        for r, (p, a) in enumerate(chunk):
+            seq = np.concatenate([p, a])
+            n = len(seq) - 1
+            if n > seq_len:
+                raise ValueError(f"an example of {n + 1} tokens exceeds seq_len {seq_len}")
+            arrs["t"][r, :n], arrs["g"][r, :n], arrs["s"][r, :n] = seq[:-1], seq[1:], 1
+        ce = np.asarray(_token_nll(params, cfg, arrs["t"], arrs["g"], arrs["s"]))
+        for r, (p, a) in enumerate(chunk):
+            out.append(ce[r, len(p) - 1 : len(p) - 1 + len(a)].astype(np.float64))
+    return out
 
 
 def answer_nll(
@@ -62,23 +88,30 @@ def answer_nll(
     seq_len: int,
     batch_size: int = 32,
 ) -> np.ndarray:
-    """Mean answer-token loss of each (prompt ids, answer ids) pair, one example per row (the
-    layout of :class:`data_pipelines.instructions.PackedBatches`); one compiled shape."""
-    out = []
-    for lo in range(0, len(pairs), batch_size):
-        chunk = pairs[lo : lo + batch_size]
-        arrs = {k: np.zeros((batch_size, seq_len), np.int32) for k in ("t", "g", "s")}
-        mask = np.zeros((batch_size, seq_len), np.float32)
-        for r, (p, a) in enumerate(chunk):
-            seq = np.concatenate([p, a])
-            n = len(seq) - 1
-            if n > seq_len:
-                raise ValueError(f"an example of {n + 1} tokens exceeds seq_len {seq_len}")
-            arrs["t"][r, :n], arrs["g"][r, :n], arrs["s"][r, :n] = seq[:-1], seq[1:], 1
-            mask[r, len(p) - 1 : n] = 1
-        s, c = _row_nll(params, cfg, arrs["t"], arrs["g"], mask, arrs["s"])
-        out.append(np.asarray(s)[: len(chunk)] / np.maximum(np.asarray(c)[: len(chunk)], 1))
-    return np.concatenate(out) if out else np.zeros(0)
+    """Mean answer-token loss of each (prompt ids, answer ids) pair (see
+    :func:`answer_token_nll`)."""
+    per_token = answer_token_nll(params, cfg, pairs, seq_len=seq_len, batch_size=batch_size)
+    return np.asarray([t.mean() if len(t) else 0.0 for t in per_token])
+
+
+def _by_part(vocab, answers, true_tok, swapped_tok) -> dict[str, list[float | None]]:
+    """Loss and gain of the answers' motion codes, per part (position in the token step)."""
+    loss = [[] for _ in range(vocab.num_parts)]
+    gain = [[] for _ in range(vocab.num_parts)]
+    for a, t, w in zip(answers, true_tok, swapped_tok, strict=True):
+        rel = np.asarray(a, np.int64) - vocab.motion_offset
+        part = np.where((rel >= 0) & (rel < vocab.num_parts * vocab.num_codes),
+                        rel // vocab.num_codes, -1)  # fmt: skip
+        for k in range(vocab.num_parts):
+            sel = part == k
+            loss[k].append(t[sel])
+            gain[k].append(w[sel] - t[sel])
+
+    def mean(xs):
+        x = np.concatenate(xs)
+        return float(x.mean()) if len(x) else None
+
+    return {"loss_by_part": [mean(x) for x in loss], "gain_by_part": [mean(x) for x in gain]}
 
 
 def prompt_gains(
@@ -93,6 +126,11 @@ def prompt_gains(
     """Per subtask: ``loss`` (true prompts), ``loss_swapped``, ``gain`` (their difference,
     nats / answer token), ``gain_lo`` / ``gain_hi`` (a 95% normal interval over the rows) and
     ``examples``. A subtask no clip supports (too short, no captions, no body parts) is left out.
+
+    Where the answers hold motion codes, also ``loss_by_part`` and ``gain_by_part``: the same
+    over the codes of each position k of a token step (part k; None where there are none), i.e.
+    whether the prompt is read on the step's first code, which only earlier steps predict, or
+    on all of them.
 
     Clips longer than fits ``seq_len`` (an occluded motion in, the motion out) are cropped to
     their first steps, as training crops them."""
@@ -112,11 +150,14 @@ def prompt_gains(
         if len(rows) < 2:
             continue
         perm = derangement(len(rows), rng)
-        true = answer_nll(lm.params, lm.cfg, rows, seq_len=seq_len, batch_size=batch_size)
-        swapped = answer_nll(
+        true_tok = answer_token_nll(lm.params, lm.cfg, rows, seq_len=seq_len,
+                                    batch_size=batch_size)  # fmt: skip
+        swapped_tok = answer_token_nll(
             lm.params, lm.cfg, [(rows[j][0], rows[i][1]) for i, j in enumerate(perm)],
             seq_len=seq_len, batch_size=batch_size,
         )  # fmt: skip
+        true = np.asarray([t.mean() for t in true_tok])
+        swapped = np.asarray([t.mean() for t in swapped_tok])
         d = swapped - true
         half = 1.96 * float(d.std(ddof=1)) / np.sqrt(len(d))
         out[name] = {
@@ -127,4 +168,7 @@ def prompt_gains(
             "gain_hi": float(d.mean() + half),
             "examples": len(rows),
         }
+        parts = _by_part(lm.vocab, [r[1] for r in rows], true_tok, swapped_tok)
+        if any(v is not None for v in parts["loss_by_part"]):
+            out[name].update(parts)
     return out

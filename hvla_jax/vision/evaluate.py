@@ -30,6 +30,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from hvla_jax import skeleton
 from hvla_jax.vision import tasks as vtasks
 
 COLUMNS = ("scripted", "scripted_tokenized", "vision", "no_image")
@@ -48,8 +49,21 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _judge(scene, joints, fps) -> bool:
-    ok, _ = vtasks.success(scene, np.asarray(joints), fps)
+def _judge(scene, joints, fps, row: dict[str, Any], column: str) -> bool:
+    """The criterion's verdict for ``column``; its measured quantities go to
+    ``row['measures'][column]`` (non-finite ones, e.g. no foot ever over a hurdle, as None)."""
+    joints = np.asarray(joints)
+    ok, measured = vtasks.success(scene, joints, fps)
+    pelvis = joints[:, skeleton.ROOT, :2]
+    measured = {
+        **measured,
+        # task-agnostic: how long the motion is and how far it goes (m)
+        "seconds": (len(joints) - 1) / fps,
+        "pelvis_travel": float(np.linalg.norm(pelvis[-1] - pelvis[0])),
+    }
+    row.setdefault("measures", {})[column] = {
+        k: (float(v) if math.isfinite(float(v)) else None) for k, v in measured.items()
+    }
     return bool(ok)
 
 
@@ -110,17 +124,19 @@ def evaluate(
         scripted_tok = api.encode_many(tokenizer, [e["joints"] for e in chunk])
         for i, e in enumerate(chunk):
             scene = e["scene"]
-            row = {
-                "task": scene.task,
-                "seed": int(scene.seed),
-                "instruction": e["instruction"],
-                "scripted": _judge(scene, e["joints"], fps),
-                "scripted_tokenized": _judge(scene, api.decode(tokenizer, scripted_tok[i]), fps),
-                "vision": _judge(scene, api.decode(tokenizer, with_image[i]), fps),
-                "no_image": _judge(scene, api.decode(tokenizer, blank[i]), fps),
+            row: dict[str, Any] = {
+                "task": scene.task, "seed": int(scene.seed), "instruction": e["instruction"],
+            }  # fmt: skip
+            motions = {
+                "scripted": e["joints"],
+                "scripted_tokenized": api.decode(tokenizer, scripted_tok[i]),
+                "vision": api.decode(tokenizer, with_image[i]),
+                "no_image": api.decode(tokenizer, blank[i]),
             }
             if oracle is not None:
-                row[TRUE_POSITION] = _judge(scene, api.decode(tokenizer, oracle[i]), fps)
+                motions[TRUE_POSITION] = api.decode(tokenizer, oracle[i])
+            for column, joints in motions.items():
+                row[column] = _judge(scene, joints, fps, row, column)
             if track_fn is not None:
                 generated.append((len(trials), api.decode(tokenizer, with_image[i])))
             trials.append(row)
@@ -130,7 +146,8 @@ def evaluate(
         kps, kp_fps = track_fn([j for _, j in generated])
         for (row, _), kp in zip(generated, kps, strict=True):
             # None: the robot fell / lost track / could not track it: not done in physics
-            trials[row][PHYSICS] = kp is not None and _judge(examples[row]["scene"], kp, kp_fps)
+            r = trials[row]
+            r[PHYSICS] = kp is not None and _judge(examples[row]["scene"], kp, kp_fps, r, PHYSICS)
     return summarize(trials)
 
 
@@ -150,12 +167,28 @@ def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
                       "ci95": list(wilson(s, len(rows)))}  # fmt: skip
         return out
 
-    per_task = {}
+    def medians(rows):
+        # per column and measured quantity: the median over the trials that measured it
+        out: dict[str, dict[str, float | None]] = {}
+        for c in cols:
+            vals: dict[str, list[float]] = {}
+            for r in rows:
+                for k, v in r.get("measures", {}).get(c, {}).items():
+                    vals.setdefault(k, [])
+                    if v is not None:
+                        vals[k].append(v)
+            if vals:
+                out[c] = {k: (float(np.median(v)) if v else None) for k, v in vals.items()}
+        return out
+
+    per_task, measures = {}, {}
     for task in vtasks.TASKS:
         rows = [r for r in trials if r["task"] == task]
         if rows:
             per_task[task] = rates(rows)
-    return {"per_task": per_task, "overall": rates(trials), "trials": list(trials)}
+            measures[task] = medians(rows)
+    return {"per_task": per_task, "overall": rates(trials), "measures": measures,
+            "trials": list(trials)}  # fmt: skip
 
 
 def markdown(result: dict[str, Any], title: str = "Vision tasks: success rate") -> str:
@@ -172,4 +205,17 @@ def markdown(result: dict[str, Any], title: str = "Vision tasks: success rate") 
         lines.append(f"| {task} | {r['vision']['n']} | " + " | ".join(cells(r)) + " |")
     o = result["overall"]
     lines.append(f"| **all** | {o['vision']['n']} | " + " | ".join(cells(o)) + " |")
+    measures = result.get("measures") or {}
+    if measures:
+        # why trials fail: each criterion's measured quantities, median over the task's trials
+        lines += ["", "Measured quantities, median over each task's trials (criteria: "
+                  "`hvla_jax.vision.tasks.CRITERIA`; — where none was finite):", "",
+                  "| task | quantity | " + " | ".join(cols) + " |",
+                  "|" + " --- |" * (len(cols) + 2)]  # fmt: skip
+        for task, by_col in measures.items():
+            names = list(next(iter(by_col.values()), {}))
+            for k in names:
+                vals = [by_col.get(c, {}).get(k) for c in cols]
+                cells_k = ["—" if v is None else f"{v:.3g}" for v in vals]
+                lines.append(f"| {task} | {k} | " + " | ".join(cells_k) + " |")
     return "\n".join(lines) + "\n"
