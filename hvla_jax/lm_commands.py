@@ -123,6 +123,8 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
             if "gain_by_part" in g:
                 cells = ["  -   " if v is None else f"{v:+.4f}" for v in g["gain_by_part"]]
                 print(f"  {'':34s} by part (token-step position 0..): {' '.join(cells)}")
+                cells = ["  -   " if v is None else f"{v:+.4f}" for v in g["gain_by_step"]]
+                print(f"  {'':34s} by token step from {g['step_bins']}: {' '.join(cells)}")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)

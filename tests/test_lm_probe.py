@@ -68,6 +68,8 @@ def test_a_model_that_cannot_attend_gains_nothing(shipped_lm_and_clips):
         assert abs(g["gain"]) < 1e-5 and g["examples"] >= 2
         assert len(g["gain_by_part"]) == lm.vocab.num_parts
         assert all(v is not None and abs(v) < 1e-5 for v in g["gain_by_part"])
+        assert len(g["gain_by_step"]) == len(g["step_bins"])
+        assert all(v is None or abs(v) < 1e-5 for v in g["gain_by_step"])
 
 
 def test_the_shipped_model_reads_occluded_motion(shipped_lm_and_clips):
@@ -101,3 +103,17 @@ def test_lm_eval_reports_gains_and_rejects_unknown_subtasks(shipped_lm_and_clips
     assert "--gains" in err and "caption_to_motion/fancy" in err
     assert main([*args, "--gain-clips", "1"]) == 2
     assert "--gain-clips 1" in capsys.readouterr().err
+
+
+def test_gains_split_by_part_and_by_token_step():
+    from hvla_jax.vocab import Vocabulary
+
+    v = Vocabulary(text_size=100, num_parts=2, num_codes=4)
+    codes = [v.code_id(p, 1) for _ in range(4) for p in range(2)]  # 4 token steps of 2 parts
+    answer = np.array([v.open("Motion"), *codes, v.close("Motion"), v.eos_id])
+    true, swapped = np.zeros(len(answer)), np.arange(len(answer), dtype=float)  # gain = index
+    r = probe._by_part(v, [answer], [true], [swapped])
+    assert r["gain_by_part"] == [4.0, 5.0]  # codes at 1, 3, 5, 7 and 2, 4, 6, 8
+    assert r["loss_by_part"] == [0.0, 0.0]
+    assert r["step_bins"] == [0, 1, 2, 4, 8, 16]
+    assert r["gain_by_step"] == [1.5, 3.5, 6.5, None, None, None]  # steps 0, 1, 2-3

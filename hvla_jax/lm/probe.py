@@ -94,24 +94,38 @@ def answer_nll(
     return np.asarray([t.mean() if len(t) else 0.0 for t in per_token])
 
 
-def _by_part(vocab, answers, true_tok, swapped_tok) -> dict[str, list[float | None]]:
-    """Loss and gain of the answers' motion codes, per part (position in the token step)."""
+# token-step bins of the answer's motion for ``gain_by_step``: [0, 1), [1, 2), [2, 4), ...
+STEP_BINS = (0, 1, 2, 4, 8, 16)
+
+
+def _by_part(vocab, answers, true_tok, swapped_tok) -> dict[str, list]:
+    """Loss and gain of the answers' motion codes per part (position in the token step), and
+    the gain per bin of token steps from the answer's start (:data:`STEP_BINS`)."""
+    num_bins = len(STEP_BINS)
     loss = [[] for _ in range(vocab.num_parts)]
     gain = [[] for _ in range(vocab.num_parts)]
+    by_step = [[] for _ in range(num_bins)]
     for a, t, w in zip(answers, true_tok, swapped_tok, strict=True):
         rel = np.asarray(a, np.int64) - vocab.motion_offset
-        part = np.where((rel >= 0) & (rel < vocab.num_parts * vocab.num_codes),
-                        rel // vocab.num_codes, -1)  # fmt: skip
+        is_code = (rel >= 0) & (rel < vocab.num_parts * vocab.num_codes)
+        part = np.where(is_code, rel // vocab.num_codes, -1)
         for k in range(vocab.num_parts):
             sel = part == k
             loss[k].append(t[sel])
             gain[k].append(w[sel] - t[sel])
+        step = np.cumsum(is_code)[is_code] - 1  # codes in order -> their token step
+        step //= vocab.num_parts
+        b = np.searchsorted(np.asarray(STEP_BINS), step, side="right") - 1
+        d = (w - t)[is_code]
+        for i in range(num_bins):
+            by_step[i].append(d[b == i])
 
     def mean(xs):
         x = np.concatenate(xs)
         return float(x.mean()) if len(x) else None
 
-    return {"loss_by_part": [mean(x) for x in loss], "gain_by_part": [mean(x) for x in gain]}
+    return {"loss_by_part": [mean(x) for x in loss], "gain_by_part": [mean(x) for x in gain],
+            "gain_by_step": [mean(x) for x in by_step], "step_bins": list(STEP_BINS)}  # fmt: skip
 
 
 def prompt_gains(
@@ -130,7 +144,9 @@ def prompt_gains(
     Where the answers hold motion codes, also ``loss_by_part`` and ``gain_by_part``: the same
     over the codes of each position k of a token step (part k; None where there are none), i.e.
     whether the prompt is read on the step's first code, which only earlier steps predict, or
-    on all of them.
+    on all of them; and ``gain_by_step``, the gain over the codes of each bin of token steps
+    from the answer's start (bins start at ``step_bins``), i.e. whether the prompt matters
+    only until the motion is under way.
 
     Clips longer than fits ``seq_len`` (an occluded motion in, the motion out) are cropped to
     their first steps, as training crops them."""
