@@ -119,7 +119,9 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
               "nats/token):")  # fmt: skip
         for name, g in gains.items():
             print(f"  {name:34s} {g['gain']:+.4f} (95% {g['gain_lo']:+.4f} .. "
-                  f"{g['gain_hi']:+.4f}), loss {g['loss']:.3f}, {g['examples']} examples")  # fmt: skip
+                  f"{g['gain_hi']:+.4f}), loss {g['loss']:.3f}, {g['examples']} examples, "
+                  f"{g['gain_per_answer']:+.3f} nats per answer of {g['answer_tokens']:.0f} "
+                  "tokens")  # fmt: skip
             if "gain_by_part" in g:
                 cells = ["  -   " if v is None else f"{v:+.4f}" for v in g["gain_by_part"]]
                 print(f"  {'':34s} by part (token-step position 0..): {' '.join(cells)}")

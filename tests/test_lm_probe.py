@@ -80,6 +80,7 @@ def test_the_shipped_model_reads_occluded_motion(shipped_lm_and_clips):
     g = probe.prompt_gains(lm, clips, ("occlusion_to_motion/arms",))["occlusion_to_motion/arms"]
     assert g["gain_lo"] > 0.01, g
     assert g["loss_swapped"] > g["loss"] and g["gain_lo"] < g["gain"] < g["gain_hi"]
+    assert g["gain_per_answer"] > 0 and g["answer_tokens"] > 5 * 2  # 5 parts, >= 2 steps
     # the parts it can copy (legs, torso: visible in the prompt) gain more than the hidden arms
     legs_torso, arms = g["gain_by_part"][:3], g["gain_by_part"][3:]
     assert min(legs_torso) > max(arms), g["gain_by_part"]

@@ -138,8 +138,11 @@ def prompt_gains(
     batch_size: int = 32,
 ) -> dict[str, dict[str, float]]:
     """Per subtask: ``loss`` (true prompts), ``loss_swapped``, ``gain`` (their difference,
-    nats / answer token), ``gain_lo`` / ``gain_hi`` (a 95% normal interval over the rows) and
-    ``examples``. A subtask no clip supports (too short, no captions, no body parts) is left out.
+    nats / answer token), ``gain_lo`` / ``gain_hi`` (a 95% normal interval over the rows),
+    ``examples``, ``gain_per_answer`` (the gain summed over each answer's tokens, mean over
+    the rows: nats per example, what to compare between tokenizers whose answers differ in
+    length) and ``answer_tokens`` (their mean length). A subtask no clip supports (too short,
+    no captions, no body parts) is left out.
 
     Where the answers hold motion codes, also ``loss_by_part`` and ``gain_by_part``: the same
     over the codes of each position k of a token step (part k; None where there are none), i.e.
@@ -175,6 +178,7 @@ def prompt_gains(
         true = np.asarray([t.mean() for t in true_tok])
         swapped = np.asarray([t.mean() for t in swapped_tok])
         d = swapped - true
+        per_answer = np.asarray([(w - t).sum() for t, w in zip(true_tok, swapped_tok, strict=True)])
         half = 1.96 * float(d.std(ddof=1)) / np.sqrt(len(d))
         out[name] = {
             "loss": float(true.mean()),
@@ -183,6 +187,9 @@ def prompt_gains(
             "gain_lo": float(d.mean() - half),
             "gain_hi": float(d.mean() + half),
             "examples": len(rows),
+            # nats per answer: comparable across tokenizers of different answer lengths
+            "gain_per_answer": float(per_answer.mean()),
+            "answer_tokens": float(np.mean([len(t) for t in true_tok])),
         }
         parts = _by_part(lm.vocab, [r[1] for r in rows], true_tok, swapped_tok)
         if any(v is not None for v in parts["loss_by_part"]):
