@@ -41,12 +41,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--temperature", type=float, default=1.0)
+    ap.add_argument("--guidance-steps", type=int, default=0,
+                    help="guide only the first N token steps of each motion (0 = all)")  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     bad = [w for w in args.weights if w < 0]
     if bad:
         ap.error(f"--weights: {bad}: guidance weights are at least 0 (1 = off)")
+    if args.guidance_steps < 0:
+        ap.error(f"--guidance-steps {args.guidance_steps}: expected >= 0 (0 = every step)")
 
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
@@ -56,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     for w in args.weights:
         res = t2m_tables.run_tables(
             models, evaluator, held, tiers=("D",), repeats=args.repeats, batch=args.batch,
-            temperature=args.temperature, guidance=w, progress=lambda m, w=w: print(f"w={w}: {m}"),
+            temperature=args.temperature, guidance=w, guidance_steps=args.guidance_steps,
+            progress=lambda m, w=w: print(f"w={w}: {m}"),
         )  # fmt: skip
         real = res.pop("real")
         reconstructed = res.pop("reconstructed", {})
@@ -78,7 +83,8 @@ def _payload(args, idx, real, rows, reconstructed) -> dict:
     return {
         "meta": {"date": datetime.date.today().isoformat(), "device": f"{dev.platform}: {dev.device_kind}",
                  "data": args.data, "split": args.split, "clips": len(idx), "repeats": args.repeats,
-                 "evaluator": args.evaluator, "models": args.model, "temperature": args.temperature},
+                 "evaluator": args.evaluator, "models": args.model, "temperature": args.temperature,
+                 "guidance_steps": args.guidance_steps},
         "real": real["D"] if "D" in real else real,
         "reconstructed": {n: r["D"] for n, r in reconstructed.items()},
         "rows": rows,

@@ -202,6 +202,8 @@ def _add_eval_parser(sub) -> None:
     t.add_argument("--guidance", type=float, default=1.0,
                    help="caption guidance weight w (1 = off): sample from log p(x | prompt "
                         "without its caption) + w * its difference to log p(x | prompt)")  # fmt: skip
+    t.add_argument("--guidance-steps", type=int, default=0,
+                   help="guide only the first N token steps of each motion (0 = all of it)")  # fmt: skip
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, help="folder for t2m.md and t2m.json")
     from hvla_jax.vision_commands import add_eval_vision_parser

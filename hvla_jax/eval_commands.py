@@ -89,17 +89,21 @@ def t2m(args: argparse.Namespace) -> int:
         raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
     if args.guidance < 0:
         raise ValueError(f"--guidance {args.guidance}: expected a weight of at least 0 (1 = off)")
+    if args.guidance_steps < 0:
+        raise ValueError(f"--guidance-steps {args.guidance_steps}: expected >= 0 (0 = every step)")
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
     models = load_models(args.model)
     results = t2m_tables.run_tables(
         models, evaluator, held, tiers=tiers, repeats=args.repeats, batch=args.batch,
-        temperature=args.temperature, guidance=args.guidance, progress=print,
+        temperature=args.temperature, guidance=args.guidance,
+        guidance_steps=args.guidance_steps, progress=print,
     )  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     meta = {"data": args.data, "split": args.split, "split_key": args.split_key, "clips": len(idx),
             "repeats": args.repeats, "evaluator": args.evaluator, "models": args.model,
-            "temperature": args.temperature, "guidance": args.guidance}  # fmt: skip
+            "temperature": args.temperature, "guidance": args.guidance,
+            "guidance_steps": args.guidance_steps}  # fmt: skip
     with open(os.path.join(args.out, "t2m.json"), "w") as f:
         json.dump({"meta": meta, "results": results}, f, indent=2)
     md = t2m_tables.to_markdown(results, tiers=tiers)

@@ -298,6 +298,34 @@ def test_guidance_weights_zero_and_one_sample_from_one_half(params):
         decode.generate(params, TINY, both[:3], lengths[:3], key, guidance=2.0, **opts)
 
 
+def test_guidance_on_the_first_tokens_only(params):
+    """guidance_tokens k: the first k tokens are guided, the rest sampled at w = 1. With w = 0
+    (B's distribution) and greedy decoding, the first k tokens are B's own and the rest are
+    what A alone continues from its prompt followed by those k tokens."""
+    a = jnp.asarray([[1, 2, 3, 4, 5, 6], [7, 8, 9, 10, 0, 0]], jnp.int32)
+    b = jnp.asarray([[11, 12, 13, 0, 0, 0], [14, 15, 16, 17, 18, 19]], jnp.int32)
+    la, lb = jnp.asarray([6, 4], jnp.int32), jnp.asarray([3, 6], jnp.int32)
+    both, lengths = jnp.concatenate([a, b]), jnp.concatenate([la, lb])
+    key, k, n = jax.random.key(0), 3, 8
+    whole = decode.generate(params, TINY, both, lengths, key, max_new_tokens=n, guidance=0.0)
+    first = decode.generate(params, TINY, both, lengths, key, max_new_tokens=n, guidance=0.0,
+                            guidance_tokens=k).tokens  # fmt: skip
+    np.testing.assert_array_equal(first[:, :k], whole.tokens[:, :k])
+    ext = np.zeros((2, 6 + k), np.int32)
+    for r in range(2):
+        ext[r, : la[r]] = a[r, : la[r]]
+        ext[r, la[r] : la[r] + k] = first[r, :k]
+    rest = decode.generate(params, TINY, jnp.asarray(ext), la + k, key, max_new_tokens=n - k)
+    np.testing.assert_array_equal(first[:, k:], rest.tokens)
+    assert not np.array_equal(first, whole.tokens)  # the unguided tail is A's, not B's
+    every = decode.generate(params, TINY, both, lengths, key, max_new_tokens=n, guidance=0.0,
+                            guidance_tokens=n).tokens  # fmt: skip
+    np.testing.assert_array_equal(every, whole.tokens)
+    with pytest.raises(ValueError, match="guidance_tokens"):
+        decode.generate(params, TINY, both, lengths, key, max_new_tokens=n, guidance=2.0,
+                        guidance_tokens=-1)  # fmt: skip
+
+
 def test_guided_logits_extrapolate_from_the_unconditional_rows():
     cond = jnp.log(jnp.asarray([[0.7, 0.2, 0.1]]))
     uncond = jnp.log(jnp.asarray([[0.4, 0.4, 0.2]]))

@@ -237,3 +237,23 @@ def test_t2m_refuses_a_negative_guidance_before_loading_anything(tmp_path, capsy
     assert main(["eval", "t2m", "--evaluator", nowhere, "--data", nowhere, "--model",
                  f"m={nowhere}:{nowhere}", "--guidance", "-0.5", "--out", nowhere]) == 2  # fmt: skip
     assert "--guidance -0.5: expected a weight of at least 0" in capsys.readouterr().err
+    assert main(["eval", "t2m", "--evaluator", nowhere, "--data", nowhere, "--model",
+                 f"m={nowhere}:{nowhere}", "--guidance", "3", "--guidance-steps", "-2",
+                 "--out", nowhere]) == 2  # fmt: skip
+    assert "--guidance-steps -2: expected >= 0" in capsys.readouterr().err
+
+
+def test_guidance_steps_count_the_open_tag_and_whole_token_steps():
+    import types
+
+    from hvla_jax.lm.generation import guidance_tokens
+    from hvla_jax.vocab import Vocabulary
+
+    lm = types.SimpleNamespace(vocab=Vocabulary(text_size=100, num_parts=5))
+    assert guidance_tokens(lm, "motion", 0) == 0  # every token
+    assert guidance_tokens(lm, "motion", 2) == 1 + 2 * 5
+    assert guidance_tokens(lm, "track", 4) == 1 + 4 * 3
+    with pytest.raises(ValueError, match="guidance_steps -1"):
+        guidance_tokens(lm, "motion", -1)
+    with pytest.raises(ValueError, match="not 'caption'"):
+        guidance_tokens(lm, "caption", 1)

@@ -94,10 +94,11 @@ def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, 
 
 def generate_for_tier(
     lm, tok, held: HeldOut, clip_tokens: Sequence[np.ndarray], tier: str, seed: int, *,
-    batch: int = 64, temperature: float = 1.0, guidance: float = 1.0,
+    batch: int = 64, temperature: float = 1.0, guidance: float = 1.0, guidance_steps: int = 0,
 ) -> tuple[list[np.ndarray], list[dict]]:  # fmt: skip
     """One generated clip (joints [T, 15, 3]) per held-out clip for ``tier`` (``guidance``: the
-    caption-guidance weight of :func:`~hvla_jax.lm.generation.generate_answers`, 1 = off)."""
+    caption-guidance weight of :func:`~hvla_jax.lm.generation.generate_answers`, 1 = off;
+    ``guidance_steps``: on the first this many token steps only, 0 = all)."""
     from hvla_jax.tokenizer import api
 
     rng = np.random.default_rng([seed, TIERS.index(tier)])
@@ -116,7 +117,7 @@ def generate_for_tier(
         answers = generate_answers(
             lm, [items[i][0] for i in chunk], sub, kind="motion", max_steps=cap,
             row_min_steps=[items[i][1] for i in chunk], row_max_steps=[items[i][2] for i in chunk],
-            temperature=temperature, guidance=guidance,
+            temperature=temperature, guidance=guidance, guidance_steps=guidance_steps,
         )  # fmt: skip
         for i, a in zip(chunk, answers, strict=True):
             out[i] = api.decode(tok, answer_to_motion(lm, a))
@@ -153,7 +154,7 @@ def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held
 def run_tables(
     models: dict[str, tuple], evaluator, held: HeldOut, *, tiers: Sequence[str] = ("D",),
     repeats: int = 20, batch: int = 64, temperature: float = 1.0, guidance: float = 1.0,
-    progress=print,
+    guidance_steps: int = 0, progress=print,
 ) -> dict:  # fmt: skip
     """{model: {tier: {metric: Estimate-dict}}} plus the real-data reference row ("real") and,
     under "reconstructed", the real clips after each model's tokenizer round trip
@@ -189,7 +190,8 @@ def run_tables(
             gens, conds_all, cond_metrics = [], [], []
             for r in range(repeats):
                 gen, conds = generate_for_tier(lm, tok, held, clip_tokens, tier, seed=r, batch=batch,
-                                               temperature=temperature, guidance=guidance)  # fmt: skip
+                                               temperature=temperature, guidance=guidance,
+                                               guidance_steps=guidance_steps)  # fmt: skip
                 gens.append(evaluator.embed_motion(gen))
                 cond_metrics.append(conditional_metric(tier, gen, conds, held))
                 conds_all.append(conds)

@@ -161,12 +161,12 @@ LogitsFn = Callable[[jax.Array, StepState], jax.Array]
 
 
 _STATIC = ("cfg", "max_new_tokens", "eos_ids", "temperature", "top_k", "top_p", "logits_fn",
-           "cache_len", "pad_id", "apply_fn", "guidance")  # fmt: skip
+           "cache_len", "pad_id", "apply_fn", "guidance", "guidance_tokens")  # fmt: skip
 
 
-def guided_logits(logits: jax.Array, guidance: float) -> jax.Array:
+def guided_logits(logits: jax.Array, guidance: float | jax.Array) -> jax.Array:
     """[2B, V] logits (conditional rows, then unconditional) -> [B, V] guided log-probabilities
-    ``log p_u + w (log p_c - log p_u)`` (w = guidance)."""
+    ``log p_u + w (log p_c - log p_u)`` (w = guidance; w = 1 gives the conditional rows')."""
     lp = jax.nn.log_softmax(logits.astype(jnp.float32), axis=-1)
     b = lp.shape[0] // 2
     cond, uncond = lp[:b], lp[b:]
@@ -221,10 +221,11 @@ def start(
     apply_fn: ApplyFn | None = None,
     context: Any = None,
     guidance: float = 1.0,
+    guidance_tokens: int = 0,
 ) -> DecodeState:
     """Prefill the prompts: the state :func:`advance` continues from (arguments as
     :func:`generate`; the sampling ones only fix the signature :func:`advance` must repeat)."""
-    del eos_ids, temperature, top_k, top_p, logits_fn
+    del eos_ids, temperature, top_k, top_p, logits_fn, guidance_tokens
     apply_fn = apply_fn or lm_apply
     b, t = prompt.shape
     _check_guided_batch(b, guidance)
@@ -258,10 +259,13 @@ def advance(
     pad_id: int = 0,
     apply_fn: ApplyFn | None = None,
     guidance: float = 1.0,
+    guidance_tokens: int = 0,
 ) -> DecodeState:
     """Sample until ``state.step`` reaches ``until`` (a traced int: one compilation serves
     every chunk size), ``max_new_tokens`` or every row's EOS. Chunks of :func:`advance` from
     :func:`start` give exactly the tokens of one :func:`generate` call."""
+    if guidance_tokens < 0:
+        raise ValueError(f"guidance_tokens {guidance_tokens}: expected >= 0 (0 = every token)")
     del cache_len
     apply_fn = apply_fn or lm_apply
     guided = guidance != 1.0
@@ -275,7 +279,10 @@ def advance(
 
     def body(st):
         rng, key = jax.random.split(st.rng)
-        logits = guided_logits(st.logits, guidance) if guided else st.logits
+        w = guidance
+        if guided and guidance_tokens:  # guided for the first tokens only, then w = 1
+            w = jnp.where(st.step < guidance_tokens, guidance, 1.0)
+        logits = guided_logits(st.logits, w) if guided else st.logits
         if logits_fn is not None:
             view = StepState(st.step, st.cache["end_index"][0, :b], st.last[:b], st.tokens[:b],
                              st.done[:b], st.aux)  # fmt: skip
@@ -327,6 +334,7 @@ def generate(
     apply_fn: ApplyFn | None = None,
     context: Any = None,
     guidance: float = 1.0,
+    guidance_tokens: int = 0,
 ) -> GenerateOutput:
     """Continue each prompt by up to ``max_new_tokens`` tokens.
 
@@ -340,11 +348,15 @@ def generate(
       language model alone). apply_fn is static: pass the same function object.
     guidance: classifier-free guidance weight (module docstring); with w != 1 the batch is the
       B prompts then their B unconditional twins, and the output has B rows.
+    guidance_tokens: guide only the first this many new tokens, then sample the conditional
+      rows' own distribution (w = 1); 0 guides every token. The twins still run throughout
+      (their cache must follow the tokens).
     For output as it is produced, call :func:`start`, then :func:`advance` chunk by chunk.
     """
     opts = dict(max_new_tokens=max_new_tokens, eos_ids=eos_ids, temperature=temperature,
                 top_k=top_k, top_p=top_p, logits_fn=logits_fn, cache_len=cache_len,
-                pad_id=pad_id, apply_fn=apply_fn, guidance=guidance)  # fmt: skip
+                pad_id=pad_id, apply_fn=apply_fn, guidance=guidance,
+                guidance_tokens=guidance_tokens)  # fmt: skip
     state = start(params, cfg, prompt, lengths, rng, logits_aux=logits_aux, context=context,
                   **opts)  # fmt: skip
     state = advance(params, cfg, state, jnp.int32(max_new_tokens), **opts)

@@ -96,6 +96,7 @@ def generate_answers(
     guidance: float = 1.0,
     uncond_prompts: Sequence[Sequence] | None = None,
     uncond_context=None,
+    guidance_steps: int = 0,
 ) -> list[np.ndarray]:
     """Answer ids (span tags included, eos excluded) for each prompt; one jitted program
     (prompts padded to a bucketed common length).
@@ -111,7 +112,10 @@ def generate_answers(
     prompt gets an unconditional twin, ``uncond_prompts`` (default: the prompt with its captions
     emptied, i.e. guidance on the caption) with ``uncond_context`` (default: the same context;
     a blank image's visual tokens guide on the image), and tokens are sampled from
-    ``log p_u + w (log p_c - log p_u)``: twice the decoding work."""
+    ``log p_u + w (log p_c - log p_u)``: twice the decoding work. guidance_steps: guide only
+    the answer's first this many token steps (its open tag and their codes), then sample at
+    w = 1; 0 guides it all (the prompt is read mostly in the first steps: RESULTS.md, "Where in
+    the answer the prompt is read")."""
     _check_context(lm, context)
     ids, context = _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context)
     batch, lengths = _padded(lm, ids)
@@ -152,6 +156,7 @@ def generate_answers(
         top_k=int(top_k),
         top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id, logits_aux=aux,
         apply_fn=getattr(lm, "apply_fn", None), context=context, guidance=float(guidance),
+        guidance_tokens=guidance_tokens(lm, kind, guidance_steps),
     )  # fmt: skip
     toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
     res = []
@@ -159,6 +164,21 @@ def generate_answers(
         a = toks[row, : num[row]]
         res.append(a[:-1] if len(a) and a[-1] == lm.vocab.eos_id else a)
     return res
+
+
+def guidance_tokens(lm, kind: str, guidance_steps: int) -> int:
+    """Answer tokens that the first ``guidance_steps`` token steps of a ``kind`` answer span
+    (its open tag included); 0 stays 0 (every token guided)."""
+    steps = int(guidance_steps)
+    if steps < 0:
+        raise ValueError(f"guidance_steps {guidance_steps}: expected >= 0 (0 = every step)")
+    if steps == 0:
+        return 0
+    per_step = {"motion": lm.vocab.num_parts, "track": 3}.get(kind)
+    if per_step is None:
+        raise ValueError(f"guidance_steps: only motion and track answers have token steps, "
+                         f"not {kind!r}")  # fmt: skip
+    return 1 + per_step * steps
 
 
 def answer_to_motion(lm, answer: np.ndarray) -> np.ndarray:
@@ -186,14 +206,17 @@ def generate_motion(
     top_p: float = 1.0,
     context=None,
     guidance: float = 1.0,
+    guidance_steps: int = 0,
 ) -> np.ndarray | list[np.ndarray]:
     """Motion tokens [T', P] for a caption or prompt segments (a list of ``num`` when num > 1).
     context: the model's extra input for the ``num`` rows (e.g. a vision model's
-    ``visual_tokens`` of ``num`` images). guidance: caption guidance (:func:`generate_answers`)."""
+    ``visual_tokens`` of ``num`` images). guidance / guidance_steps: caption guidance
+    (:func:`generate_answers`)."""
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
     answers = generate_answers(
         lm, [segments] * num, rng, kind="motion", max_steps=max_steps, min_steps=min_steps,
         temperature=temperature, top_k=top_k, top_p=top_p, context=context, guidance=guidance,
+        guidance_steps=guidance_steps,
     )  # fmt: skip
     motions = [answer_to_motion(lm, a) for a in answers]
     return motions[0] if num == 1 else motions
@@ -221,13 +244,14 @@ def stream_motion(
     guidance: float = 1.0,
     uncond_prompt: Sequence | None = None,
     uncond_context=None,
+    guidance_steps: int = 0,
 ):
     """Motion tokens as they are generated: yields [n, P] arrays of newly completed token
     steps, ``chunk_steps`` at a time (the last chunk may be shorter), for one prompt.
 
     The same tokens as :func:`generate_motion` with the same key (one KV cache carried from
     chunk to chunk, :func:`hvla_jax.lm.decode.start` / ``advance``); each chunk is one call of
-    a program compiled once. guidance / uncond_prompt / uncond_context: as
+    a program compiled once. guidance / uncond_prompt / uncond_context / guidance_steps: as
     :func:`generate_answers` (one twin).
     """
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
@@ -248,7 +272,8 @@ def stream_motion(
     )  # fmt: skip
     opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
                 top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
-                apply_fn=getattr(lm, "apply_fn", None), guidance=float(guidance))  # fmt: skip
+                apply_fn=getattr(lm, "apply_fn", None), guidance=float(guidance),
+                guidance_tokens=guidance_tokens(lm, "motion", guidance_steps))  # fmt: skip
     state = decode.start(lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
                          context=context, **opts)  # fmt: skip
     sent = 0
