@@ -326,6 +326,24 @@ def test_guidance_on_the_first_tokens_only(params):
                         guidance_tokens=-1)  # fmt: skip
 
 
+def test_dropping_the_twins_after_the_guided_tokens_changes_no_token(params):
+    a = jnp.asarray([[1, 2, 3, 4, 5, 6], [7, 8, 9, 10, 0, 0]], jnp.int32)
+    b = jnp.asarray([[11, 12, 13, 0, 0, 0], [14, 15, 16, 17, 18, 19]], jnp.int32)
+    both = jnp.concatenate([a, b])
+    lengths = jnp.asarray([6, 4, 3, 6], jnp.int32)
+    opts = dict(max_new_tokens=8, temperature=1.0, top_k=8)
+    key = jax.random.key(7)
+    ref = decode.generate(params, TINY, both, lengths, key, guidance=3.0, guidance_tokens=3, **opts)
+    st = decode.start(params, TINY, both, lengths, key, guidance=3.0, **opts)
+    st = decode.advance(params, TINY, st, jnp.int32(3), guidance=3.0, **opts)
+    st = decode.drop_twins(st)
+    assert st.tokens.shape == (2, 8) and st.cache["k"].shape[1] == 2
+    st = decode.advance(params, TINY, st, jnp.int32(8), **opts)
+    np.testing.assert_array_equal(decode.finish(st).tokens, ref.tokens)
+    with pytest.raises(ValueError, match="2B rows"):
+        decode.drop_twins(st.replace(last=st.last[:1]))
+
+
 def test_guided_logits_extrapolate_from_the_unconditional_rows():
     cond = jnp.log(jnp.asarray([[0.7, 0.2, 0.1]]))
     uncond = jnp.log(jnp.asarray([[0.4, 0.4, 0.2]]))

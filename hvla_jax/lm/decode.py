@@ -300,6 +300,27 @@ def advance(
     return jax.lax.while_loop(cond, body, state)
 
 
+def drop_twins(state: DecodeState, context_batch_axis: int = 0) -> DecodeState:
+    """A guided generation's state without its unconditional twins (rows [B, 2B)): decoding
+    continues from it unguided (``guidance`` 1) on the B conditional rows, at half the work per
+    token. The conditional rows' tokens are what :func:`advance` with ``guidance_tokens`` set to
+    the steps taken so far would give. ``context_batch_axis``: the rows' axis in the context's
+    arrays (e.g. :class:`hvla_jax.vision.runner.VisionLM`'s ``context_batch_axis``)."""
+    rows = state.last.shape[0]
+    if rows % 2:
+        raise ValueError(f"drop_twins: a guided state has 2B rows, got {rows}")
+    b = rows // 2
+    context = state.context
+    if context is not None:
+        context = jax.tree.map(
+            lambda a: jax.lax.slice_in_dim(a, 0, b, axis=context_batch_axis), context
+        )
+    return state.replace(
+        logits=state.logits[:b], cache=jax.tree.map(lambda a: a[:, :b], state.cache),
+        last=state.last[:b], tokens=state.tokens[:b], done=state.done[:b], context=context,
+    )  # fmt: skip
+
+
 def finish(
     state: DecodeState, eos_ids: Sequence[int] = (), guidance: float = 1.0
 ) -> GenerateOutput:

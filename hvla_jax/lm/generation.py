@@ -150,14 +150,25 @@ def generate_answers(
         raise ValueError(
             f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}"
         )
-    out = decode.generate(
-        lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
-        max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
-        top_k=int(top_k),
-        top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id, logits_aux=aux,
-        apply_fn=getattr(lm, "apply_fn", None), context=context, guidance=float(guidance),
-        guidance_tokens=guidance_tokens(lm, kind, guidance_steps),
-    )  # fmt: skip
+    opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
+                top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
+                apply_fn=getattr(lm, "apply_fn", None))  # fmt: skip
+    gt = guidance_tokens(lm, kind, guidance_steps)
+    batch, lengths = jnp.asarray(batch), jnp.asarray(lengths)
+    if guidance != 1.0 and 0 < gt < max_new:
+        # guided for the first gt tokens; then the twins are dropped and the rest costs what
+        # unguided decoding does (the same tokens as decode.generate with guidance_tokens=gt)
+        w = float(guidance)
+        state = decode.start(lm.params, lm.cfg, batch, lengths, rng, logits_aux=aux,
+                             context=context, guidance=w, **opts)  # fmt: skip
+        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(gt), guidance=w, **opts)
+        state = decode.drop_twins(state, getattr(lm, "context_batch_axis", 0))
+        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(max_new), **opts)
+        out = decode.finish(state, opts["eos_ids"])
+        out = out.replace(num_tokens=jnp.where(out.done, out.num_tokens, max_new))
+    else:
+        out = decode.generate(lm.params, lm.cfg, batch, lengths, rng, logits_aux=aux,
+                              context=context, guidance=float(guidance), **opts)  # fmt: skip
     toks, num = np.asarray(out.tokens), np.asarray(out.num_tokens)
     res = []
     for row in range(len(prompts)):
