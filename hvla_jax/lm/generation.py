@@ -178,8 +178,8 @@ def generate_answers(
 
 
 def guidance_tokens(lm, kind: str, guidance_steps: int) -> int:
-    """Answer tokens that the first ``guidance_steps`` token steps of a ``kind`` answer span
-    (its open tag included); 0 stays 0 (every token guided)."""
+    """How many answer tokens the first ``guidance_steps`` token steps of a ``kind`` answer
+    take, its open tag included; 0 stays 0 (every token guided)."""
     steps = int(guidance_steps)
     if steps < 0:
         raise ValueError(f"guidance_steps {guidance_steps}: expected >= 0 (0 = every step)")
