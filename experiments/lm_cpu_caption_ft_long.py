@@ -1,5 +1,6 @@
-"""The shipped ``lm/`` (``lm_cpu_caption_ft``: 3,000 steps) continued for 4,000 more
-caption-heavy stage-2 steps, so that it has seen about as many examples as the whole-body
+"""The 3,000-step caption-heavy model (``lm_cpu_caption_ft``, ``runs/lm_ft_heavy``: the shipped
+``lm/`` until 2026-12-18) continued for 4,000 more caption-heavy stage-2 steps (the result,
+7,000 steps in all, is the shipped ``lm/`` since 2026-12-18), so that it has seen about as many examples as the whole-body
 baseline of table (a) saw in its 3,000 steps (a packed batch holds 17.4 compositional examples
 against 39.7 whole-body ones): does the compositional model read captions once it has seen as
 many? (RESULTS.md, "Table (a) again".) About 50 min on the 2-core CPU
