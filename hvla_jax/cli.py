@@ -151,6 +151,8 @@ def _add_lm_parser(sub) -> None:
     gen.add_argument("--guidance", type=float, default=1.0,
                      help="caption guidance weight w (1 = off): log p(no caption) + w * (log p(prompt) "
                         "- log p(no caption)); twice the decoding work")  # fmt: skip
+    gen.add_argument("--guidance-steps", type=int, default=0,
+                     help="caption guidance on the first N token steps only (0 = every step)")  # fmt: skip
     desc = lsub.add_parser("describe", help="the model's caption and duration of a motion clip")
     desc.add_argument("clip", help="a motion file or DATASET_DIR:INDEX")
     desc.add_argument("--workdir", required=True)
@@ -265,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--guidance", type=float, default=1.0,
                      help="caption guidance weight w (1 = off): log p(no caption) + w * (log p(prompt) "
                         "- log p(no caption)); twice the decoding work")  # fmt: skip
+    gen.add_argument("--guidance-steps", type=int, default=0,
+                     help="caption guidance on the first N token steps only (0 = every step)")  # fmt: skip
 
     show = sub.add_parser("show", help="render a clip to GIF/MP4")
     show.add_argument("clip", help="a .npy/.npz/.bvh file, or DATASET_DIR:INDEX")

@@ -67,6 +67,7 @@ def generate(args: argparse.Namespace) -> int:
     motions = generate_motion(
         lm, args.text, jax.random.PRNGKey(args.seed), num=args.num, max_steps=args.max_steps,
         temperature=args.temperature, top_k=args.top_k, top_p=args.top_p, guidance=args.guidance,
+        guidance_steps=args.guidance_steps,
     )  # fmt: skip
     motions = motions if isinstance(motions, list) else [motions]
     joints = [api.decode(tok, m) for m in motions]
@@ -260,6 +261,7 @@ def generate_cli(args: argparse.Namespace) -> int:
         lm, [segments] * args.num, jax.random.PRNGKey(args.seed), kind="motion",
         max_steps=max_steps, min_steps=min_steps, temperature=args.temperature,
         top_k=args.top_k, top_p=args.top_p, context=context, guidance=args.guidance,
+        guidance_steps=args.guidance_steps,
     )  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     print(f"task {subtask}: {tasks.segments_to_string(segments)}")

@@ -66,6 +66,8 @@ def add_run_parser(sub) -> None:
     r.add_argument("--guidance", type=float, default=1.0,
                    help="caption guidance weight w (1 = off): log p(no caption) + w * (log p(prompt) "
                         "- log p(no caption)); twice the decoding work")  # fmt: skip
+    r.add_argument("--guidance-steps", type=int, default=0,
+                   help="caption guidance on the first N token steps only (0 = every step)")  # fmt: skip
     r.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
     r.add_argument("--no-video", action="store_true", help="skip the rendered media")
 
@@ -135,7 +137,7 @@ def _load(args, image):
 def _sampling(args, steps) -> dict:
     return dict(max_steps=steps or args.max_steps, min_steps=steps or 1,
                 temperature=args.temperature, top_k=args.top_k, top_p=args.top_p,
-                guidance=args.guidance)  # fmt: skip
+                guidance=args.guidance, guidance_steps=args.guidance_steps)  # fmt: skip
 
 
 def _generate(args, image, rng):

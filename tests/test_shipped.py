@@ -49,3 +49,15 @@ def test_hvla_run_defaults_to_the_shipped_models(tmp_path):
     with open(os.path.join(out, "report.json")) as f:
         rep = json.load(f)
     assert rep["motion"]["model"] == "text" and "tracking" not in rep
+
+
+def test_hvla_run_guides_the_first_token_steps_only(tmp_path, capsys):
+    out = str(tmp_path / "guided")
+    assert main(["run", "a person waves", "--out", out, "--time", "2s", "--no-physics",
+                 "--no-video", "--guidance", "3", "--guidance-steps", "2"]) == 0  # fmt: skip
+    with open(os.path.join(out, "report.json")) as f:
+        assert json.load(f)["motion"]["frames"] == 40
+    capsys.readouterr()
+    assert main(["run", "a person waves", "--out", out, "--time", "1s", "--no-physics",
+                 "--no-video", "--guidance", "3", "--guidance-steps", "-1"]) == 2  # fmt: skip
+    assert "guidance_steps -1: expected >= 0" in capsys.readouterr().err
