@@ -118,6 +118,16 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
     seen = generate_motions(vlm, texts, np.stack([img, img]), key, max_steps=6, min_steps=6,
                             image_guidance=3.0)  # fmt: skip
     assert [m.shape for m in seen] == [(6, 5), (6, 5)]
+    # guidance on the first 2 token steps: one-shot generation drops the twins (and their
+    # visual tokens, on the context's own batch axis) after them, streaming keeps them
+    from hvla_jax.lm.generation import generate_motion, stream_motion
+
+    ctx = vlm.visual_tokens(img[None])
+    opts = dict(max_steps=6, min_steps=6, context=ctx, guidance=3.0, guidance_steps=2)
+    once = generate_motion(vlm, "kick the ball", key, **opts)
+    streamed = np.concatenate(list(stream_motion(vlm, "kick the ball", key, chunk_steps=3, **opts)))
+    assert once.shape == (6, 5)
+    np.testing.assert_array_equal(once, streamed)
 
     capsys.readouterr()
     np.save(tmp_path / "bad.npy", np.zeros((32, 20, 3), np.uint8))
