@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
                  for n in args.guided_steps]  # fmt: skip
     rows = []
     for name, w, n in settings:
+
         def run(seed, w=w, n=n):
             t0 = time.perf_counter()
             out = generate_answers(lm, prompts, jax.random.PRNGKey(seed), kind="motion",
