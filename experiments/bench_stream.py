@@ -104,8 +104,10 @@ def main():
         rows.append(row)
         print(json.dumps(row))
     dev = jax.devices()[0]
-    print(f"\n{dev.device_kind}: {args.seconds:.0f} s of motion, model {args.lm}, "
-          f"guidance {args.guidance:g}")
+    print(
+        f"\n{dev.device_kind}: {args.seconds:.0f} s of motion, model {args.lm}, "
+        f"guidance {args.guidance:g}"
+    )
     if args.controller:
         print("| chunk (token steps) | first frame (s) | first physics step (s) | whole (s) | "
               "real-time factor |\n| ---: | ---: | ---: | ---: | ---: |")  # fmt: skip

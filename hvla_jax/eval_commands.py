@@ -6,6 +6,8 @@ import argparse
 import json
 import os
 
+from hvla_jax.commands import check_guidance_args
+
 
 def _evaluator_config(args):
     from hvla_jax import config as cfg_lib
@@ -87,10 +89,7 @@ def t2m(args: argparse.Namespace) -> int:
     bad = [t for t in tiers if t not in t2m_tables.TIERS]
     if bad:
         raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
-    if args.guidance < 0:
-        raise ValueError(f"--guidance {args.guidance}: expected a weight of at least 0 (1 = off)")
-    if args.guidance_steps < 0:
-        raise ValueError(f"--guidance-steps {args.guidance_steps}: expected >= 0 (0 = every step)")
+    check_guidance_args(args)
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
     models = load_models(args.model)

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from hvla_jax.commands import check_guidance_args
+
 
 def add_run_parser(sub) -> None:
     r = sub.add_parser(
@@ -222,6 +224,7 @@ def run(args: argparse.Namespace) -> int:
     from hvla_jax import viz
     from hvla_jax.robot import retarget
 
+    check_guidance_args(args)
     resolve_models(args)
     if args.stream and not args.controller:
         raise ValueError("--stream: streams into the controller; give --controller (or ship one)")

@@ -208,7 +208,9 @@ def test_nan_padding_does_not_reach_the_result(walk_result, synthetic_walk):
     r = rt.retarget_batch(joints, lengths, 20.0, FAST)
     mask = np.asarray(walk_result.mask, bool)
     assert np.isfinite(np.asarray(r.qpos)).all()
-    np.testing.assert_allclose(np.asarray(r.qpos)[mask], np.asarray(walk_result.qpos)[mask], atol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(r.qpos)[mask], np.asarray(walk_result.qpos)[mask], atol=1e-4
+    )
 
 
 def test_scale_normalisation_gives_g1_bone_lengths(synthetic_walk):

@@ -60,4 +60,17 @@ def test_hvla_run_guides_the_first_token_steps_only(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", "a person waves", "--out", out, "--time", "1s", "--no-physics",
                  "--no-video", "--guidance", "3", "--guidance-steps", "-1"]) == 2  # fmt: skip
-    assert "guidance_steps -1: expected >= 0" in capsys.readouterr().err
+    assert "--guidance-steps -1: expected >= 0" in capsys.readouterr().err
+
+
+def test_generate_commands_refuse_negative_guidance_before_loading(tmp_path, capsys):
+    nowhere = str(tmp_path / "nowhere")
+    for cmd in (
+        ["generate", "a person waves", "--workdir", nowhere, "--tokenizer", nowhere],
+        ["lm", "generate", "a person waves", "--workdir", nowhere, "--tokenizer", nowhere],
+    ):
+        out = ["--out", str(tmp_path / "m.npz")]
+        assert main(cmd + out + ["--guidance", "-1"]) == 2
+        assert "--guidance -1.0: expected a weight of at least 0" in capsys.readouterr().err
+        assert main(cmd + out + ["--guidance", "3", "--guidance-steps", "-2"]) == 2
+        assert "--guidance-steps -2: expected >= 0" in capsys.readouterr().err

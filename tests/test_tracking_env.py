@@ -125,9 +125,7 @@ def test_reference_state_initialisation(rollout, reference_set):
     assert (start < np.asarray(reference_set.lengths)[clip] - 1).all()
 
 
-def test_training_wrapper_starts_each_new_episode_on_a_new_clip_frame(
-    wrapped_step, reference_set
-):
+def test_training_wrapper_starts_each_new_episode_on_a_new_clip_frame(wrapped_step, reference_set):
     """After an episode ends, the next is a fresh reset: its step count starts at 0 and its
     reference frame stays inside the clip (Playground's default auto-reset kept the old info,
     so every step after the first clip end was scored against the clip's last frame)."""

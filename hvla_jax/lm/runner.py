@@ -247,8 +247,14 @@ def train(
             )
         drop = tcfg.caption_drop if stage == 0 else 0.0
         pools.append(
-            PackedBatches(data, idx or [0], seed=tcfg.seed * 2 + stage, caption_drop=drop,
-                          caption_blank=tcfg.caption_blank, **common)  # fmt: skip
+            PackedBatches(
+                data,
+                idx or [0],
+                seed=tcfg.seed * 2 + stage,
+                caption_drop=drop,
+                caption_blank=tcfg.caption_blank,
+                **common,
+            )  # fmt: skip
             if idx
             else None
         )
