@@ -20,8 +20,11 @@ EXIT_OK, EXIT_BAD_FILE = 0, 1
 MOTION_EXTENSIONS = {".npy": "humanml3d", ".npz": "amass", ".bvh": "bvh"}
 
 
-def check_guidance_args(args: argparse.Namespace) -> None:
-    """Refuse a negative ``--guidance`` or ``--guidance-steps`` before any model loads."""
+def check_sampling_args(args: argparse.Namespace) -> None:
+    """Refuse a negative ``--temperature``, ``--guidance`` or ``--guidance-steps`` before any
+    model loads."""
+    if getattr(args, "temperature", 1.0) < 0:
+        raise ValueError(f"--temperature {args.temperature}: expected >= 0 (0 = greedy)")
     if getattr(args, "guidance", 1.0) < 0:
         raise ValueError(f"--guidance {args.guidance}: expected a weight of at least 0 (1 = off)")
     if getattr(args, "guidance_steps", 0) < 0:

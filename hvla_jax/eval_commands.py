@@ -6,7 +6,7 @@ import argparse
 import json
 import os
 
-from hvla_jax.commands import check_guidance_args
+from hvla_jax.commands import check_sampling_args
 
 
 def _evaluator_config(args):
@@ -89,7 +89,7 @@ def t2m(args: argparse.Namespace) -> int:
     bad = [t for t in tiers if t not in t2m_tables.TIERS]
     if bad:
         raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
-    check_guidance_args(args)
+    check_sampling_args(args)
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
     models = load_models(args.model)

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from hvla_jax.commands import check_guidance_args
+from hvla_jax.commands import check_sampling_args
 
 
 def _config(args: argparse.Namespace):
@@ -59,7 +59,7 @@ def generate(args: argparse.Namespace) -> int:
     from hvla_jax.tokenizer import api
     from hvla_jax.tokenizer.runner import load_tokenizer
 
-    check_guidance_args(args)
+    check_sampling_args(args)
     lm = load_lm(args.workdir)
     tok = load_tokenizer(args.tokenizer)
     if tok.codebook.shape[1] != lm.vocab.num_codes:
@@ -162,7 +162,6 @@ def _load_pair(args):
     from hvla_jax.lm.runner import load_lm
     from hvla_jax.tokenizer.runner import load_tokenizer
 
-    check_guidance_args(args)
     lm = load_lm(args.workdir)
     tok = load_tokenizer(args.tokenizer)
     if tok.codebook.shape[0] != lm.vocab.num_parts or tok.codebook.shape[1] != lm.vocab.num_codes:
@@ -205,7 +204,7 @@ def generate_cli(args: argparse.Namespace) -> int:
     from hvla_jax.lm.generation import answer_to_motion, generate_answers
     from hvla_jax.tokenizer import api
 
-    check_guidance_args(args)
+    check_sampling_args(args)
     context = None
     if getattr(args, "image", None):
         from hvla_jax.vision_commands import load_image, load_pair

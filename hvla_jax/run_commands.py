@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from hvla_jax.commands import check_guidance_args
+from hvla_jax.commands import check_sampling_args
 
 
 def add_run_parser(sub) -> None:
@@ -62,7 +62,8 @@ def add_run_parser(sub) -> None:
     r.add_argument("--time", help="duration, e.g. 4s or 80f")
     r.add_argument("--sim", choices=["mujoco", "mjx"], default="mujoco")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--temperature", type=float, default=1.0)
+    r.add_argument("--temperature", type=float, default=0.7,
+                   help="sampling temperature (0 = greedy); 0.7 gave the shipped model its lowest FID and a higher R-precision than 1 (RESULTS.md)")  # fmt: skip
     r.add_argument("--top-k", type=int, default=0)
     r.add_argument("--top-p", type=float, default=1.0)
     r.add_argument("--guidance", type=float, default=1.0,
@@ -224,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     from hvla_jax import viz
     from hvla_jax.robot import retarget
 
-    check_guidance_args(args)
+    check_sampling_args(args)
     resolve_models(args)
     if args.stream and not args.controller:
         raise ValueError("--stream: streams into the controller; give --controller (or ship one)")

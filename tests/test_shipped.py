@@ -63,7 +63,7 @@ def test_hvla_run_guides_the_first_token_steps_only(tmp_path, capsys):
     assert "--guidance-steps -1: expected >= 0" in capsys.readouterr().err
 
 
-def test_generate_commands_refuse_negative_guidance_before_loading(tmp_path, capsys):
+def test_generate_commands_refuse_negative_sampling_flags_before_loading(tmp_path, capsys):
     nowhere = str(tmp_path / "nowhere")
     for cmd in (
         ["generate", "a person waves", "--workdir", nowhere, "--tokenizer", nowhere],
@@ -74,3 +74,5 @@ def test_generate_commands_refuse_negative_guidance_before_loading(tmp_path, cap
         assert "--guidance -1.0: expected a weight of at least 0" in capsys.readouterr().err
         assert main(cmd + out + ["--guidance", "3", "--guidance-steps", "-2"]) == 2
         assert "--guidance-steps -2: expected >= 0" in capsys.readouterr().err
+        assert main(cmd + out + ["--temperature", "-0.5"]) == 2
+        assert "--temperature -0.5: expected >= 0 (0 = greedy)" in capsys.readouterr().err
