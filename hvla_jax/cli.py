@@ -145,7 +145,8 @@ def _add_lm_parser(sub) -> None:
     gen.add_argument("--num", type=int, default=1)
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--temperature", type=float, default=0.7,
-                     help="sampling temperature (0 = greedy); 0.7 gave the shipped model its lowest FID and a higher R-precision than 1 (RESULTS.md)")  # fmt: skip
+                     help="sampling temperature (0 = greedy); 0.7 gave the shipped model "
+                          "its lowest FID (RESULTS.md)")  # fmt: skip
     gen.add_argument("--top-k", type=int, default=0)
     gen.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass")
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")
@@ -262,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--num", type=int, default=1)
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--temperature", type=float, default=0.7,
-                     help="sampling temperature (0 = greedy); 0.7 gave the shipped model its lowest FID and a higher R-precision than 1 (RESULTS.md)")  # fmt: skip
+                     help="sampling temperature (0 = greedy); 0.7 gave the shipped model "
+                          "its lowest FID (RESULTS.md)")  # fmt: skip
     gen.add_argument("--top-k", type=int, default=0)
     gen.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass")
     gen.add_argument("--max-steps", type=int, default=50, help="token steps (4 frames each)")

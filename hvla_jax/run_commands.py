@@ -63,7 +63,8 @@ def add_run_parser(sub) -> None:
     r.add_argument("--sim", choices=["mujoco", "mjx"], default="mujoco")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--temperature", type=float, default=0.7,
-                   help="sampling temperature (0 = greedy); 0.7 gave the shipped model its lowest FID and a higher R-precision than 1 (RESULTS.md)")  # fmt: skip
+                   help="sampling temperature (0 = greedy); 0.7 gave the shipped model "
+                        "its lowest FID (RESULTS.md)")  # fmt: skip
     r.add_argument("--top-k", type=int, default=0)
     r.add_argument("--top-p", type=float, default=1.0)
     r.add_argument("--guidance", type=float, default=1.0,
