@@ -25,6 +25,9 @@ stamp() { echo "[$SECONDS s] $*"; }
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD
 export MUJOCO_GL=egl
+# A warm machine keeps /tmp between calls: a resumed train stage then loads its epoch's
+# compiled program instead of compiling it again (ppo._fixed_randomization keeps it the same).
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 python3 -c "import jax, mujoco, brax; print('jax', jax.__version__, 'mujoco', mujoco.__version__, 'brax', brax.__version__, jax.devices())"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 wd=/tmp/controller

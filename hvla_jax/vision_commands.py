@@ -7,6 +7,8 @@ import itertools
 import json
 import os
 
+from hvla_jax.commands import check_sampling_args
+
 
 def add_vision_parser(sub) -> None:
     v = sub.add_parser("vision", help="egocentric vision tasks: scenes, data, fine-tuning")
@@ -187,9 +189,11 @@ def eval_vision(args: argparse.Namespace) -> int:
     from hvla_jax.vision import evaluate as ve
     from hvla_jax.vision.runner import open_split
 
-    for flag, w in (("--guidance", args.guidance), ("--image-guidance", args.image_guidance)):
-        if w < 0:
-            raise ValueError(f"{flag} {w}: expected a weight of at least 0 (1 = off)")
+    check_sampling_args(args)
+    if args.image_guidance < 0:
+        raise ValueError(
+            f"--image-guidance {args.image_guidance}: expected a weight of at least 0 (1 = off)"
+        )
     if args.guidance != 1.0 and args.image_guidance != 1.0:
         raise ValueError("--guidance and --image-guidance: guide on one of them (the other 1)")
     vlm, tok = load_pair(args.workdir, args.tokenizer)

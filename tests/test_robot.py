@@ -272,7 +272,8 @@ def test_streamed_retargeting_carries_its_warm_start_across_chunks(synthetic_wal
             parts.append(q), errs.append(e)
         return state, np.concatenate(parts), np.concatenate(errs)
 
-    state, q, err = stream([0, 7, 9, 33, len(clip)])
+    # chunks of 7, 2, 23, 24 and 4 frames: padded to 8 or 24 (two compiled shapes)
+    state, q, err = stream([0, 7, 9, 32, 56, len(clip)])
     _, q1, err1 = stream([0, len(clip)])
     assert q.shape == (len(clip), g1.NQ) and int(state.frames) == len(clip)
     fk = lambda q: np.asarray(kin.keypoints(kin.g1_tree(), jnp.asarray(q)))  # noqa: E731

@@ -166,6 +166,19 @@ def test_domain_randomisation_is_pure_and_batched(env):
     )
 
 
+def test_training_randomises_physics_from_the_config_seed_not_brax_keys(env):
+    """Brax hands the randomiser keys from a seed that moves on with each resumed call; the
+    training randomiser draws its own from ppo.seed, so every call of a run trains on the same
+    physics (and compiles the same epoch)."""
+    brax_keys = [jax.random.split(jax.random.PRNGKey(s), 4) for s in (0, 1024)]
+    a, b = (ppo._fixed_randomization(env.mjx_model, k, seed=7)[0] for k in brax_keys)
+    np.testing.assert_array_equal(np.asarray(a.body_mass), np.asarray(b.body_mass))
+    c, _ = ppo._fixed_randomization(env.mjx_model, brax_keys[0], seed=8)
+    assert a.body_mass.shape == (4, env.mj_model.nbody)
+    assert not np.array_equal(np.asarray(a.body_mass), np.asarray(c.body_mass))
+    assert len(np.unique(np.asarray(a.body_mass)[:, 1])) == 4  # the 4 slots still differ
+
+
 def test_registry():
     assert "G1Tracking" in envs.names
     assert envs.default_config("G1Tracking").sim_dt == 0.004

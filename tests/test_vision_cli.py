@@ -34,6 +34,16 @@ def pipeline(tmp_path_factory):
     return root, tok, lm, vis
 
 
+@pytest.fixture(scope="module")
+def cli_run(pipeline):
+    """The adapter trained by ``hvla vision train`` (the run the killed one must reproduce)."""
+    root, tok, lm, vis = pipeline
+    work = str(root / "v_cli")
+    assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data", vis,
+                 "--tokenizer", tok, "--lm", lm, "--workdir", work, "--no-progress"]) == 0  # fmt: skip
+    return work
+
+
 def _cfg(lm, **train):
     cfg = get_config()
     return dataclasses.replace(
@@ -41,13 +51,14 @@ def _cfg(lm, **train):
     )
 
 
-def test_killed_run_resumes_to_the_same_state_and_keeps_the_lm_frozen(pipeline):
+def test_killed_run_resumes_to_the_same_state_and_keeps_the_lm_frozen(pipeline, cli_run):
     from hvla_jax.lm.runner import load_lm
     from hvla_jax.vision import runner
 
     root, tok, lm, vis = pipeline
     cfg = _cfg(lm)
-    full, _ = runner.train(cfg, vis, tok, str(root / "v_full"), progress=False, tensorboard=False)
+    # the uninterrupted run, finished by the CLI: train() loads it instead of training again
+    full, _ = runner.train(cfg, vis, tok, cli_run, progress=False, tensorboard=False)
     killed = str(root / "v_killed")
     runner.train(cfg, vis, tok, killed, progress=False, stop_at=10, tensorboard=False)
     resumed, ev = runner.train(cfg, vis, tok, killed, progress=False, tensorboard=False)
@@ -64,11 +75,9 @@ def test_killed_run_resumes_to_the_same_state_and_keeps_the_lm_frozen(pipeline):
         runner.train(other, vis, tok, killed, progress=False, tensorboard=False)
 
 
-def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
+def test_cli_train_eval_and_generate_with_an_image(pipeline, cli_run, tmp_path, capsys):
     root, tok, lm, vis = pipeline
-    work = str(root / "v_cli")
-    assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data", vis,
-                 "--tokenizer", tok, "--lm", lm, "--workdir", work, "--no-progress"]) == 0  # fmt: skip
+    work = cli_run
     out = str(tmp_path / "table")
     assert main(["eval", "vision", "--workdir", work, "--data", vis, "--tokenizer", tok,
                  "--out", out, "--batch-size", "8", "--no-progress"]) == 0  # fmt: skip
@@ -140,6 +149,9 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, tmp_path, capsys):
     assert main(["eval", "vision", "--workdir", work, "--data", vis, "--tokenizer", tok,
                  "--out", out, "--image-guidance", "-1"]) == 2  # fmt: skip
     assert "--image-guidance -1.0: expected a weight of at least 0" in capsys.readouterr().err
+    assert main(["eval", "vision", "--workdir", work, "--data", vis, "--tokenizer", tok,
+                 "--out", out, "--temperature", "-0.5"]) == 2  # fmt: skip
+    assert "--temperature -0.5: expected >= 0" in capsys.readouterr().err
     assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data",
                  str(tmp_path / "nowhere"), "--tokenizer", tok, "--lm", lm, "--workdir",
                  str(tmp_path / "w2"), "--no-progress"]) == 2  # fmt: skip
@@ -166,17 +178,13 @@ def test_measured_quantities_are_medians_over_finite_values():
     assert "| jump_over | foot_clearance | 0.2 | 0.2 | 0.2 | — |" in md
 
 
-def test_hvla_run_from_a_scene_writes_the_report(pipeline, tmp_path):
+def test_hvla_run_from_a_scene_writes_the_report(pipeline, cli_run, tmp_path):
     from hvla_jax.run_commands import infer_task
 
     assert infer_task("kick the ball") == "kick"
     assert infer_task("please wave to the person over there") == "wave"
     root, tok, lm, vis = pipeline
-    work = str(root / "v_cli")  # trained by the test above, or now
-    if not os.path.isdir(os.path.join(work, "checkpoints")):
-        assert main(["vision", "train", "--config", "experiments/vision_ci_tiny.py", "--data",
-                     vis, "--tokenizer", tok, "--lm", lm, "--workdir", work,
-                     "--no-progress"]) == 0  # fmt: skip
+    work = cli_run
     out = str(tmp_path / "run")
     assert main(["run", "kick the ball", "--scene", "5", "--model", work, "--tokenizer", tok,
                  "--out", out, "--time", "2s", "--no-physics"]) == 0  # fmt: skip
@@ -194,7 +202,7 @@ def test_hvla_run_from_a_scene_writes_the_report(pipeline, tmp_path):
                  "--out", out]) == 2  # fmt: skip
 
 
-def test_exported_models_load_like_their_work_directories(pipeline, tmp_path):
+def test_exported_models_load_like_their_work_directories(pipeline, cli_run, tmp_path):
     """``hvla export``: params-only copies that every loader reads as it reads the work
     directory (bit-identical parameters); a vision export refuses another language model."""
     from hvla_jax import shipped
@@ -205,8 +213,7 @@ def test_exported_models_load_like_their_work_directories(pipeline, tmp_path):
     from hvla_jax.vision import runner
 
     root, tok, lm, vis = pipeline
-    work = str(root / "v_export")
-    runner.train(_cfg(lm), vis, tok, work, progress=False, tensorboard=False)
+    work = cli_run
     e = {k: str(tmp_path / k) for k in ("tok", "lm", "vision")}
     assert main(["export", "--workdir", tok, "--out", e["tok"]]) == 0
     assert main(["export", "--workdir", lm, "--out", e["lm"]]) == 0

@@ -631,6 +631,21 @@ def _epoch_plan(p: PPOConfig, done: int) -> tuple[int, int, int]:
     return epochs * k * unit, epochs + 1, k * unit
 
 
+def _fixed_randomization(model, rng: jax.Array, *, seed: int):
+    """:func:`tracking_env.domain_randomize` with keys drawn from ``ppo.seed`` alone.
+
+    Brax draws the randomisation keys (one per environment slot, once per ``train`` call) from
+    the seed it is given, which moves on with each resumed call. Drawn from the config's seed
+    instead, every call of a resumed run trains on the same randomised physics, as one
+    uninterrupted run does; and since the batched model is a constant of the compiled epoch,
+    a resumed call compiles the same program as the call before (a persistent compilation
+    cache then skips the compile).
+    """
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), jax.process_index())  # one set per host
+    keys = jax.random.split(key, rng.shape[0])
+    return te.domain_randomize(model, keys)
+
+
 def _check_ppo(p: PPOConfig) -> None:
     if p.batch_size * p.num_minibatches % p.num_envs:
         raise ValueError(
@@ -747,7 +762,11 @@ def train_controller(
         eval_references = eval_references if eval_references is not None else loaded["eval"]
     env = make_env(cfg.env, references)
     eval_env = make_env(cfg.env, eval_references, evaluation=True)
-    randomizer = te.domain_randomize if cfg.env.domain_randomization else None
+    randomizer = (
+        functools.partial(_fixed_randomization, seed=p.seed)
+        if cfg.env.domain_randomization
+        else None
+    )
 
     history: list[tuple[int, dict[str, float]]] = []
 

@@ -254,7 +254,7 @@ def train(
                 caption_drop=drop,
                 caption_blank=tcfg.caption_blank,
                 **common,
-            )  # fmt: skip
+            )
             if idx
             else None
         )
