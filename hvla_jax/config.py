@@ -200,6 +200,9 @@ class LMTrainConfig:
       whose caption is emptied (the instruction and answer kept), so that the model also learns
       the unconditional answer that classifier-free caption guidance
       (``hvla eval t2m --guidance``) extrapolates from; 0.1 is the usual choice, 0 = off.
+    caption_gain_clips: at each evaluation, ``eval/caption_gain`` (does the model read the
+      caption? :mod:`hvla_jax.lm.probe`) is measured on this many held-out captioned clips;
+      0 skips it (it costs two forward passes over those clips).
     """
 
     low_quality_steps: int = 2000
@@ -228,6 +231,7 @@ class LMTrainConfig:
     log_every: int = 50
     eval_every: int = 500
     eval_batches: int = 4
+    caption_gain_clips: int = 64
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
 

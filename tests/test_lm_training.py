@@ -138,6 +138,10 @@ def test_empty_high_quality_pool_is_a_clear_error(token_data, tmp_path):
     )
     with pytest.raises(ValueError, match=r"lm_train.high_quality = \['mocap'\].*synthetic"):
         runner.train(cfg, token_data, str(tmp_path / "w"), progress=False, tensorboard=False)
+    bad = dataclasses.replace(cfg.lm_train, high_quality=("synthetic",), caption_gain_clips=-1)
+    with pytest.raises(ValueError, match="lm_train.caption_gain_clips: expected a count >= 0"):
+        runner.train(dataclasses.replace(cfg, lm_train=bad), token_data, str(tmp_path / "g"),
+                     progress=False, tensorboard=False)  # fmt: skip
 
 
 @pytest.mark.parametrize("kind", ["motion", "state", "track", "time", "caption"])
@@ -246,14 +250,15 @@ def _smollm2_path():
 
 def test_pretrained_start_from_smollm2(token_data, tmp_path):
     """lm_train.init: SmolLM2's shape and tokenizer, the vocabulary grown by the motion tokens,
-    a training step, and a work directory that loads again."""
+    a training step, and a work directory that loads again. (The caption-gain probe, two
+    forward passes of the 135M model, is off: test_lm_probe and the tiny runs cover it.)"""
     from third_party_models.text_tokenizer import load_gguf_tokenizer
 
     path = _smollm2_path()
     cfg = get_config()
     cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(
         cfg.lm_train, init=path, learning_rate=2e-5, low_quality_steps=1, high_quality_steps=0,
-        batch_size=1, seq_len=128, eval_batches=1, eval_every=1))  # fmt: skip
+        batch_size=1, seq_len=128, eval_batches=1, eval_every=1, caption_gain_clips=0))  # fmt: skip
     state, ev = runner.train(
         cfg, token_data, str(tmp_path / "w"), progress=False, tensorboard=False
     )
@@ -263,7 +268,7 @@ def test_pretrained_start_from_smollm2(token_data, tmp_path):
     assert lm.vocab.text_size == text.vocab_size == 49152
     assert lm.cfg.vocab_size == lm.vocab.size > 49152
     assert lm.text.encode("a person waves") == text.encode("a person waves")
-    assert np.isfinite(ev["loss"])
+    assert np.isfinite(ev["loss"]) and "caption_gain" not in ev
 
 
 _MULTI = """

@@ -221,15 +221,139 @@ def gguf_unpermute(w: np.ndarray, n_head: int) -> np.ndarray:
     )
 
 
-def gguf_metadata(reader: Any) -> dict[str, Any]:
-    """Every scalar/string/array field of a GGUFReader as Python values."""
-    out = {}
-    for key, field in reader.fields.items():
+# GGUF value types (llama.cpp's gguf.md): scalars by numpy dtype; 8 is a string, 9 an array.
+_GGUF_SCALARS = {0: "u1", 1: "i1", 2: "u2", 3: "i2", 4: "u4", 5: "i4", 6: "f4", 7: "?",
+                 10: "u8", 11: "i8", 12: "f8"}  # fmt: skip
+_GGUF_STRING, _GGUF_ARRAY = 8, 9
+# tensor types stored as typed numbers (the rest are quantised blocks read as bytes), as
+# gguf.GGUFReader gives them to gguf.quants.dequantize
+_GGUF_TYPED = {0: "f4", 1: "f2", 24: "i1", 25: "i2", 26: "i4", 27: "i8", 28: "f8"}
+
+
+@dataclasses.dataclass(frozen=True)
+class GGUFTensor:
+    """One tensor of a GGUF file. shape: ggml's ``ne`` (innermost first); data: a read-only
+    view of the file, numpy shape ``ne`` reversed (typed for F32/F16/ints, uint8 block bytes
+    with the last axis in bytes for quantised types), as ``gguf.quants.dequantize`` takes."""
+
+    name: str
+    tensor_type: int
+    shape: tuple[int, ...]
+    data: np.ndarray
+
+
+def read_gguf(path: str, *, tensors: bool = True) -> tuple[dict[str, Any], dict[str, GGUFTensor]]:
+    """(metadata, tensors by name) of a little-endian GGUF file (versions 2 and 3).
+
+    The metadata values are Python values (str, int, float, bool, lists of them). Tensor data
+    are memory-mapped, not read. A direct parse: ``gguf.GGUFReader`` makes a numpy view per
+    string, which takes 10-15 s on a 2-core CPU for SmolLM2's 100k vocabulary strings; this
+    takes well under a second. ``tensors=False`` reads the metadata only.
+    """
+    import mmap
+    import struct
+
+    def bad(what: str) -> ValueError:
+        return ValueError(f"{path}: not a readable GGUF file: {what}")
+
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: no such GGUF file")
+    with open(path, "rb") as f:
         try:
-            out[key] = field.contents()
-        except Exception:  # fields gguf cannot decode are not ones we read
-            continue
-    return out
+            buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError:  # an empty file
+            raise bad("the file is empty") from None
+    try:
+        if buf[:4] != b"GGUF":
+            raise bad(f"magic {bytes(buf[:4])!r}, expected b'GGUF'")
+        (version,) = struct.unpack_from("<I", buf, 4)
+        if version & 0xFFFF == 0:
+            raise bad("big-endian GGUF files are not supported")
+        if version not in (2, 3):
+            raise bad(f"version {version}, expected 2 or 3")
+        n_tensors, n_kv = struct.unpack_from("<QQ", buf, 8)
+        off = 24
+
+        def string() -> str:
+            nonlocal off
+            (n,) = struct.unpack_from("<Q", buf, off)
+            if off + 8 + n > len(buf):
+                raise bad(f"a string at byte {off} runs past the end of the file")
+            out = buf[off + 8 : off + 8 + n].decode("utf-8", errors="replace")
+            off += 8 + n
+            return out
+
+        def value(vtype: int) -> Any:
+            nonlocal off
+            if vtype == _GGUF_STRING:
+                return string()
+            if vtype == _GGUF_ARRAY:
+                etype, count = struct.unpack_from("<IQ", buf, off)
+                off += 12
+                if etype in _GGUF_SCALARS:  # a numeric array in one read
+                    dt = np.dtype("<" + _GGUF_SCALARS[etype])
+                    if off + count * dt.itemsize > len(buf):
+                        raise bad(f"an array at byte {off} runs past the end of the file")
+                    arr = np.frombuffer(buf, dt, count, off)
+                    off += count * dt.itemsize
+                    return arr.tolist()
+                return [value(etype) for _ in range(count)]
+            if vtype not in _GGUF_SCALARS:
+                raise bad(f"metadata value type {vtype} at byte {off}")
+            dt = np.dtype("<" + _GGUF_SCALARS[vtype])
+            x = np.frombuffer(buf, dt, 1, off)[0].item()
+            off += dt.itemsize
+            return x
+
+        meta: dict[str, Any] = {}
+        for _ in range(n_kv):
+            key = string()
+            (vtype,) = struct.unpack_from("<I", buf, off)
+            off += 4
+            meta[key] = value(vtype)
+        if not tensors:
+            return meta, {}
+        import gguf  # the block sizes of the quantised types
+
+        infos = []
+        for _ in range(n_tensors):
+            name = string()
+            (n_dims,) = struct.unpack_from("<I", buf, off)
+            dims = struct.unpack_from(f"<{n_dims}Q", buf, off + 4)
+            ttype, t_off = struct.unpack_from("<IQ", buf, off + 4 + 8 * n_dims)
+            off += 4 + 8 * n_dims + 12
+            infos.append((name, tuple(int(d) for d in dims), int(ttype), int(t_off)))
+    except struct.error as e:
+        raise bad(f"truncated ({e})") from None
+    finally:
+        buf.close()
+    align = int(meta.get("general.alignment", 32))
+    if align <= 0 or align & (align - 1):
+        raise bad(f"general.alignment {align}: expected a power of two")
+    start = off + (-off % align)
+    data = np.memmap(path, mode="r")
+    out: dict[str, GGUFTensor] = {}
+    for name, dims, ttype, t_off in infos:
+        if name in out:
+            raise bad(f"tensor {name!r} appears twice")
+        try:
+            qtype = gguf.GGMLQuantizationType(ttype)
+        except ValueError:
+            raise bad(f"tensor {name!r}: unknown tensor type {ttype}") from None
+        block, type_size = gguf.GGML_QUANT_SIZES[qtype]
+        n_elems = int(np.prod(dims, dtype=np.int64))
+        n_bytes = n_elems * type_size // block
+        lo = start + t_off
+        if lo + n_bytes > len(data):
+            raise bad(f"tensor {name!r} runs past the end of the file")
+        shape = tuple(reversed(dims))
+        raw = data[lo : lo + n_bytes]
+        if ttype in _GGUF_TYPED:
+            arr = raw.view("<" + _GGUF_TYPED[ttype]).reshape(shape)
+        else:
+            arr = raw.reshape(*shape[:-1], shape[-1] // block * type_size)
+        out[name] = GGUFTensor(name, qtype, dims, arr)
+    return meta, out
 
 
 def _f32_value(x: float) -> float:
@@ -289,11 +413,7 @@ def load_gguf(path: str, **cfg_overrides: Any) -> tuple[dict, LMConfig]:
     """
     import gguf
 
-    if not os.path.isfile(path):
-        raise ValueError(f"{path}: no such GGUF file")
-    reader = gguf.GGUFReader(path)
-    meta = gguf_metadata(reader)
-    tensors = {t.name: t for t in reader.tensors}
+    meta, tensors = read_gguf(path)
     cfg = config_from_gguf(meta, set(tensors), **cfg_overrides)
 
     to_gguf = {v: k for k, v in _GGUF_TOP_NAMES.items()}

@@ -17,7 +17,6 @@ tokens (motion codes, tags) at ids ``vocab_size ...``, matching
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -141,7 +140,7 @@ class TextTokenizer:
 
 
 def tokenizer_from_gguf_metadata(meta: Mapping[str, Any]) -> TextTokenizer:
-    """A TextTokenizer from GGUF metadata (as :func:`llama_import.gguf_metadata` returns)."""
+    """A TextTokenizer from GGUF metadata (as :func:`llama_import.read_gguf` returns)."""
     model = meta.get("tokenizer.ggml.model")
     if model != "gpt2":
         raise ValueError(
@@ -168,10 +167,6 @@ def tokenizer_from_gguf_metadata(meta: Mapping[str, Any]) -> TextTokenizer:
 
 def load_gguf_tokenizer(path: str) -> TextTokenizer:
     """The text tokenizer of a GGUF file."""
-    import gguf
+    from third_party_models.llama_import import read_gguf
 
-    from third_party_models.llama_import import gguf_metadata
-
-    if not os.path.isfile(path):
-        raise ValueError(f"{path}: no such GGUF file")
-    return tokenizer_from_gguf_metadata(gguf_metadata(gguf.GGUFReader(path)))
+    return tokenizer_from_gguf_metadata(read_gguf(path, tensors=False)[0])

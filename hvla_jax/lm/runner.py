@@ -72,9 +72,9 @@ CONSOLE_KEYS = (
     "train/mfu",
 )
 # eval/caption_gain: the caption-to-motion answers' prompt-swap gain (hvla_jax.lm.probe) on
-# this many held-out captioned clips, nats per answer token (0: the text is not read)
+# lm_train.caption_gain_clips held-out captioned clips, nats per answer token (0: the text
+# is not read)
 CAPTION_SUBTASK = "caption_to_motion/plain"
-GAIN_CLIPS = 64
 # Dense bf16 peak FLOP/s by device kind, for model-FLOPs utilisation (None: not reported).
 PEAK_FLOPS = {"H100": 989e12, "H200": 989e12, "A100": 312e12}
 
@@ -169,6 +169,10 @@ def train(
     stop_at: leave after this step without a final save, as a killed run would (tests).
     """
     tcfg = cfg.lm_train
+    if tcfg.caption_gain_clips < 0:
+        raise ValueError(
+            f"lm_train.caption_gain_clips: expected a count >= 0, got {tcfg.caption_gain_clips}"
+        )
     data = TokenDataset(token_data)
     rng = jax.random.PRNGKey(tcfg.seed)
     os.makedirs(workdir, exist_ok=True)
@@ -267,7 +271,8 @@ def train(
     # one process only (its rows are host arrays, its losses read back whole)
     gain_clips = []
     if jax.process_count() == 1:
-        gain_clips = [data.clip(i) for i in held_out if data.index[i]["captions"]][:GAIN_CLIPS]
+        captioned = [i for i in held_out if data.index[i]["captions"]]
+        gain_clips = [data.clip(i) for i in captioned[: tcfg.caption_gain_clips]]
 
     tx = make_optimizer(tcfg)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(lm_cfg, rng))
