@@ -23,6 +23,7 @@ import pytest
 
 from hvla_jax.control import evaluate, ppo
 from hvla_jax.control import references as refs
+from hvla_jax.control import tracking_env as te
 from hvla_jax.errors import CheckpointError
 from hvla_jax.robot import g1
 
@@ -73,20 +74,35 @@ def runs(tmp_path_factory, clips, compile_cache):
     train, held_out = clips
     workdir = str(tmp_path_factory.mktemp("controller") / "run")
     logged1, logged2, start_params = [], [], []
-    r1 = ppo.train_controller(
-        tiny_config(), workdir, references=train, eval_references=held_out,
-        progress_fn=lambda s, m: logged1.append((s, dict(m))),
-    )  # fmt: skip
-    run1_dir = workdir + "_after_run1"
-    shutil.copytree(workdir, run1_dir)
-    r2 = ppo.train_controller(
-        tiny_config(num_timesteps=2 * STEPS), workdir, references=train,
-        eval_references=held_out, progress_fn=lambda s, m: logged2.append((s, dict(m))),
-        policy_params_fn=lambda s, p: start_params.append((s, jax.device_get(p))),
-    )  # fmt: skip
+    # the keys each call randomises the physics with (tracking_env.domain_randomize's rng)
+    rand_keys: list[list[np.ndarray]] = [[], []]
+    real_randomize = te.domain_randomize
+
+    def spy(call):
+        def randomize(model, rng):
+            rand_keys[call].append(_raw_keys(rng))
+            return real_randomize(model, rng)
+
+        return randomize
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(te, "domain_randomize", spy(0))
+        r1 = ppo.train_controller(
+            tiny_config(), workdir, references=train, eval_references=held_out,
+            progress_fn=lambda s, m: logged1.append((s, dict(m))),
+        )  # fmt: skip
+        run1_dir = workdir + "_after_run1"
+        shutil.copytree(workdir, run1_dir)
+        mp.setattr(te, "domain_randomize", spy(1))
+        r2 = ppo.train_controller(
+            tiny_config(num_timesteps=2 * STEPS), workdir, references=train,
+            eval_references=held_out, progress_fn=lambda s, m: logged2.append((s, dict(m))),
+            policy_params_fn=lambda s, p: start_params.append((s, jax.device_get(p))),
+        )  # fmt: skip
     return {
         "workdir": workdir, "run1_dir": run1_dir, "r1": r1, "r2": r2,
         "logged1": logged1, "logged2": logged2, "start_params": start_params,
+        "rand_keys": rand_keys,
     }  # fmt: skip
 
 
@@ -94,6 +110,11 @@ def runs(tmp_path_factory, clips, compile_cache):
 def evaluation(runs, clips):
     env, policy, info = evaluate.load_for_eval(runs["workdir"], references=clips[1])
     return env, policy, info, evaluate.evaluate(env, policy)
+
+
+def _raw_keys(k) -> np.ndarray:
+    """uint32 key data of typed or raw (Brax's) PRNG keys."""
+    return np.asarray(jax.random.key_data(k) if jax.dtypes.issubdtype(k.dtype, jax.dtypes.prng_key) else k)  # fmt: skip
 
 
 def _count(c) -> int:
@@ -140,6 +161,19 @@ def test_second_run_starts_from_first_runs_params_and_step(runs):
     assert not _leaves_equal(r2.params[1], r1.params[1])
     # The normaliser's observation count grew across the two runs.
     assert _count(r2.params[0].count) > _count(r1.params[0].count) > 0
+
+
+def test_both_calls_randomise_the_physics_from_the_config_seed(runs):
+    """train_controller hands Brax ppo._fixed_randomization: the resumed call trains on the
+    physics the first call did (and so compiles the same epoch), drawn from ppo.seed, although
+    Brax's own key moves on with the step count."""
+    first, second = runs["rand_keys"]
+    assert first and len(first) == len(second)
+    for a, b in zip(first, second, strict=True):
+        np.testing.assert_array_equal(a, b)
+    seed = tiny_config().ppo.seed
+    want = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 0), first[0].shape[0])
+    np.testing.assert_array_equal(first[0], _raw_keys(want))
 
 
 def test_a_finished_run_loads_instead_of_training(runs, clips):

@@ -197,9 +197,9 @@ def test_position_loss_has_finite_gradients_where_reconstruction_is_exact():
     cfg = dataclasses.replace(TINY, position_weight=1.0)
     x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 16, 93)), jnp.float32)
     st = T.init_state(cfg, TINY_TRAIN, x, jax.random.PRNGKey(0))
-    grads = jax.grad(lambda p: T.loss_fn(p, st.vq, x, cfg, jnp.zeros(93), jnp.ones(93), 20.0)[0])(
-        st.params
-    )
+    # jitted: op by op, this gradient took 37 s on a 2-core CPU
+    loss = lambda p: T.loss_fn(p, st.vq, x, cfg, jnp.zeros(93), jnp.ones(93), 20.0)[0]  # noqa: E731
+    grads = jax.jit(jax.grad(loss))(st.params)
     assert all(np.isfinite(np.asarray(a)).all() for a in jax.tree_util.tree_leaves(grads))
 
 

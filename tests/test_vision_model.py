@@ -241,7 +241,8 @@ def test_position_tokens_carry_the_predicted_position_to_the_cross_attention():
     np.testing.assert_allclose(np.asarray(la), np.asarray(lb), atol=1e-5)
     # the answer loss reaches the position tokens' MLP and, through the prediction, the head
     batch = dict(_batch([0, 1]), images=img, target_position=jnp.zeros((2, 3)))
-    grads = jax.grad(lambda p: vt.loss_fn(p, CFG, vc, batch)[0])(params)
+    # jitted: op by op, this gradient took 36 s on a 2-core CPU
+    grads = jax.jit(jax.grad(lambda p: vt.loss_fn(p, CFG, vc, batch)[0]))(params)
     assert float(optax.global_norm(grads["vision"]["where"])) > 0
     assert float(optax.global_norm(grads["vision"]["position"])) > 0
 

@@ -99,10 +99,19 @@ def make_model(cfg: TokenizerConfig) -> nn.Module:
 
 
 def init_state(cfg: TokenizerConfig, tcfg: TokenizerTrainConfig, x_init, rng) -> TrainState:
-    """Parameters from ``rng``; codebooks seeded from the encoder outputs of x_init [B, T, 93]."""
+    """Parameters from ``rng``; codebooks seeded from the encoder outputs of x_init [B, T, 93].
+
+    Jitted (the configs static): op by op, Flax's init of the five encoders and decoders took
+    about 22 s on a 2-core CPU; compiled, 15 s once and then a persistent compilation cache's
+    load. The values are the same bit for bit."""
+    return _init_state(cfg, tcfg, jnp.asarray(x_init), rng)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _init_state(cfg: TokenizerConfig, tcfg: TokenizerTrainConfig, x_init, rng) -> TrainState:
     model = make_model(cfg)
     k_params, k_codes, k_state = jax.random.split(rng, 3)
-    streams = to_streams(jnp.asarray(x_init), cfg)
+    streams = to_streams(x_init, cfg)
     params = model.init(k_params, streams)["params"]
     z = model.apply({"params": params}, streams, method="encode")
     p, b, t, d = z.shape
