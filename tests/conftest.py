@@ -24,6 +24,29 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 import numpy as np
 import pytest
 
+# With `-n 2 --dist loadfile` each test file runs whole on one worker, and a worker takes the
+# next file when it is almost done. Started longest first (seconds of test time in the
+# README's command on the 2-core CPU, 2026-12-18: controller 819, tokenizer 478, vision model
+# 473, vision CLI 416, ...), the two workers finish close together instead of one waiting on
+# a long file picked up last. The rest follow in collection order.
+LONGEST_FIRST = (
+    "test_controller.py", "test_tokenizer.py", "test_vision_model.py", "test_vision_cli.py",
+    "test_lm_cli.py", "test_lm_training.py", "test_robot.py", "test_evaluator.py",
+    "test_tracking_env.py", "test_shipped.py", "test_lm_model.py", "test_notebook.py",
+)  # fmt: skip
+
+
+def pytest_configure(config):
+    # pytest-xdist orders the files by their number of tests unless told not to
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: in-file order kept
+
+
 # A standing pose facing +x (y is the subject's left), metres, z up, in skeleton order.
 REST_POSE = np.array(
     [
