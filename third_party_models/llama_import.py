@@ -247,8 +247,8 @@ def read_gguf(path: str, *, tensors: bool = True) -> tuple[dict[str, Any], dict[
 
     The metadata values are Python values (str, int, float, bool, lists of them). Tensor data
     are memory-mapped, not read. A direct parse: ``gguf.GGUFReader`` makes a numpy view per
-    string, which takes 10-15 s on a 2-core CPU for SmolLM2's 100k vocabulary strings; this
-    takes well under a second. ``tensors=False`` reads the metadata only.
+    string, 8.5 s on a 2-core CPU for SmolLM2's ~100k vocabulary strings; this takes 0.24 s.
+    ``tensors=False`` reads the metadata only.
     """
     import mmap
     import struct
