@@ -357,7 +357,10 @@ def test_read_gguf_agrees_with_ggufs_own_reader(tmp_path):
         ("magic.gguf", b"GGML" + data[4:], "magic"),
         ("short.gguf", data[:300], "truncated|past the end"),
         ("cut.gguf", data[:-100], "tensor 'c' runs past the end"),
-    ]:
+        # a vocabulary string that is not UTF-8 is refused, not read with a replacement mark
+        ("utf8.gguf", data.replace("Ġthe".encode(), b"\xff\xa0the", 1),
+         "'tokenizer.ggml.tokens' holds a string that is not UTF-8"),
+    ]:  # fmt: skip
         (tmp_path / name).write_bytes(content)
         with pytest.raises(ValueError, match=match) as e:
             llama_import.read_gguf(str(tmp_path / name))

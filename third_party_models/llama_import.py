@@ -279,7 +279,7 @@ def read_gguf(path: str, *, tensors: bool = True) -> tuple[dict[str, Any], dict[
             (n,) = struct.unpack_from("<Q", buf, off)
             if off + 8 + n > len(buf):
                 raise bad(f"a string at byte {off} runs past the end of the file")
-            out = buf[off + 8 : off + 8 + n].decode("utf-8", errors="replace")
+            out = buf[off + 8 : off + 8 + n].decode("utf-8")  # a bad byte: UnicodeDecodeError
             off += 8 + n
             return out
 
@@ -310,7 +310,10 @@ def read_gguf(path: str, *, tensors: bool = True) -> tuple[dict[str, Any], dict[
             key = string()
             (vtype,) = struct.unpack_from("<I", buf, off)
             off += 4
-            meta[key] = value(vtype)
+            try:
+                meta[key] = value(vtype)
+            except UnicodeDecodeError:
+                raise bad(f"metadata {key!r} holds a string that is not UTF-8") from None
         if not tensors:
             return meta, {}
         import gguf  # the block sizes of the quantised types
@@ -325,6 +328,8 @@ def read_gguf(path: str, *, tensors: bool = True) -> tuple[dict[str, Any], dict[
             infos.append((name, tuple(int(d) for d in dims), int(ttype), int(t_off)))
     except struct.error as e:
         raise bad(f"truncated ({e})") from None
+    except UnicodeDecodeError:
+        raise bad(f"a key or tensor name near byte {off} is not UTF-8") from None
     finally:
         buf.close()
     align = int(meta.get("general.alignment", 32))
