@@ -6,7 +6,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from hvla_jax.cli import main
 from tests.conftest import turning_walk
@@ -94,7 +93,6 @@ def test_user_errors_print_one_line_without_traceback(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr and "missing info.json" in r.stderr
 
 
-@pytest.mark.slow
 def test_quickstart_runs_on_the_embedded_data(tmp_path):
     out = tmp_path / "qs"
     assert main(["quickstart", "--out", str(out), "--num-clips", "30", "--render", "2"]) == 0

@@ -422,6 +422,9 @@ def test_run_tracks_a_new_motion_with_the_trained_policy(runs, tmp_path):
     assert os.path.getsize(plot) > 0
 
 
+# full suite only: `hvla eval vision --controller` end to end; its parts
+# (retargeting, CPU MuJoCo tracking, tracked_keypoints) have tests of their own
+@pytest.mark.slow
 def test_vision_physics_tracker_judges_the_robot(runs):
     """``hvla eval vision --controller``: motions retargeted in one batch and tracked in CPU
     MuJoCo; the robot's keypoints at the human scale, or None where it did not finish (a fall,
@@ -581,6 +584,8 @@ def test_controllers_from_before_residual_actions_are_read_as_standing_pose_ones
         ppo.check_layout(ppo.read_layout(old), layout, old)
 
 
+# full suite only: the StreamingTracker test below covers the controller side of streaming
+@pytest.mark.slow
 def test_hvla_run_streams_into_the_controller(runs, tmp_path):
     """``hvla run --stream`` (the shipped language model and tokenizer, this controller):
     the report's physics comes from the stream; what --stream cannot do is refused."""

@@ -86,6 +86,8 @@ def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
     assert "was trained on 5 x 32" in capsys.readouterr().err
 
 
+# full suite only: tests/test_lm_model.py checks chunked decoding against one-shot decoding
+@pytest.mark.slow
 def test_streamed_motion_equals_one_shot_generation(pipeline):
     import jax
 

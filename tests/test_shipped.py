@@ -51,13 +51,18 @@ def test_hvla_run_defaults_to_the_shipped_models(tmp_path):
     assert rep["motion"]["model"] == "text" and "tracking" not in rep
 
 
-def test_hvla_run_guides_the_first_token_steps_only(tmp_path, capsys):
+# full suite only: tests/test_lm_model.py checks guidance on the first steps only
+@pytest.mark.slow
+def test_hvla_run_guides_the_first_token_steps_only(tmp_path):
     out = str(tmp_path / "guided")
     assert main(["run", "a person waves", "--out", out, "--time", "2s", "--no-physics",
                  "--no-video", "--guidance", "3", "--guidance-steps", "2"]) == 0  # fmt: skip
     with open(os.path.join(out, "report.json")) as f:
         assert json.load(f)["motion"]["frames"] == 40
-    capsys.readouterr()
+
+
+def test_hvla_run_refuses_negative_guidance_steps(tmp_path, capsys):
+    out = str(tmp_path / "guided")
     assert main(["run", "a person waves", "--out", out, "--time", "1s", "--no-physics",
                  "--no-video", "--guidance", "3", "--guidance-steps", "-1"]) == 2  # fmt: skip
     assert "--guidance-steps -1: expected >= 0" in capsys.readouterr().err

@@ -203,6 +203,8 @@ def test_position_loss_has_finite_gradients_where_reconstruction_is_exact():
     assert all(np.isfinite(np.asarray(a)).all() for a in jax.tree_util.tree_leaves(grads))
 
 
+# full suite only: the SIGKILL test below checks the same resume, with a real kill
+@pytest.mark.slow
 def test_a_killed_run_resumes_to_the_same_state(dataset, tmp_path):
     cfg = tiny_config(steps=8, checkpoint_every=3, eval_every=1000, log_every=1000)
     straight, _ = runner.train(cfg, dataset, str(tmp_path / "a"), progress=False, tensorboard=False)

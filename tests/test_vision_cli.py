@@ -178,6 +178,8 @@ def test_measured_quantities_are_medians_over_finite_values():
     assert "| jump_over | foot_clearance | 0.2 | 0.2 | 0.2 | — |" in md
 
 
+# full suite only: tests/test_shipped.py runs `hvla run --scene` with the shipped vision model
+@pytest.mark.slow
 def test_hvla_run_from_a_scene_writes_the_report(pipeline, cli_run, tmp_path):
     from hvla_jax.run_commands import infer_task
 

@@ -349,6 +349,28 @@ def _frame_pass(targets, contact, shifts, first, init, fps: float, config: Retar
     return jax.lax.scan(step, init, (targets, contact, shifts, first))[1]
 
 
+# XLA:CPU's fusion emitters (its default) compile this solver about twice as slowly as its
+# older loop emitters, for no faster a program: the default 60-frame retarget compiled in
+# 31-38 s with them and in 15-22 s without, and ran in 0.25-0.48 s either way (2-core CPU,
+# 2026-12-18). The solver is jitted with the option on the CPU only; other backends keep their
+# defaults.
+_CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def _solver_jit(fn=None, **jit_kwargs):
+    """``jax.jit`` with :data:`_CPU_COMPILER_OPTIONS` when the default backend is the CPU."""
+    if fn is None:
+        return functools.partial(_solver_jit, **jit_kwargs)
+    cpu = jax.jit(fn, compiler_options=_CPU_COMPILER_OPTIONS, **jit_kwargs)
+    other = jax.jit(fn, **jit_kwargs)
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        return (cpu if jax.default_backend() == "cpu" else other)(*args, **kwargs)
+
+    return call
+
+
 def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetResult:
     """One padded clip: joints [T, 15, 3], mask [T] -> RetargetResult."""
     targets, contact, scale = scale_to_g1(joints, mask, fps, config)
@@ -383,7 +405,7 @@ def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetRes
     )
 
 
-@functools.partial(jax.jit, static_argnames=("fps", "config"))
+@_solver_jit(static_argnames=("fps", "config"))
 def _solve_batch(joints, mask, fps: float, config: RetargetConfig) -> RetargetResult:
     return jax.vmap(lambda j, m: _solve_clip(j, m, fps, config))(joints, mask)
 
@@ -470,7 +492,7 @@ def stream_start(joints, fps: float = 20.0, config: RetargetConfig = RetargetCon
     )  # fmt: skip
 
 
-@functools.partial(jax.jit, static_argnames=("fps", "config"))
+@_solver_jit(static_argnames=("fps", "config"))
 def _stream_chunk(state: StreamState, joints, valid, fps: float, config: RetargetConfig):
     targets = _g1_sized(joints, state.scale)
     targets = targets.at[..., 2].add(state.z_shift)
