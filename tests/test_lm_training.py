@@ -15,12 +15,12 @@ from hvla_jax.lm import model as lm_model
 from tests.test_tasks import _write_token_dataset
 
 
-@pytest.fixture(scope="module")
 def _xla_flags(devices: int) -> str:
     """The tests' XLA flags (tests/conftest.py) with ``devices`` CPU devices."""
     return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
 
 
+@pytest.fixture(scope="module")
 def token_data(tmp_path_factory):
     from hvla_jax import tasks
     from hvla_jax.text_tokenizer import TextTokenizer
