@@ -22,8 +22,8 @@ os.environ.setdefault(
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 # The suite is bound by XLA:CPU compile time. Its older loop emitters compile the suite's
 # programs faster than its default fusion emitters (tests/test_controller.py with
-# tests/test_tracking_env.py: 740 s against 827 s, 2-core CPU, 2026-12-18) and give the same
-# results up to rounding. HVLA_TEST_XLA_DEFAULTS=1 runs the tests with XLA's defaults instead.
+# tests/test_tracking_env.py: 740 s against 827 s, 2-core CPU, 2026-12-18); the suite passed
+# with either on that day. HVLA_TEST_XLA_DEFAULTS=1 runs the tests with XLA's defaults instead.
 if os.environ.get("HVLA_TEST_XLA_DEFAULTS") != "1":
     os.environ["XLA_FLAGS"] = " ".join(
         f for f in (os.environ.get("XLA_FLAGS", ""), "--xla_cpu_use_fusion_emitters=false") if f
