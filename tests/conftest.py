@@ -32,6 +32,12 @@ if os.environ.get("HVLA_TEST_XLA_DEFAULTS") != "1":
 import numpy as np
 import pytest
 
+
+def xla_flags_with_devices(devices: int) -> str:
+    """XLA_FLAGS for a test's subprocess: the tests' flags (above) and ``devices`` CPU devices."""
+    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
+
+
 # With `-n 2 --dist loadfile` each test file runs whole on one worker, and a worker takes the
 # next file when it is almost done. Started longest first (seconds of test time in the
 # README's command on the 2-core CPU, 2026-12-18: controller 819, tokenizer 478, vision model

@@ -19,13 +19,9 @@ import pytest
 from hvla_jax.config import LMConfig
 from hvla_jax.flops import count_flops
 from hvla_jax.lm import decode, flops, model, sharding
+from tests.conftest import xla_flags_with_devices
 
 TINY = LMConfig(vocab_size=61, d_model=32, n_layers=2, n_heads=4, n_kv_heads=2, d_ff=48, max_len=64)
-
-
-def _xla_flags(devices: int) -> str:
-    """The tests' XLA flags (tests/conftest.py) with ``devices`` CPU devices."""
-    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
 
 
 @pytest.fixture(scope="module")
@@ -217,7 +213,7 @@ _SHARDED_SCRIPT = textwrap.dedent(
 
 def test_sharded_2x2_mesh_matches_one_device():
     cfg = dataclasses.replace(TINY, tie_embeddings=False)
-    env = dict(os.environ, XLA_FLAGS=_xla_flags(4), JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=xla_flags_with_devices(4), JAX_PLATFORMS="cpu")
     script = _SHARDED_SCRIPT.format(cfg=json.dumps(dataclasses.asdict(cfg)))
     res = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
                          timeout=300)  # fmt: skip

@@ -12,12 +12,8 @@ from hvla_jax import config as cfg_lib
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import generation, grammar, runner, training
 from hvla_jax.lm import model as lm_model
+from tests.conftest import xla_flags_with_devices
 from tests.test_tasks import _write_token_dataset
-
-
-def _xla_flags(devices: int) -> str:
-    """The tests' XLA flags (tests/conftest.py) with ``devices`` CPU devices."""
-    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}"
 
 
 @pytest.fixture(scope="module")
@@ -310,7 +306,7 @@ def test_training_on_four_devices_matches_one(token_data, tmp_path):
     import sys
 
     short = {"low_quality_steps": 3, "high_quality_steps": 1, "eval_every": 4, "fsdp": 2}
-    env = dict(os.environ, XLA_FLAGS=_xla_flags(4), JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=xla_flags_with_devices(4), JAX_PLATFORMS="cpu")
     res = subprocess.run(
         [sys.executable, "-c", _MULTI, token_data, str(tmp_path / "multi"), json.dumps(short)],
         env=env, capture_output=True, text=True, timeout=600,
@@ -320,7 +316,7 @@ def test_training_on_four_devices_matches_one(token_data, tmp_path):
     assert "resumed from step 3" in res.stdout
 
     # two processes, two CPU devices each, one shared work directory
-    env2 = dict(env, XLA_FLAGS=_xla_flags(2))
+    env2 = dict(env, XLA_FLAGS=xla_flags_with_devices(2))
     sets = [a for k, v in short.items() for a in ("--set", f"lm_train.{k}={v}")]
     cmd = [sys.executable, "-m", "hvla_jax.cli", "lm", "train", "--tokens", token_data,
            "--workdir", str(tmp_path / "procs"), "--config", "experiments/lm_ci_tiny.py",

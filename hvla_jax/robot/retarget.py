@@ -357,18 +357,21 @@ def _frame_pass(targets, contact, shifts, first, init, fps: float, config: Retar
 _CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
-def _solver_jit(fn=None, **jit_kwargs):
-    """``jax.jit`` with :data:`_CPU_COMPILER_OPTIONS` when the default backend is the CPU."""
-    if fn is None:
-        return functools.partial(_solver_jit, **jit_kwargs)
-    cpu = jax.jit(fn, compiler_options=_CPU_COMPILER_OPTIONS, **jit_kwargs)
-    other = jax.jit(fn, **jit_kwargs)
+def _solver_jit(**jit_kwargs):
+    """``jax.jit(**jit_kwargs)`` as a decorator, with :data:`_CPU_COMPILER_OPTIONS` when the
+    default backend is the CPU."""
 
-    @functools.wraps(fn)
-    def call(*args, **kwargs):
-        return (cpu if jax.default_backend() == "cpu" else other)(*args, **kwargs)
+    def decorate(fn):
+        cpu = jax.jit(fn, compiler_options=_CPU_COMPILER_OPTIONS, **jit_kwargs)
+        other = jax.jit(fn, **jit_kwargs)
 
-    return call
+        @functools.wraps(fn)
+        def call(*args, **kwargs):
+            return (cpu if jax.default_backend() == "cpu" else other)(*args, **kwargs)
+
+        return call
+
+    return decorate
 
 
 def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetResult:
