@@ -20,13 +20,26 @@ os.environ.setdefault(
     ),
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-# The suite is bound by XLA:CPU compile time. Its older loop emitters compile the suite's
-# programs faster than its default fusion emitters (tests/test_controller.py with
-# tests/test_tracking_env.py: 740 s against 827 s, 2-core CPU, 2026-12-18); the suite passed
-# with either on that day. HVLA_TEST_XLA_DEFAULTS=1 runs the tests with XLA's defaults instead.
+# The suite is bound by XLA:CPU compile time, so the tests compile with
+# - XLA:CPU's older loop emitters, faster to compile than its default fusion emitters
+#   (tests/test_controller.py with tests/test_tracking_env.py: 740 s against 827 s, 2-core CPU,
+#   2026-12-18);
+# - LLVM optimisation level 1 instead of 2: the README's test command took 816 s against
+#   1,245 s at level 2 (2-core CPU, 2026-12-20). Level 0 took 493 s but is not safe: one test's
+#   gradient came out inf. The gradient of ``jnp.max`` finds the maximum's place by comparing
+#   values for equality, and at level 0 the values compared were rounded differently (with the
+#   maximum taken by argmax and gather, that gradient was finite).
+# The suite passed with each setting it uses on those days. HVLA_TEST_XLA_DEFAULTS=1 runs the
+# tests with XLA's defaults instead.
 if os.environ.get("HVLA_TEST_XLA_DEFAULTS") != "1":
     os.environ["XLA_FLAGS"] = " ".join(
-        f for f in (os.environ.get("XLA_FLAGS", ""), "--xla_cpu_use_fusion_emitters=false") if f
+        f
+        for f in (
+            os.environ.get("XLA_FLAGS", ""),
+            "--xla_cpu_use_fusion_emitters=false",
+            "--xla_backend_optimization_level=1",
+        )
+        if f
     )
 
 import numpy as np
