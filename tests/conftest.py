@@ -25,7 +25,7 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 #   (tests/test_controller.py with tests/test_tracking_env.py: 740 s against 827 s, 2-core CPU,
 #   2026-12-18);
 # - LLVM optimisation level 1 instead of 2: the README's test command took 816 s against
-#   1,245 s at level 2 (2-core CPU, 2026-12-20). Level 0 took 493 s but is not safe: one test's
+#   1,108 s at level 2 (2-core CPU, 2026-12-20). Level 0 took 493 s but is not safe: one test's
 #   gradient came out inf. The gradient of ``jnp.max`` finds the maximum's place by comparing
 #   values for equality, and at level 0 the values compared were rounded differently (with the
 #   maximum taken by argmax and gather, that gradient was finite).
