@@ -229,6 +229,13 @@ class PackedBatches:
     caption_drop: fraction of clips whose captions are removed before the subtask is drawn (so
     one without a caption is); caption_blank: fraction of drawn examples with a caption in the
     prompt whose caption is emptied instead (the unconditional twin that caption guidance uses).
+
+    start_weight, start_steps: with ``start_weight`` != 1 each batch also holds ``loss_weight``
+    (float32 [B, L]): 1 on answer targets, ``start_weight`` on the first ``start_steps`` token
+    steps of an answer that opens with motion (its ``<Motion>`` tag and the next
+    ``start_steps`` x P codes), 0 elsewhere. The model decides what motion it makes in those
+    steps, and reads its prompt there most (:mod:`hvla_jax.lm.probe`); the weight gives them
+    a larger share of the gradient.
     """
 
     def __init__(
@@ -245,6 +252,8 @@ class PackedBatches:
         caption_drop: float = 0.0,
         caption_blank: float = 0.0,
         max_steps: int | None = None,
+        start_weight: float = 1.0,
+        start_steps: int = 2,
     ):
         if not indices:
             raise ValueError(
@@ -259,9 +268,15 @@ class PackedBatches:
         if not 0.0 <= caption_blank <= 1.0:
             raise ValueError(f"caption_blank {caption_blank}: expected a fraction in [0, 1]")
         self.caption_blank = float(caption_blank)
+        if not (np.isfinite(start_weight) and start_weight > 0):
+            raise ValueError(f"start_weight {start_weight}: expected a positive number")
+        if int(start_steps) < 1:
+            raise ValueError(f"start_steps {start_steps}: expected at least 1 token step")
+        self.start_weight, self.start_steps = float(start_weight), int(start_steps)
         # the longest example: an occluded motion in, the motion out (2 P ids per step), plus
         # text; tracks add 3 ids a step to 5
         p = int(data.info["num_parts"])
+        self.num_parts = p
         self.max_steps = max_steps or max(1, (self.seq_len - 96) // (2 * p + 3))
         self.dropped = 0
 
@@ -292,6 +307,11 @@ class PackedBatches:
             k: np.zeros((b, L), np.int32)
             for k in ("tokens", "targets", "loss_mask", "segment_ids", "positions")
         }
+        weighted = self.start_weight != 1.0
+        if weighted:
+            out["loss_weight"] = np.zeros((b, L), np.float32)
+            motion_open = self.vocab.open("Motion")
+            start_len = 1 + self.start_steps * self.num_parts  # <Motion> and the codes
         rng = np.random.default_rng([self.seed, int(step)])
         for row in range(b):
             used, seg = 0, 0
@@ -309,6 +329,12 @@ class PackedBatches:
                 mask = np.zeros(n, np.int32)
                 mask[len(prompt) - 1 :] = 1  # targets from the first answer token on
                 out["loss_mask"][row, sl] = mask
+                if weighted:
+                    w = mask.astype(np.float32)
+                    if answer[0] == motion_open:
+                        a = len(prompt) - 1  # the target at a is answer[0]
+                        w[a : a + start_len] = self.start_weight
+                    out["loss_weight"][row, sl] = w
                 out["segment_ids"][row, sl] = seg
                 out["positions"][row, sl] = np.arange(n)
                 used += n

@@ -203,6 +203,11 @@ class LMTrainConfig:
     caption_gain_clips: at each evaluation, ``eval/caption_gain`` (does the model read the
       caption? :mod:`hvla_jax.lm.probe`) is measured on this many held-out captioned clips;
       0 skips it (it costs two forward passes over those clips).
+    start_weight, start_steps: the training loss weighs the first ``start_steps`` token steps of
+      every motion answer ``start_weight`` times as much as the rest (1 = a plain mean over
+      answer tokens). The model reads its prompt mostly in those steps
+      (:mod:`hvla_jax.lm.probe`), so a weight above 1 gives the prompt a larger share of the
+      gradient. Held-out losses stay plain means; ``train/weighted_loss`` is the objective.
     """
 
     low_quality_steps: int = 2000
@@ -232,6 +237,8 @@ class LMTrainConfig:
     eval_every: int = 500
     eval_batches: int = 4
     caption_gain_clips: int = 64
+    start_weight: float = 1.0
+    start_steps: int = 2
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
 

@@ -90,6 +90,29 @@ def test_resume_refuses_another_config(trained, token_data):
     cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, seq_len=128))
     with pytest.raises(CheckpointError, match="seq_len"):
         runner.train(cfg, token_data, workdir, progress=False, tensorboard=False)
+    weighted = dataclasses.replace(get_config().lm_train, start_weight=3.0)  # changes the loss
+    with pytest.raises(CheckpointError, match="start_weight"):
+        runner.train(dataclasses.replace(cfg, lm_train=weighted), token_data, workdir,
+                     progress=False, tensorboard=False)  # fmt: skip
+
+
+def test_start_weight_reweighs_the_objective_and_keeps_the_reported_loss():
+    rng = np.random.default_rng(0)
+    logits = rng.normal(size=(2, 6, 11)).astype(np.float32)
+    targets = rng.integers(0, 11, size=(2, 6)).astype(np.int32)
+    mask = np.array([[0, 1, 1, 1, 1, 0], [0, 0, 1, 1, 1, 1]], np.int32)
+    weight = np.where(mask == 1, 1.0, 0.0).astype(np.float32)
+    weight[0, 1:3] = weight[1, 2:4] = 4.0
+    batch = {"targets": targets, "loss_mask": mask, "segment_ids": np.ones_like(mask)}
+    plain, m0 = training.answer_loss(logits, batch)
+    z = logits - logits.max(-1, keepdims=True)
+    ce = np.log(np.exp(z).sum(-1)) - np.take_along_axis(z, targets[..., None], -1)[..., 0]
+    np.testing.assert_allclose(plain, (ce * mask).sum() / mask.sum(), rtol=1e-5)
+    obj, m = training.answer_loss(logits, {**batch, "loss_weight": weight})
+    np.testing.assert_allclose(obj, (ce * weight).sum() / weight.sum(), rtol=1e-5)
+    assert abs(float(obj) - float(plain)) > 1e-3  # the weights move the objective
+    np.testing.assert_allclose(m["loss"], m0["loss"])  # the reported loss stays the plain mean
+    assert "weighted_loss" in m and "weighted_loss" not in m0
 
 
 def test_training_continues_from_an_hvla_model(trained, token_data, tmp_path):
@@ -143,6 +166,11 @@ def test_empty_high_quality_pool_is_a_clear_error(token_data, tmp_path):
     with pytest.raises(ValueError, match="lm_train.caption_gain_clips: expected a count >= 0"):
         runner.train(dataclasses.replace(cfg, lm_train=bad), token_data, str(tmp_path / "g"),
                      progress=False, tensorboard=False)  # fmt: skip
+    for field, value in (("start_weight", 0.0), ("start_steps", 0)):
+        bad = dataclasses.replace(cfg.lm_train, high_quality=("synthetic",), **{field: value})
+        with pytest.raises(ValueError, match=f"lm_train.{field}: expected"):
+            runner.train(dataclasses.replace(cfg, lm_train=bad), token_data, str(tmp_path / "s"),
+                         progress=False, tensorboard=False)  # fmt: skip
 
 
 @pytest.mark.parametrize("kind", ["motion", "state", "track", "time", "caption"])

@@ -263,6 +263,41 @@ def test_packed_batches(tmp_path, text):
         PackedBatches(data, [], vocab=vocab, text=data.text, seq_len=256, batch_size=1)
 
 
+def test_start_weight_marks_the_first_token_steps_of_motion_answers(tmp_path, text):
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text)
+    data = TokenDataset(str(tmp_path / "tok"))
+    vocab = data.vocabulary()
+    train = data.indices("train")
+    opts = dict(vocab=vocab, text=data.text, seq_len=256, batch_size=4, seed=2)
+    plain = PackedBatches(data, train, **opts).batch(3)
+    assert "loss_weight" not in plain  # weight 1: batches as before
+    b = PackedBatches(data, train, start_weight=4.0, start_steps=2, **opts).batch(3)
+    for k, v in plain.items():  # the same examples; only the weights are added
+        np.testing.assert_array_equal(b[k], v)
+    w, mask, seg = b["loss_weight"], b["loss_mask"], b["segment_ids"]
+    assert w.dtype == np.float32 and ((w > 0) == (mask == 1)).all()
+    motion_answers = 0
+    for row in range(4):
+        for s in range(1, seg[row].max() + 1):
+            sl = seg[row] == s
+            m, tg, ws = mask[row, sl], b["targets"][row, sl], w[row, sl]
+            first = int(np.argmax(m))
+            if tg[first] != vocab.open("Motion"):
+                np.testing.assert_array_equal(ws[first:], 1.0)  # a text answer: all plain
+                continue
+            motion_answers += 1
+            # <Motion> and 2 steps of 5 codes at 4, the rest of the answer at 1
+            np.testing.assert_array_equal(ws[first : first + 11], 4.0)
+            np.testing.assert_array_equal(ws[first + 11 :], 1.0)
+            assert (tg[first + 1 : first + 11] >= vocab.motion_offset).all()
+    assert motion_answers > 0
+    for bad in (dict(start_weight=0.0), dict(start_weight=float("nan")), dict(start_steps=0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            PackedBatches(data, train, **opts, **bad)
+
+
 def test_caption_blank_empties_some_captions_and_keeps_the_answers(tmp_path, text):
     from data_pipelines.instructions import PackedBatches, TokenDataset
 

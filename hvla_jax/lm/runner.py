@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from typing import Any
@@ -60,6 +61,8 @@ MUST_MATCH = (
     "lm_train.init",
     "lm_train.mixture",
     "lm_train.split_key",
+    "lm_train.start_weight",
+    "lm_train.start_steps",
 )
 CONSOLE_KEYS = (
     "train/stage",
@@ -173,6 +176,10 @@ def train(
         raise ValueError(
             f"lm_train.caption_gain_clips: expected a count >= 0, got {tcfg.caption_gain_clips}"
         )
+    if not (math.isfinite(tcfg.start_weight) and tcfg.start_weight > 0):
+        raise ValueError(f"lm_train.start_weight: expected a number > 0, got {tcfg.start_weight}")
+    if tcfg.start_steps < 1:
+        raise ValueError(f"lm_train.start_steps: expected a count >= 1, got {tcfg.start_steps}")
     data = TokenDataset(token_data)
     rng = jax.random.PRNGKey(tcfg.seed)
     os.makedirs(workdir, exist_ok=True)
@@ -257,6 +264,8 @@ def train(
                 seed=tcfg.seed * 2 + stage,
                 caption_drop=drop,
                 caption_blank=tcfg.caption_blank,
+                start_weight=tcfg.start_weight,
+                start_steps=tcfg.start_steps,
                 **common,
             )
             if idx

@@ -84,12 +84,15 @@ def loss_fn(params, cfg: LMConfig, batch: dict, remat: bool = False):
 
 
 def answer_loss(logits: jax.Array, batch: dict):
-    """(mean cross-entropy over ``loss_mask`` tokens, metrics) of logits [B, L, V] against
-    ``batch['targets']`` (the loss of every model that trains on answer tokens)."""
+    """(objective, metrics) of logits [B, L, V] against ``batch['targets']`` (the loss of every
+    model that trains on answer tokens). The objective is the mean cross-entropy over
+    ``loss_mask`` tokens, or, when the batch holds ``loss_weight`` (``lm_train.start_weight``),
+    the ``loss_weight``-weighted mean; ``metrics['loss']`` is always the plain mean."""
     mask = batch["loss_mask"].astype(jnp.float32)
     ce = optax.softmax_cross_entropy_with_integer_labels(logits, batch["targets"])
     n = jnp.maximum(mask.sum(), 1.0)
     loss = (ce * mask).sum() / n
+    objective = loss
     correct = (jnp.argmax(logits, -1) == batch["targets"]).astype(jnp.float32)
     metrics = {
         "loss": loss,
@@ -97,7 +100,11 @@ def answer_loss(logits: jax.Array, batch: dict):
         "answer_tokens": mask.sum(),
         "tokens": (batch["segment_ids"] > 0).sum().astype(jnp.float32),
     }
-    return loss, metrics
+    if "loss_weight" in batch:
+        w = batch["loss_weight"].astype(jnp.float32) * mask
+        objective = (ce * w).sum() / jnp.maximum(w.sum(), 1e-6)
+        metrics["weighted_loss"] = objective
+    return objective, metrics
 
 
 def train_step(state: LMTrainState, batch: dict, *, cfg, tx, remat=False):
