@@ -276,7 +276,6 @@ class PackedBatches:
         # the longest example: an occluded motion in, the motion out (2 P ids per step), plus
         # text; tracks add 3 ids a step to 5
         p = int(data.info["num_parts"])
-        self.num_parts = p
         self.max_steps = max_steps or max(1, (self.seq_len - 96) // (2 * p + 3))
         self.dropped = 0
 
@@ -310,8 +309,6 @@ class PackedBatches:
         weighted = self.start_weight != 1.0
         if weighted:
             out["loss_weight"] = np.zeros((b, L), np.float32)
-            motion_open = self.vocab.open("Motion")
-            start_len = 1 + self.start_steps * self.num_parts  # <Motion> and the codes
         rng = np.random.default_rng([self.seed, int(step)])
         for row in range(b):
             used, seg = 0, 0
@@ -330,11 +327,9 @@ class PackedBatches:
                 mask[len(prompt) - 1 :] = 1  # targets from the first answer token on
                 out["loss_mask"][row, sl] = mask
                 if weighted:
-                    w = mask.astype(np.float32)
-                    if answer[0] == motion_open:
-                        a = len(prompt) - 1  # the target at a is answer[0]
-                        w[a : a + start_len] = self.start_weight
-                    out["loss_weight"][row, sl] = w
+                    out["loss_weight"][row, sl] = tasks.target_weights(
+                        prompt, answer, self.vocab, self.start_weight, self.start_steps
+                    )
                 out["segment_ids"][row, sl] = seg
                 out["positions"][row, sl] = np.arange(n)
                 used += n

@@ -932,6 +932,22 @@ def tokenize_example(example: Example, vocab: Vocabulary, text) -> tuple[np.ndar
     return np.asarray(prompt, np.int32), np.asarray(answer, np.int32)
 
 
+def target_weights(
+    prompt: np.ndarray, answer: np.ndarray, vocab: Vocabulary, start_weight: float, start_steps: int
+) -> np.ndarray:
+    """Loss weights [len(prompt) + len(answer) - 1] float32 of the targets of ``prompt + answer``
+    (the ids of :func:`tokenize_example`; input i predicts id i + 1): 0 on the prompt, 1 on the
+    answer, and ``start_weight`` on its first ``start_steps`` token steps when it opens with
+    motion (the ``<Motion>`` tag and the next ``start_steps`` x P codes), where the model
+    decides what motion it makes (``lm_train.start_weight``)."""
+    w = np.zeros(len(prompt) + len(answer) - 1, np.float32)
+    a = len(prompt) - 1  # the target at a is answer[0]
+    w[a:] = 1.0
+    if len(answer) and answer[0] == vocab.open("Motion"):
+        w[a : a + 1 + start_steps * vocab.num_parts] = start_weight
+    return w
+
+
 def corpus_texts(captions: Sequence[str] = ()) -> list[str]:
     """Every text a text tokenizer must cover well: all phrasings, with and without captions."""
     texts = []
