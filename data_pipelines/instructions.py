@@ -216,6 +216,14 @@ def _has_caption(segments) -> bool:
     return any(not isinstance(s, str) and s[0] == "caption" and s[1] for s in segments)
 
 
+def _reads_caption(ex: tasks.Example) -> bool:
+    """Whether an example pairs its motion with the clip's caption (in the prompt or answer)."""
+    return _has_caption(ex.prompt) or _has_caption(ex.answer)
+
+
+CAPTION_CROPS = ("random", "start")
+
+
 class PackedBatches:
     """Deterministic packed batches of instruction examples.
 
@@ -230,6 +238,11 @@ class PackedBatches:
     one without a caption is); caption_blank: fraction of drawn examples with a caption in the
     prompt whose caption is emptied instead (the unconditional twin that caption guidance uses).
 
+    caption_crop: where a clip longer than ``max_steps`` is cropped. "random" (the default): at
+    a random step, whatever the example. "start": as "random", except that an example whose
+    prompt or answer holds the clip's caption is made from the clip's first ``max_steps``
+    steps instead (the same subtask and draws), since a caption describes its motion from the
+    start; a random window would pair it with a motion that may begin mid-caption.
     start_weight, start_steps: with ``start_weight`` != 1 each batch also holds ``loss_weight``
     (float32 [B, L]): 1 on answer targets, ``start_weight`` on the first ``start_steps`` token
     steps of an answer that opens with motion (its ``<Motion>`` tag and the next
@@ -254,6 +267,7 @@ class PackedBatches:
         max_steps: int | None = None,
         start_weight: float = 1.0,
         start_steps: int = 2,
+        caption_crop: str = "random",
     ):
         if not indices:
             raise ValueError(
@@ -273,6 +287,9 @@ class PackedBatches:
         if int(start_steps) < 1:
             raise ValueError(f"start_steps {start_steps}: expected at least 1 token step")
         self.start_weight, self.start_steps = float(start_weight), int(start_steps)
+        if caption_crop not in CAPTION_CROPS:
+            raise ValueError(f"caption_crop {caption_crop!r}: expected one of {CAPTION_CROPS}")
+        self.caption_crop = caption_crop
         # the longest example: an occluded motion in, the motion out (2 P ids per step), plus
         # text; tracks add 3 ids a step to 5
         p = int(data.info["num_parts"])
@@ -282,14 +299,21 @@ class PackedBatches:
     def example(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str]:
         for _ in range(100):
             i = self.indices[int(rng.integers(len(self.indices)))]
-            clip = self.data.clip(i)
+            full = clip = self.data.clip(i)
+            start = 0
             if clip.steps > self.max_steps:
-                clip = tasks.crop(
-                    clip, int(rng.integers(clip.steps - self.max_steps + 1)), self.max_steps
-                )
-            if self.caption_drop and rng.random() < self.caption_drop:
+                start = int(rng.integers(clip.steps - self.max_steps + 1))
+                clip = tasks.crop(clip, start, self.max_steps)
+            dropped = bool(self.caption_drop and rng.random() < self.caption_drop)
+            if dropped:
                 clip = tasks.dataclasses.replace(clip, captions=())
+            before = rng.bit_generator.state
             ex = tasks.sample_example(clip, rng, self.mixture)
+            if self.caption_crop == "start" and start and _reads_caption(ex):
+                # the same subtask and draws on the clip's first steps (the crop's length and
+                # captions are the same, so the same subtasks apply)
+                rng.bit_generator.state = before
+                ex = tasks.sample_example(tasks.crop(full, 0, self.max_steps), rng, self.mixture)
             # (the draw only when blanking is on, so the example stream is otherwise unchanged)
             if self.caption_blank and _has_caption(ex.prompt):
                 if rng.random() < self.caption_blank:

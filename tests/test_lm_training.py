@@ -166,7 +166,7 @@ def test_empty_high_quality_pool_is_a_clear_error(token_data, tmp_path):
     with pytest.raises(ValueError, match="lm_train.caption_gain_clips: expected a count >= 0"):
         runner.train(dataclasses.replace(cfg, lm_train=bad), token_data, str(tmp_path / "g"),
                      progress=False, tensorboard=False)  # fmt: skip
-    for field, value in (("start_weight", 0.0), ("start_steps", 0)):
+    for field, value in (("start_weight", 0.0), ("start_steps", 0), ("caption_crop", "end")):
         bad = dataclasses.replace(cfg.lm_train, high_quality=("synthetic",), **{field: value})
         with pytest.raises(ValueError, match=f"lm_train.{field}: expected"):
             runner.train(dataclasses.replace(cfg, lm_train=bad), token_data, str(tmp_path / "s"),

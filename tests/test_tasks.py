@@ -298,6 +298,39 @@ def test_start_weight_marks_the_first_token_steps_of_motion_answers(tmp_path, te
             PackedBatches(data, train, **opts, **bad)
 
 
+def test_caption_crop_start_pairs_captions_with_the_clips_first_steps(tmp_path, text):
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text)
+    data = TokenDataset(str(tmp_path / "tok"))
+    vocab = data.vocabulary()
+    train = data.indices("train")
+    starts = {data.clip(i).tokens[:4].astype(np.int16).tobytes() for i in train}
+
+    def motions(mixture, crop, n=40):
+        idx = data.indices("train", captioned_only="caption" in mixture[0][0])
+        pb = PackedBatches(data, idx, vocab=vocab, text=data.text, seq_len=256, batch_size=1,
+                           mixture=mixture, max_steps=4, caption_crop=crop)  # fmt: skip
+        out = []
+        for k in range(n):
+            ex = pb.example(np.random.default_rng([5, k]))[0:3]
+            ids = np.concatenate(ex[:2])
+            lo, hi = list(ids).index(vocab.open("Motion")), list(ids).index(vocab.close("Motion"))
+            out.append(vocab.ids_to_motion(ids[lo + 1 : hi]).astype(np.int16).tobytes())
+        return out
+
+    captioned = (("caption_to_motion", 1.0), ("motion_to_caption", 1.0))
+    rand, start = motions(captioned, "random"), motions(captioned, "start")
+    assert all(m in starts for m in start)  # every captioned example: a clip's first 4 steps
+    assert sum(m not in starts for m in rand) >= 10  # at random, most are not
+    # examples without a caption are cropped as before, draw for draw
+    uncaptioned = (("motion_to_time", 1.0), ("state_to_motion", 1.0))
+    assert motions(uncaptioned, "random") == motions(uncaptioned, "start")
+    with pytest.raises(ValueError, match="caption_crop 'end'"):
+        PackedBatches(data, train, vocab=vocab, text=data.text, seq_len=256, batch_size=1,
+                      caption_crop="end")  # fmt: skip
+
+
 def test_caption_blank_empties_some_captions_and_keeps_the_answers(tmp_path, text):
     from data_pipelines.instructions import PackedBatches, TokenDataset
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from data_pipelines.instructions import PackedBatches, TokenDataset
+from data_pipelines.instructions import CAPTION_CROPS, PackedBatches, TokenDataset
 from data_pipelines.windows import prefetch
 from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
@@ -63,6 +63,7 @@ MUST_MATCH = (
     "lm_train.split_key",
     "lm_train.start_weight",
     "lm_train.start_steps",
+    "lm_train.caption_crop",
 )
 CONSOLE_KEYS = (
     "train/stage",
@@ -180,6 +181,10 @@ def train(
         raise ValueError(f"lm_train.start_weight: expected a number > 0, got {tcfg.start_weight}")
     if tcfg.start_steps < 1:
         raise ValueError(f"lm_train.start_steps: expected a count >= 1, got {tcfg.start_steps}")
+    if tcfg.caption_crop not in CAPTION_CROPS:
+        raise ValueError(
+            f"lm_train.caption_crop: expected one of {CAPTION_CROPS}, got {tcfg.caption_crop!r}"
+        )
     data = TokenDataset(token_data)
     rng = jax.random.PRNGKey(tcfg.seed)
     os.makedirs(workdir, exist_ok=True)
@@ -237,7 +242,8 @@ def train(
 
     mixture = tcfg.mixture or tasks.DEFAULT_MIXTURE
     common = dict(
-        vocab=vocab, text=text, seq_len=tcfg.seq_len, batch_size=tcfg.batch_size, mixture=mixture
+        vocab=vocab, text=text, seq_len=tcfg.seq_len, batch_size=tcfg.batch_size, mixture=mixture,
+        caption_crop=tcfg.caption_crop,
     )
     pools = []
     for stage, (steps, quality, captioned) in enumerate(
