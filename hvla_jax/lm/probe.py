@@ -152,7 +152,8 @@ def prompt_gains(
     only until the motion is under way.
 
     Clips longer than fits ``seq_len`` (an occluded motion in, the motion out) are cropped to
-    their first steps, as training crops them."""
+    their first steps, as ``hvla eval t2m`` crops them (training crops them at a random step,
+    or captioned examples at the first with ``lm_train.caption_crop="start"``)."""
     num_parts = lm.vocab.num_parts
     max_steps = max(1, (seq_len - 96) // (2 * num_parts + 3))
     clips = [tasks.crop(c, 0, max_steps) if c.steps > max_steps else c for c in clips]
