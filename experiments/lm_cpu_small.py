@@ -6,6 +6,9 @@
 Synthetic data is the only motion available offline, so both stages read it: stage 1 every
 training clip through the augmentation with 30% of captions dropped (motion without text),
 stage 2 the captioned clips with the default task mixture.
+
+Runs before 2026-12-20 (the shipped ``lm/``, RESULTS.md's earlier tables) cropped every
+example at a random step; add ``--set lm_train.caption_crop=random`` to repeat them.
 """
 
 import dataclasses

@@ -28,6 +28,7 @@ def get_config():
         cfg,
         lm_train=dataclasses.replace(cfg.lm_train, init="hvla_jax/assets/models/lm",
                                      high_quality_steps=1000, start_weight=START_WEIGHT,
+                                     caption_crop="random",  # as the shipped lm/ was trained
                                      start_steps=2, checkpoint_every=250, keep_checkpoints=4,
                                      eval_every=500, caption_gain_clips=128),
     )  # fmt: skip

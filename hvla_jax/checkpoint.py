@@ -43,6 +43,14 @@ def config_diff(
     return out
 
 
+def has_path(d: dict[str, Any], dotted: str) -> bool:
+    for key in dotted.split("."):
+        if not isinstance(d, dict) or key not in d:
+            return False
+        d = d[key]
+    return True
+
+
 def get_path(d: dict[str, Any], dotted: str):
     for key in dotted.split("."):
         if not isinstance(d, dict) or key not in d:
@@ -99,7 +107,8 @@ class Checkpointer:
             return
         saved = load_config_json(self.workdir)
         diffs = config_diff(
-            {k: get_path(saved, k) for k in self.must_match},
+            # a field the checkpoint predates is absent here, so that ``defaults`` applies
+            {k: get_path(saved, k) for k in self.must_match if has_path(saved, k)},
             {k: get_path(self.config, k) for k in self.must_match},
             defaults=(
                 {k: get_path(self.defaults, k) for k in self.must_match} if self.defaults else None

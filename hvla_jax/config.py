@@ -203,11 +203,12 @@ class LMTrainConfig:
     caption_gain_clips: at each evaluation, ``eval/caption_gain`` (does the model read the
       caption? :mod:`hvla_jax.lm.probe`) is measured on this many held-out captioned clips;
       0 skips it (it costs two forward passes over those clips).
-    caption_crop: "random" crops a clip longer than the context at a random token step for
-      every example; "start" makes the examples that pair a motion with its caption from the
-      clip's first steps, since a caption describes its motion from the start
-      (:class:`data_pipelines.instructions.PackedBatches`). Held-out batches follow the same
-      rule.
+    caption_crop: "start" (the default) makes the examples that pair a motion with its
+      caption from the clip's first steps when the clip is longer than the context, since a
+      caption describes its motion from the start; other examples are cropped at a random
+      token step. "random" crops every example at a random step, as runs made before
+      2026-12-20 did (RESULTS.md, "Captioned examples from the clip's start"). Held-out
+      batches follow the same rule (:class:`data_pipelines.instructions.PackedBatches`).
     start_weight, start_steps: the training loss weighs the first ``start_steps`` token steps of
       every motion answer ``start_weight`` times as much as the rest (1 = a plain mean over
       answer tokens). The model reads its prompt mostly in those steps
@@ -244,7 +245,7 @@ class LMTrainConfig:
     caption_gain_clips: int = 64
     start_weight: float = 1.0
     start_steps: int = 2
-    caption_crop: str = "random"
+    caption_crop: str = "start"
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
 

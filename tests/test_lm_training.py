@@ -96,6 +96,28 @@ def test_resume_refuses_another_config(trained, token_data):
                      progress=False, tensorboard=False)  # fmt: skip
 
 
+def test_a_run_from_before_caption_crop_resumes_as_it_was_cropped(trained, token_data, tmp_path):
+    import json
+    import shutil
+
+    workdir, state, _ = trained
+    old = str(tmp_path / "old")
+    shutil.copytree(workdir, old)
+    with open(os.path.join(old, "config.json")) as f:
+        saved = json.load(f)
+    del saved["lm_train"]["caption_crop"]  # a run made before the field existed
+    with open(os.path.join(old, "config.json"), "w") as f:
+        json.dump(saved, f)
+    cfg = get_config()
+    assert cfg.lm_train.caption_crop == "start"  # the default since the field came
+    with pytest.raises(CheckpointError, match="caption_crop"):  # it cropped at random
+        runner.train(cfg, token_data, old, progress=False, tensorboard=False)
+    random_crop = dataclasses.replace(cfg.lm_train, caption_crop="random")
+    again, _ = runner.train(dataclasses.replace(cfg, lm_train=random_crop), token_data, old,
+                            progress=False, tensorboard=False)  # fmt: skip
+    assert int(again.step) == int(state.step)
+
+
 def test_start_weight_reweighs_the_objective_and_keeps_the_reported_loss():
     rng = np.random.default_rng(0)
     logits = rng.normal(size=(2, 6, 11)).astype(np.float32)

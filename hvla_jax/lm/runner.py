@@ -116,6 +116,15 @@ def is_hvla_model(path: str) -> bool:
     )
 
 
+def _predating_values() -> dict:
+    """What a checkpoint made before a config field existed ran with: the field's default,
+    except ``lm_train.caption_crop``, whose default changed when it was added (those runs
+    cropped every example at random)."""
+    values = cfg_lib.to_dict(cfg_lib.Config())
+    values["lm_train"]["caption_crop"] = "random"
+    return values
+
+
 def _pretrained(init: str):
     """(params, lm cfg, text tokenizer, text-tokenizer side file) of the checkpoint
     ``lm_train.init`` names. The side file is what a work directory started from it keeps:
@@ -237,7 +246,7 @@ def train(
         cfg_lib.to_dict(cfg),
         must_match=MUST_MATCH,
         max_to_keep=tcfg.keep_checkpoints,
-        defaults=cfg_lib.to_dict(cfg_lib.Config()),
+        defaults=_predating_values(),
     )
 
     mixture = tcfg.mixture or tasks.DEFAULT_MIXTURE
