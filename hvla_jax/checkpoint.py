@@ -109,7 +109,7 @@ class Checkpointer:
         diffs = config_diff(
             # a field the checkpoint predates is absent here, so that ``defaults`` applies
             {k: get_path(saved, k) for k in self.must_match if has_path(saved, k)},
-            {k: get_path(self.config, k) for k in self.must_match},
+            {k: get_path(self.config, k) for k in self.must_match if has_path(self.config, k)},
             defaults=(
                 {k: get_path(self.defaults, k) for k in self.must_match} if self.defaults else None
             ),

@@ -108,6 +108,7 @@ def test_a_run_from_before_caption_crop_resumes_as_it_was_cropped(trained, token
     del saved["lm_train"]["caption_crop"]  # a run made before the field existed
     with open(os.path.join(old, "config.json"), "w") as f:
         json.dump(saved, f)
+    assert runner.load_lm(old).vocab == runner.load_lm(workdir).vocab  # it still loads
     cfg = get_config()
     assert cfg.lm_train.caption_crop == "start"  # the default since the field came
     with pytest.raises(CheckpointError, match="caption_crop"):  # it cropped at random
