@@ -307,9 +307,10 @@ class PackedBatches:
             dropped = bool(self.caption_drop and rng.random() < self.caption_drop)
             if dropped:
                 clip = tasks.dataclasses.replace(clip, captions=())
-            before = rng.bit_generator.state
+            remake = self.caption_crop == "start" and start > 0
+            before = rng.bit_generator.state if remake else None
             ex = tasks.sample_example(clip, rng, self.mixture)
-            if self.caption_crop == "start" and start and _reads_caption(ex):
+            if remake and _reads_caption(ex):
                 # the same subtask and draws on the clip's first steps (the crop's length and
                 # captions are the same, so the same subtasks apply)
                 rng.bit_generator.state = before

@@ -43,18 +43,17 @@ def config_diff(
     return out
 
 
+_MISSING = object()
+
+
 def has_path(d: dict[str, Any], dotted: str) -> bool:
-    for key in dotted.split("."):
-        if not isinstance(d, dict) or key not in d:
-            return False
-        d = d[key]
-    return True
+    return get_path(d, dotted, _MISSING) is not _MISSING
 
 
-def get_path(d: dict[str, Any], dotted: str):
+def get_path(d: dict[str, Any], dotted: str, missing=None):
     for key in dotted.split("."):
         if not isinstance(d, dict) or key not in d:
-            return None
+            return missing
         d = d[key]
     return d
 
