@@ -38,7 +38,7 @@ FILES = ("info.json", "clips.jsonl", "tokens.npy", "tracks.npy", "text_tokenizer
 
 
 def build_token_dataset(
-    data_dir: str,
+    data_dir: str | Sequence[str],
     tokenizer_workdir: str,
     out_dir: str,
     *,
@@ -47,21 +47,33 @@ def build_token_dataset(
     batch_clips: int = 256,
     progress: bool = True,
 ) -> dict:
-    """Encode every clip of ``data_dir`` with the tokenizer of ``tokenizer_workdir``."""
+    """Encode every clip of ``data_dir`` with the tokenizer of ``tokenizer_workdir``.
+
+    data_dir: one dataset folder, or several whose clips are joined, in the order given, into
+    one token dataset (each clip keeps its own meta and splits; a clip without a split under
+    the training run's split key counts as train, :func:`data_pipelines.dataset.clip_split`).
+    Every folder must have the tokenizer's frame rate.
+    """
     from hvla_jax.tokenizer import api
     from hvla_jax.tokenizer.runner import load_tokenizer
 
-    ds = MotionDataset(data_dir)
+    dirs = [data_dir] if isinstance(data_dir, (str, os.PathLike)) else list(data_dir)
+    if not dirs:
+        raise ValueError("data_dir: expected at least one dataset folder")
+    if len({os.path.abspath(d) for d in dirs}) != len(dirs):
+        raise ValueError(f"data_dir: a folder is named twice in {[str(d) for d in dirs]}")
+    datasets = [MotionDataset(d) for d in dirs]
     tok = load_tokenizer(tokenizer_workdir)
     # a whole-body tokenizer gives one stream of codes (the T2M-GPT-style baseline); the
     # vocabulary then has num_parts = 1 and the occlusion tasks are left out
-    if abs(ds.fps - tok.fps) > 1e-6:
-        raise MotionDataError(f"dataset fps {ds.fps} != tokenizer fps {tok.fps}", path=data_dir)
+    for d, ds in zip(dirs, datasets, strict=True):
+        if abs(ds.fps - tok.fps) > 1e-6:
+            raise MotionDataError(f"dataset fps {ds.fps} != tokenizer fps {tok.fps}", path=d)
     fpt = tok.frames_per_token
     os.makedirs(out_dir, exist_ok=True)
     rows, all_tokens, all_tracks, skipped = [], [], [], []
     offset = 0
-    order = list(range(len(ds)))
+    order = [(k, i) for k, ds in enumerate(datasets) for i in range(len(ds))]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -70,19 +82,21 @@ def build_token_dataset(
     for start in range(0, len(order), batch_clips):
         chunk = order[start : start + batch_clips]
         joints, keep = [], []
-        for i in chunk:
+        for k, i in chunk:
+            ds = datasets[k]
             j = ds.joints(i)
             if j.shape[0] < max(fpt, 2):
                 skipped.append(
                     {"clip": i, "source_id": ds.index[i]["source_id"], "frames": int(j.shape[0])}
+                    | ({"data_dir": os.path.abspath(dirs[k])} if len(dirs) > 1 else {})
                 )
                 continue
             joints.append(canonicalize(j))
-            keep.append(i)
+            keep.append((k, i))
         toks = api.encode_many(tok, joints)
-        for i, j, t in zip(keep, joints, toks, strict=True):
+        for (k, i), j, t in zip(keep, joints, toks, strict=True):
             tr = tasks.compute_tracks(j, fpt)
-            row = ds.index[i]
+            row = datasets[k].index[i]
             rows.append(
                 {
                     "offset": offset,
@@ -111,7 +125,8 @@ def build_token_dataset(
     text = TextTokenizer.train(tasks.corpus_texts(train_captions), max_pieces=max_text_pieces)
     info = {
         "format_version": FORMAT_VERSION,
-        "data_dir": os.path.abspath(data_dir),
+        "data_dir": os.path.abspath(dirs[0]),
+        "data_dirs": [os.path.abspath(d) for d in dirs],
         "tokenizer_workdir": os.path.abspath(tokenizer_workdir),
         "num_codes": int(tok.codebook.shape[1]),
         "num_parts": int(p),

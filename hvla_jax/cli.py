@@ -123,7 +123,9 @@ def _add_lm_parser(sub) -> None:
     )
     lsub = lm.add_subparsers(dest="lm_command", required=True)
     data = lsub.add_parser("data", help="tokenise a dataset with a trained motion tokenizer")
-    data.add_argument("--data", required=True, help="dataset folder (hvla data synth/build)")
+    data.add_argument("--data", required=True, action="append",
+                      help="dataset folder (hvla data synth/build); repeat it to join several "
+                           "into one token dataset (a vision dataset's motions/ folder too)")  # fmt: skip
     data.add_argument("--tokenizer", required=True, help="tokenizer work directory")
     data.add_argument("--out", required=True, help="token dataset folder to write")
     data.add_argument(

@@ -43,6 +43,50 @@ def test_token_dataset_covers_every_clip(pipeline):
         assert r["captions"] == motion.index[i]["captions"]
 
 
+def test_token_dataset_joins_several_folders_in_order(pipeline, tmp_path, capsys):
+    from data_pipelines.dataset import MotionDataset, write_dataset
+    from data_pipelines.instructions import TokenDataset
+    from hvla_jax.clip import make_clip
+
+    _, ds, tok, tokens, _ = pipeline
+    motion = MotionDataset(ds)
+    # a second folder, as a vision dataset's motions/: captioned, its own split key only
+    extra = str(tmp_path / "extra")
+    clips = [make_clip(motion.joints(i)[: 24 + 8 * i], 20.0, captions=(f"kick the ball {i}",),
+                       source_id=f"extra/{i}", quality="synthetic",
+                       meta={"split_vision": "train", "image_index": i})
+             for i in range(3)]  # fmt: skip
+    write_dataset(clips, extra, source="extra", fps=20.0, progress=False,
+                  stats_split=("split_vision", "train"))  # fmt: skip
+    joined = str(tmp_path / "joined")
+    assert main(["lm", "data", "--data", ds, "--data", extra, "--tokenizer", tok,
+                 "--out", joined, "--no-progress"]) == 0  # fmt: skip
+    one, both = TokenDataset(tokens), TokenDataset(joined)
+    assert len(both) == len(one) + 3
+    n = one.tokens.shape[0]
+    # the first folder's clips come first, coded as when it was built alone
+    np.testing.assert_array_equal(both.tokens[:n], one.tokens)
+    assert both.index[: len(one)] == one.index
+    for k, r in enumerate(both.index[len(one):]):
+        assert r["captions"] == [f"kick the ball {k}"] and r["meta"]["image_index"] == k
+        assert r["steps"] == (24 + 8 * k) // 4
+    # a clip without a split_random split trains
+    assert set(range(len(one), len(both))) <= set(both.indices("train"))
+    assert both.info["data_dirs"] == [os.path.abspath(ds), os.path.abspath(extra)]
+
+    capsys.readouterr()
+    assert main(["lm", "data", "--data", ds, "--data", ds + "/", "--tokenizer", tok,
+                 "--out", str(tmp_path / "twice"), "--no-progress"]) != 0  # fmt: skip
+    assert "data_dir: a folder is named twice" in capsys.readouterr().err
+    slow = str(tmp_path / "slow")
+    write_dataset([make_clip(motion.joints(0), 30.0, quality="synthetic")], slow, source="s",
+                  fps=30.0, progress=False)  # fmt: skip
+    assert main(["lm", "data", "--data", ds, "--data", slow, "--tokenizer", tok,
+                 "--out", str(tmp_path / "slowtok"), "--no-progress"]) != 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert "fps 30.0 != tokenizer fps 20.0" in err and slow in err
+
+
 def test_generate_writes_a_clip_of_the_asked_duration(pipeline):
     root, ds, tok, _, lm = pipeline
     out = str(root / "gen")
