@@ -67,7 +67,7 @@ def test_token_dataset_joins_several_folders_in_order(pipeline, tmp_path, capsys
     # the first folder's clips come first, coded as when it was built alone
     np.testing.assert_array_equal(both.tokens[:n], one.tokens)
     assert both.index[: len(one)] == one.index
-    for k, r in enumerate(both.index[len(one):]):
+    for k, r in enumerate(both.index[len(one) :]):
         assert r["captions"] == [f"kick the ball {k}"] and r["meta"]["image_index"] == k
         assert r["steps"] == (24 + 8 * k) // 4
     # a clip without a split_random split trains
