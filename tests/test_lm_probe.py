@@ -98,7 +98,19 @@ def test_lm_eval_reports_gains_and_rejects_unknown_subtasks(shipped_lm_and_clips
         rep = json.load(f)
     g = rep["prompt_gain"]["time_to_motion/frames"]
     assert g["examples"] == 8 and np.isfinite(g["gain"]) and np.isfinite(rep["loss"])
+    assert rep["caption_crop"] == "random"
+    # held-out batches cropped as a start-crop run trains: the same examples, other windows
+    start = str(tmp_path / "start.json")
+    assert main([*args, "--gains", "none", "--caption-crop", "start", "--out", start]) == 0
+    with open(start) as f:
+        rep_start = json.load(f)
+    assert rep_start["caption_crop"] == "start" and np.isfinite(rep_start["loss"])
+    assert rep_start["loss"] != rep["loss"]
     capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--caption-crop", "middle"])
+    assert e.value.code == 2
+    assert "--caption-crop" in capsys.readouterr().err
     assert main([*args, "--gains", "caption_to_motion/fancy"]) == 2
     err = capsys.readouterr().err
     assert "--gains" in err and "caption_to_motion/fancy" in err
