@@ -251,7 +251,11 @@ def train(
 
     mixture = tcfg.mixture or tasks.DEFAULT_MIXTURE
     common = dict(
-        vocab=vocab, text=text, seq_len=tcfg.seq_len, batch_size=tcfg.batch_size, mixture=mixture,
+        vocab=vocab,
+        text=text,
+        seq_len=tcfg.seq_len,
+        batch_size=tcfg.batch_size,
+        mixture=mixture,
         caption_crop=tcfg.caption_crop,
     )
     pools = []
