@@ -287,3 +287,25 @@ def test_streamed_retargeting_carries_its_warm_start_across_chunks(synthetic_wal
     assert rt.limit_violations(q) == 0
     with pytest.raises(ValueError, match="joints"):
         rt.stream_retarget(state, np.full((3, 15, 3), np.nan), 20.0, cfg)
+
+
+def test_solver_jit_compiles_with_its_cpu_options_and_changes_no_result():
+    # The solvers compile with _CPU_COMPILER_OPTIONS on the CPU (a compile-time choice, not
+    # a numerical one). If XLA stops accepting an option, the compile fails here, not in a
+    # user's retargeting run; the result must equal a plain jit's.
+    calls = []
+
+    def f(x, n):
+        calls.append(n)  # traced once per static n
+        return jnp.sin(x) * n + jnp.cumsum(x)
+
+    fast = rt._solver_jit(static_argnames=("n",))(f)
+    x = jnp.linspace(0.0, 1.0, 33)
+    np.testing.assert_allclose(np.asarray(fast(x, 3)), np.asarray(jax.jit(f, static_argnums=1)(x, 3)),
+                               rtol=1e-6, atol=1e-6)  # fmt: skip
+    traced = len(calls)
+    fast(x, 3)
+    assert len(calls) == traced  # the second call is a cache hit, not a retrace
+    assert jax.default_backend() != "cpu" or rt._CPU_COMPILER_OPTIONS
+    lowered = jax.jit(f, static_argnums=1, compiler_options=rt._CPU_COMPILER_OPTIONS).lower(x, 3)
+    lowered.compile()  # every option is one this XLA knows
