@@ -87,6 +87,7 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, cli_run, tmp_path, 
 
     assert set(res["per_task"]) == set(TASKS)
     assert res["overall"]["vision"]["n"] == len(TASKS)
+    assert res["overall"]["language_model"]["n"] == len(TASKS)  # the frozen model, no adapter
     # the scripted motions pass their own criteria (the table's ceiling column)
     assert res["overall"]["scripted"]["rate"] >= 0.85
     md = open(os.path.join(out, "vision.md")).read()
@@ -137,6 +138,14 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, cli_run, tmp_path, 
     streamed = np.concatenate(list(stream_motion(vlm, "kick the ball", key, chunk_steps=3, **opts)))
     assert once.shape == (6, 5)
     np.testing.assert_array_equal(once, streamed)
+
+    # the language_model column's model is the language model the adapter was trained on
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.vision.evaluate import language_model_of
+
+    opts = dict(max_steps=6, min_steps=6)
+    np.testing.assert_array_equal(generate_motion(language_model_of(vlm), "kick", key, **opts),
+                                  generate_motion(load_lm(lm), "kick", key, **opts))  # fmt: skip
 
     capsys.readouterr()
     np.save(tmp_path / "bad.npy", np.zeros((32, 20, 3), np.uint8))

@@ -11,6 +11,9 @@ and the scene). Columns, per task:
 * ``vision``: the adapted model given the image;
 * ``no_image``: the same model given a blank image (the text-only model: it knows the task
   but not where the object is, so it should fail where the position matters);
+* ``language_model``: the frozen language model alone, without the adapter, given the
+  instruction as a caption (what the model was before vision fine-tuning: does the adapter
+  add to it, or take away?);
 * ``true_position`` (adapters with position tokens): the same model with its position
   tokens made from the scene's recorded object positions instead of the head's prediction:
   what perfect sight of where the objects are would give this adapter;
@@ -35,6 +38,7 @@ from hvla_jax.vision import tasks as vtasks
 
 COLUMNS = ("scripted", "scripted_tokenized", "vision", "no_image")
 TRUE_POSITION = "true_position"
+LANGUAGE_MODEL = "language_model"
 PHYSICS = "vision_physics"
 
 
@@ -67,6 +71,16 @@ def _judge(scene, joints, fps, row: dict[str, Any], column: str) -> bool:
     return bool(ok)
 
 
+def language_model_of(vlm):
+    """The frozen language model inside a vision adapter, alone (its ``lm`` subtree)."""
+    from hvla_jax.lm.runner import LanguageMotionModel
+
+    return LanguageMotionModel(
+        params=vlm.params["lm"], cfg=vlm.cfg, vocab=vlm.vocab, text=vlm.text,
+        frames_per_token=vlm.frames_per_token, fps=vlm.fps,
+    )  # fmt: skip
+
+
 def evaluate(
     vlm,
     tokenizer,
@@ -94,8 +108,11 @@ def evaluate(
     positions): :func:`~hvla_jax.vision.runner.generate_motions`; ``no_image`` stays unguided.
     guidance: guidance on the instruction, for every generated column.
     """
+    from hvla_jax.lm import generation
     from hvla_jax.tokenizer import api
     from hvla_jax.vision.runner import blank_images, generate_motions, position_rows
+
+    frozen = language_model_of(vlm)
 
     fps = float(tokenizer.fps)
     trials: list[dict[str, Any]] = []
@@ -121,6 +138,12 @@ def evaluate(
             rng, k3 = jax.random.split(rng)
             oracle = generate_motions(vlm, texts, images, k3, true_positions=true,
                                       image_guidance=image_guidance, **opts)  # fmt: skip
+        # a key off the main chain, so the other columns draw as they did before this one
+        k4 = jax.random.fold_in(k1, 1)
+        alone = generation.generate_answers(
+            frozen, [generation.caption_prompt(t) for t in texts], k4, kind="motion", **opts
+        )
+        alone = [generation.answer_to_motion(frozen, a) for a in alone]
         scripted_tok = api.encode_many(tokenizer, [e["joints"] for e in chunk])
         for i, e in enumerate(chunk):
             scene = e["scene"]
@@ -135,6 +158,7 @@ def evaluate(
             }
             if oracle is not None:
                 motions[TRUE_POSITION] = api.decode(tokenizer, oracle[i])
+            motions[LANGUAGE_MODEL] = api.decode(tokenizer, alone[i])
             for column, joints in motions.items():
                 row[column] = _judge(scene, joints, fps, row, column)
             if track_fn is not None:
@@ -152,7 +176,7 @@ def evaluate(
 
 
 def _columns(trials) -> tuple[str, ...]:
-    extra = (TRUE_POSITION, PHYSICS)
+    extra = (TRUE_POSITION, LANGUAGE_MODEL, PHYSICS)
     return COLUMNS + tuple(c for c in extra if trials and c in trials[0])
 
 
