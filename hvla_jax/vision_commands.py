@@ -35,7 +35,11 @@ def add_vision_parser(sub) -> None:
 
 def add_eval_vision_parser(esub) -> None:
     e = esub.add_parser("vision", help="success rates on held-out vision scenes (the seed's table)")
-    e.add_argument("--workdir", required=True, help="the vision adapter's work directory")
+    e.add_argument(
+        "--workdir",
+        required=True,
+        help="the vision adapter's work directory, or a language model's (hvla lm train or export) to score it alone, text only",
+    )
     e.add_argument("--data", required=True, help="vision data root (its test/ split is used)")
     e.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
     e.add_argument("--out", required=True, help="folder for vision.md and vision.json")
@@ -180,6 +184,13 @@ def _physics_tracker(controller: str, fps: float):
     return track
 
 
+def _image_size(data: str) -> int:
+    """The test split's image size (a language model evaluated alone has none of its own)."""
+    from data_pipelines.vision_data import VisionDataset
+
+    return int(VisionDataset(os.path.join(data, "test")).info["image_size"][0])
+
+
 def eval_vision(args: argparse.Namespace) -> int:
     import datetime
 
@@ -196,8 +207,22 @@ def eval_vision(args: argparse.Namespace) -> int:
         )
     if args.guidance != 1.0 and args.image_guidance != 1.0:
         raise ValueError("--guidance and --image-guidance: guide on one of them (the other 1)")
-    vlm, tok = load_pair(args.workdir, args.tokenizer)
-    ds = open_split(args.data, "test", vlm.vcfg.image_size)
+    from hvla_jax import shipped
+
+    if shipped.model_kind(args.workdir) == "lm":
+        # a language model alone: its success on the instructions, text only (no adapter)
+        if args.image_guidance != 1.0 or args.controller:
+            raise ValueError(
+                f"--workdir {args.workdir} is a language model (no adapter): "
+                "--image-guidance and --controller need a vision adapter"
+            )
+        from hvla_jax.lm_commands import _load_pair
+
+        vlm, tok = _load_pair(args)
+        ds = open_split(args.data, "test", _image_size(args.data))
+    else:
+        vlm, tok = load_pair(args.workdir, args.tokenizer)
+        ds = open_split(args.data, "test", vlm.vcfg.image_size)
     if abs(float(ds.info["fps"]) - float(tok.fps)) > 1e-6:
         raise ValueError(
             f"{ds.path}: motions at {ds.info['fps']} fps, but --tokenizer reads {tok.fps} fps"

@@ -104,6 +104,21 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, cli_run, tmp_path, 
             assert t["measures"]["scripted"]["foot_distance"] <= KICK_REACH
     assert set(res["measures"]) == set(TASKS)
 
+    # the language model alone (its work directory): the adapter's language_model column
+    alone = str(tmp_path / "alone")
+    assert main(["eval", "vision", "--workdir", lm, "--data", vis, "--tokenizer", tok,
+                 "--out", alone, "--batch-size", "8", "--no-progress"]) == 0  # fmt: skip
+    with open(os.path.join(alone, "vision.json")) as f:
+        solo = json.load(f)
+    assert set(solo["overall"]) == {"scripted", "scripted_tokenized", "language_model"}
+    for a, b in zip(res["trials"], solo["trials"], strict=True):
+        assert a["language_model"] == b["language_model"]
+        assert a["measures"]["language_model"] == b["measures"]["language_model"]
+    capsys.readouterr()
+    assert main(["eval", "vision", "--workdir", lm, "--data", vis, "--tokenizer", tok,
+                 "--out", alone, "--image-guidance", "2", "--no-progress"]) == 2  # fmt: skip
+    assert "need a vision adapter" in capsys.readouterr().err
+
     img = np.load(os.path.join(vis, "test", "images.npy"))[0]
     np.save(tmp_path / "view.npy", img)
     gen = str(tmp_path / "gen")

@@ -71,10 +71,18 @@ def _judge(scene, joints, fps, row: dict[str, Any], column: str) -> bool:
     return bool(ok)
 
 
+def is_adapter(model) -> bool:
+    """A vision adapter (a :class:`~hvla_jax.vision.runner.VisionLM`), not a language model."""
+    return hasattr(model, "visual_tokens")
+
+
 def language_model_of(vlm):
-    """The frozen language model inside a vision adapter, alone (its ``lm`` subtree)."""
+    """The frozen language model inside a vision adapter, alone (its ``lm`` subtree); a
+    language model is its own."""
     from hvla_jax.lm.runner import LanguageMotionModel
 
+    if not is_adapter(vlm):
+        return vlm
     return LanguageMotionModel(
         params=vlm.params["lm"], cfg=vlm.cfg, vocab=vlm.vocab, text=vlm.text,
         frames_per_token=vlm.frames_per_token, fps=vlm.fps,
@@ -99,6 +107,10 @@ def evaluate(
 ) -> dict[str, Any]:
     """{'per_task': {task: {column: {rate, successes, n, ci95}}}, 'overall': {...}, 'trials': [...]}.
 
+    vlm: a vision adapter, or a language model alone (then only the ``scripted``,
+    ``scripted_tokenized`` and ``language_model`` columns, the last drawn as an adapter over
+    that model would draw it, so the two evaluations' ``language_model`` columns agree).
+
     examples: dicts with 'scene' (a Scene), 'instruction', 'image' [H, W, 3] uint8 and 'joints'
     (the scripted motion). progress: an optional callable(n_done) for a progress bar.
     track_fn: optional ``[joints [T_i, 15, 3]] -> ([keypoints [T'_i, 15, 3] at human scale, or
@@ -112,6 +124,9 @@ def evaluate(
     from hvla_jax.tokenizer import api
     from hvla_jax.vision.runner import blank_images, generate_motions, position_rows
 
+    adapter = is_adapter(vlm)
+    if track_fn is not None and not adapter:
+        raise ValueError("track_fn: the physics column tracks the vision motions; needs an adapter")
     frozen = language_model_of(vlm)
 
     fps = float(tokenizer.fps)
@@ -127,10 +142,12 @@ def evaluate(
         rng, k1, k2 = jax.random.split(rng, 3)
         opts = dict(max_steps=max_steps, temperature=temperature, top_k=top_k, top_p=top_p,
                     guidance=guidance)  # fmt: skip
-        with_image = generate_motions(vlm, texts, images, k1, image_guidance=image_guidance, **opts)
-        blank = generate_motions(vlm, texts, blank_images(batch_size, size), k2, **opts)
-        oracle = None
-        if vlm.vcfg.position_tokens:
+        with_image = blank = oracle = None
+        if adapter:
+            with_image = generate_motions(vlm, texts, images, k1, image_guidance=image_guidance,
+                                          **opts)  # fmt: skip
+            blank = generate_motions(vlm, texts, blank_images(batch_size, size), k2, **opts)
+        if adapter and vlm.vcfg.position_tokens:
             rows = position_rows([e["scene"] for e in pad])
             true = rows["target_position"]
             if vlm.vcfg.position_objects:
@@ -153,9 +170,10 @@ def evaluate(
             motions = {
                 "scripted": e["joints"],
                 "scripted_tokenized": api.decode(tokenizer, scripted_tok[i]),
-                "vision": api.decode(tokenizer, with_image[i]),
-                "no_image": api.decode(tokenizer, blank[i]),
             }
+            if adapter:
+                motions["vision"] = api.decode(tokenizer, with_image[i])
+                motions["no_image"] = api.decode(tokenizer, blank[i])
             if oracle is not None:
                 motions[TRUE_POSITION] = api.decode(tokenizer, oracle[i])
             motions[LANGUAGE_MODEL] = api.decode(tokenizer, alone[i])
@@ -176,8 +194,8 @@ def evaluate(
 
 
 def _columns(trials) -> tuple[str, ...]:
-    extra = (TRUE_POSITION, LANGUAGE_MODEL, PHYSICS)
-    return COLUMNS + tuple(c for c in extra if trials and c in trials[0])
+    every = (*COLUMNS, TRUE_POSITION, LANGUAGE_MODEL, PHYSICS)
+    return tuple(c for c in every if trials and c in trials[0])
 
 
 def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -226,9 +244,9 @@ def markdown(result: dict[str, Any], title: str = "Vision tasks: success rate") 
                 for c in cols]  # fmt: skip
 
     for task, r in result["per_task"].items():
-        lines.append(f"| {task} | {r['vision']['n']} | " + " | ".join(cells(r)) + " |")
+        lines.append(f"| {task} | {r['scripted']['n']} | " + " | ".join(cells(r)) + " |")
     o = result["overall"]
-    lines.append(f"| **all** | {o['vision']['n']} | " + " | ".join(cells(o)) + " |")
+    lines.append(f"| **all** | {o['scripted']['n']} | " + " | ".join(cells(o)) + " |")
     measures = result.get("measures") or {}
     if measures:
         # why trials fail: each criterion's measured quantities, median over the task's trials
