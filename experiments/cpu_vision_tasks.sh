@@ -23,7 +23,9 @@ mkdir -p "$out"
 [ -d data/vision/test ] || hvla vision data --out data/vision --train-scenes 250 --test-scenes 25
 [ -f data/tokens10k_vision/info.json ] || hvla lm data --data data/synth10k \
   --data data/vision/train/motions --tokenizer $tok --out data/tokens10k_vision
-# the shipped lm/ (7,000 steps) continued for 1,000 caption-heavy steps, captions from the start
+# the 7,000-step lm/ continued for 1,000 caption-heavy steps, captions from the start (the
+# config's init is the shipped lm/, which is that model only up to commit ac31a7f's tree: see
+# experiments/lm_cpu_start_weight.py)
 hvla lm train --config experiments/lm_cpu_caption_crop.py --tokens data/tokens10k_vision \
   --workdir $lm --no-progress
 hvla vision train --config experiments/vision_cpu_objects.py --data data/vision --tokenizer $tok \

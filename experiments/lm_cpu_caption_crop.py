@@ -5,14 +5,15 @@ thirds of the synthetic clips (up to 50 steps) are cropped, at a random step, an
 keeps the whole clip's caption: most caption-to-motion examples pair a caption with a motion
 that starts mid-caption. The whole-body baseline (1 id per step) holds 57 steps and is never
 cropped, and ``hvla eval t2m`` scores every model on the clips' first 88 frames. This arm
-continues the shipped ``lm/`` like ``lm_cpu_start_weight`` (1,000 caption-heavy stage-2
-steps), with captioned examples made from the clip's first steps; that run's weight-1 arm is
-the control:
+continues the 7,000-step ``lm/`` like ``lm_cpu_start_weight`` (see its note on ``init``) for
+1,000 caption-heavy stage-2 steps, with captioned examples made from the clip's first steps;
+that run's weight-1 arm is the control:
 
     hvla lm train --config experiments/lm_cpu_caption_crop.py --tokens data/tokens10k \
         --workdir runs/lm_caption_crop
 
-About 13 minutes on the 2-core CPU with the cores free; resumes when killed.
+About 13 minutes on the 2-core CPU with the cores free; resumes when killed. Its run is the
+shipped ``lm/`` since 2026-12-20.
 """
 
 import dataclasses
