@@ -38,7 +38,8 @@ def add_eval_vision_parser(esub) -> None:
     e.add_argument(
         "--workdir",
         required=True,
-        help="the vision adapter's work directory, or a language model's (hvla lm train or export) to score it alone, text only",
+        help="the vision adapter's work directory, or a language model's (hvla lm train or "
+        "export) to score it alone, text only",
     )
     e.add_argument("--data", required=True, help="vision data root (its test/ split is used)")
     e.add_argument("--tokenizer", required=True, help="the motion tokenizer's work directory")
