@@ -59,9 +59,9 @@ def build_token_dataset(
 
     dirs = [data_dir] if isinstance(data_dir, (str, os.PathLike)) else list(data_dir)
     if not dirs:
-        raise ValueError("data_dir: expected at least one dataset folder")
+        raise ValueError("data_dir (--data): expected at least one dataset folder")
     if len({os.path.abspath(d) for d in dirs}) != len(dirs):
-        raise ValueError(f"data_dir: a folder is named twice in {[str(d) for d in dirs]}")
+        raise ValueError(f"data_dir (--data): a folder is named twice in {[str(d) for d in dirs]}")
     datasets = [MotionDataset(d) for d in dirs]
     tok = load_tokenizer(tokenizer_workdir)
     # a whole-body tokenizer gives one stream of codes (the T2M-GPT-style baseline); the

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Pre-align the language model on the vision tasks' motions too (text only), then fit the
-# vision adapter on it and evaluate both (RESULTS.md, "The vision tasks in pre-alignment").
+# vision adapter on it and evaluate both (RESULTS.md, "The vision tasks' motions in
+# pre-alignment, and the frozen model alone": no change in success, a worse FID).
 #
 # The vision adapter trains cross-attention over a frozen language model. If that model has
 # never seen "kick the ball" with a kick, the adapter alone must teach it the kick as well as

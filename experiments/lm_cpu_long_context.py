@@ -13,8 +13,8 @@ At 640 a row holds 41 steps (8.2 s), so the whole of every vision motion fits:
 (``data/tokens10k_vision``: ``experiments/cpu_vision_tasks.sh``.) The 7,000-step ``lm/``
 (``lm_cpu_start_weight``'s note on ``init``) continued for 1,000 caption-heavy steps, as
 ``runs/lm_vision_tasks`` but for the context; 8 rows of 640 tokens a step, 1.7 times the
-tokens of 384. About 30 minutes on the
-2-core CPU; resumes when killed.
+tokens of 384. About 70 minutes on the 2-core CPU with the cores shared (2026-12-20); resumes
+when killed. RESULTS.md, "A context that holds a whole vision motion".
 """
 
 import dataclasses

@@ -7,8 +7,8 @@ Synthetic data is the only motion available offline, so both stages read it: sta
 training clip through the augmentation with 30% of captions dropped (motion without text),
 stage 2 the captioned clips with the default task mixture.
 
-Runs before 2026-12-20 (the shipped ``lm/``, RESULTS.md's earlier tables) cropped every
-example at a random step; add ``--set lm_train.caption_crop=random`` to repeat them.
+Runs before 2026-12-20 (the ``lm/`` shipped until then, RESULTS.md's earlier tables) cropped
+every example at a random step; add ``--set lm_train.caption_crop=random`` to repeat them.
 """
 
 import dataclasses

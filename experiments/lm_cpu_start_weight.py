@@ -3,9 +3,9 @@
 The prompt-swap probe finds that the compositional model reads its caption almost only in an
 answer's first two token steps (RESULTS.md, "Where in the answer the prompt is read"), which
 are 10 of its ~130 answer tokens. ``lm_train.start_weight`` gives those steps a larger share
-of the gradient. This continues the shipped ``lm/`` (the 7,000-step one: see below) for 1,000 caption-heavy
-stage-2 steps (the mixture of ``lm_cpu_caption_ft``) with the first 2 token steps weighed
-``START_WEIGHT`` times; the control arm is the same run at weight 1:
+of the gradient. This continues the shipped ``lm/`` (the 7,000-step one: see below) for 1,000
+caption-heavy stage-2 steps (the mixture of ``lm_cpu_caption_ft``) with the first 2 token steps
+weighed ``START_WEIGHT`` times; the control arm is the same run at weight 1:
 
     hvla lm train --config experiments/lm_cpu_start_weight.py --tokens data/tokens10k \
         --workdir runs/lm_start_w4

@@ -77,7 +77,7 @@ def test_token_dataset_joins_several_folders_in_order(pipeline, tmp_path, capsys
     capsys.readouterr()
     assert main(["lm", "data", "--data", ds, "--data", ds + "/", "--tokenizer", tok,
                  "--out", str(tmp_path / "twice"), "--no-progress"]) != 0  # fmt: skip
-    assert "data_dir: a folder is named twice" in capsys.readouterr().err
+    assert "data_dir (--data): a folder is named twice" in capsys.readouterr().err
     slow = str(tmp_path / "slow")
     write_dataset([make_clip(motion.joints(0), 30.0, quality="synthetic")], slow, source="s",
                   fps=30.0, progress=False)  # fmt: skip

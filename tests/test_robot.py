@@ -309,3 +309,14 @@ def test_solver_jit_compiles_with_its_cpu_options_and_changes_no_result():
     assert jax.default_backend() != "cpu" or rt._CPU_COMPILER_OPTIONS
     lowered = jax.jit(f, static_argnums=1, compiler_options=rt._CPU_COMPILER_OPTIONS).lower(x, 3)
     lowered.compile()  # every option is one this XLA knows
+
+
+def test_solver_jit_hands_its_options_to_the_cpu_compiler(monkeypatch):
+    # an option XLA does not know fails the compile: proof that the decorator passes them on
+    monkeypatch.setattr(rt, "_CPU_COMPILER_OPTIONS", {"xla_no_such_option_here": True})
+    bogus = rt._solver_jit()(lambda x: x + 1)
+    if jax.default_backend() == "cpu":
+        with pytest.raises(Exception, match="xla_no_such_option_here"):
+            bogus(jnp.ones(3))
+    else:
+        np.testing.assert_array_equal(np.asarray(bogus(jnp.ones(3))), 2.0)
