@@ -385,6 +385,10 @@ class VisionTrainConfig:
       layers get no gradient then (only AdamW's decoupled weight decay, ~1e-5 of their size
       per step at the default rates). Each phase has its own warm-up + cosine (the answer
       steps run as they would without pretraining). 0: no pretraining.
+    answer_learning_rate: the answer steps' peak learning rate (0: ``learning_rate``); with
+      position_pretrain_steps, ``learning_rate`` stays the pretraining's. A lower one keeps
+      the adapted model nearer the language model it starts from (with gate_init 0, exactly
+      that model at step 0).
     """
 
     lm: str = ""
@@ -399,6 +403,7 @@ class VisionTrainConfig:
     position_teacher_p: float = 0.0
     position_pretrain_steps: int = 0
     position_pretrain_batch_size: int = 64
+    answer_learning_rate: float = 0.0
     seed: int = 0
     log_every: int = 50
     eval_every: int = 500

@@ -422,3 +422,20 @@ def test_pretraining_gets_its_own_schedule():
     for s in range(0, 160, 7):
         want = pre(s) if s < 60 else plain(s - 60)
         np.testing.assert_allclose(float(both(s)), float(want), rtol=1e-6, atol=1e-12)
+    # answer_learning_rate: the answer phase at its own peak, the pretraining as before.
+    slow = vt.make_schedule(
+        VisionTrainConfig(
+            steps=160, position_pretrain_steps=60, learning_rate=1e-3, answer_learning_rate=2e-4
+        )
+    )
+    slow_plain = vt.make_schedule(VisionTrainConfig(steps=100, learning_rate=2e-4))
+    for s in range(0, 160, 7):
+        want = pre(s) if s < 60 else slow_plain(s - 60)
+        np.testing.assert_allclose(float(slow(s)), float(want), rtol=1e-6, atol=1e-12)
+    assert max(float(slow(s)) for s in range(60, 160)) < 2.01e-4
+    no_pre = vt.make_schedule(
+        VisionTrainConfig(steps=100, learning_rate=1e-3, answer_learning_rate=2e-4)
+    )
+    np.testing.assert_allclose(float(no_pre(50)), float(slow_plain(50)), rtol=1e-6)
+    with pytest.raises(ValueError, match="vision_train.answer_learning_rate"):
+        vt.make_schedule(VisionTrainConfig(steps=10, answer_learning_rate=-1.0))

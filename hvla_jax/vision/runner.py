@@ -64,6 +64,7 @@ MUST_MATCH = (
     "vision_train.position_teacher_p",
     "vision_train.position_pretrain_steps",
     "vision_train.position_pretrain_batch_size",
+    "vision_train.answer_learning_rate",
     "vision_train.seed",
 )
 CONSOLE_KEYS = ("train/loss", "train/answer_accuracy", "train/position_mse", "eval/loss",

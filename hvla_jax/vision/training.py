@@ -22,23 +22,34 @@ from hvla_jax.vision import model as vision_model
 __all__ = ["LMTrainState", "init_state", "make_optimizer", "loss_fn", "make_train_step"]
 
 
-def _warmup_cosine(tcfg: VisionTrainConfig, steps: int) -> optax.Schedule:
+def _warmup_cosine(tcfg: VisionTrainConfig, steps: int, peak: float) -> optax.Schedule:
     warmup = max(1, int(round(steps * tcfg.warmup_ratio)))
-    return optax.warmup_cosine_decay_schedule(
-        0.0, tcfg.learning_rate, warmup, max(steps, warmup + 1), 0.0
-    )
+    return optax.warmup_cosine_decay_schedule(0.0, peak, warmup, max(steps, warmup + 1), 0.0)
+
+
+def answer_learning_rate(tcfg: VisionTrainConfig) -> float:
+    """The answer steps' peak rate: ``answer_learning_rate``, or ``learning_rate`` when 0."""
+    if tcfg.answer_learning_rate < 0:
+        raise ValueError(
+            f"vision_train.answer_learning_rate: expected >= 0 (0: learning_rate), got "
+            f"{tcfg.answer_learning_rate}"
+        )
+    return tcfg.answer_learning_rate or tcfg.learning_rate
 
 
 def make_schedule(tcfg: VisionTrainConfig) -> optax.Schedule:
     """Warm-up + cosine over ``steps``; with ``position_pretrain_steps`` P, one over the first
     P steps (the position pretraining) and a fresh one over the remaining answer steps, so
-    the answers train at the same rates whether or not pretraining came first."""
+    the answers train at the same rates whether or not pretraining came first. The answer
+    phase peaks at :func:`answer_learning_rate`, the pretraining at ``learning_rate``."""
     p = tcfg.position_pretrain_steps
+    answers = answer_learning_rate(tcfg)
     if p <= 0:
-        return _warmup_cosine(tcfg, tcfg.steps)
+        return _warmup_cosine(tcfg, tcfg.steps, answers)
     return optax.join_schedules(
-        [_warmup_cosine(tcfg, p), _warmup_cosine(tcfg, tcfg.steps - p)], [p]
-    )
+        [_warmup_cosine(tcfg, p, tcfg.learning_rate),
+         _warmup_cosine(tcfg, tcfg.steps - p, answers)], [p]
+    )  # fmt: skip
 
 
 _NO_DECAY_LEAVES = ("attn_gate", "mlp_gate", "bias", "pos")
