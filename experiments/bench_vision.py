@@ -49,7 +49,7 @@ def adapter_flops_per_example(cfg: LMConfig, vcfg: VisionConfig, seq_len: int) -
     d, dv, nv = cfg.d_model, vcfg.d_model, vcfg.num_patches
     groups = cfg.n_layers // vcfg.cross_every
     f = vcfg.cross_d_ff or cfg.d_ff
-    per_tok = 2 * d * d + 3 * d * f  # q, o; gate, up, down
+    per_tok = 2 * d * d + (3 * d * f if vcfg.cross_mlp else 0)  # q, o; gate, up, down
     per_vis = 2 * dv * d  # k, v
     attn = 4 * seq_len * nv * d  # scores + weighted sum, forward
     vit = vcfg.n_layers * (4 * dv * dv + 2 * dv * vcfg.d_ff) + 3 * vcfg.patch_size**2 * dv

@@ -270,6 +270,11 @@ class VisionConfig:
       width, keys/values from the visual tokens).
     gate_init: initial tanh-gate value of each cross-attention and its feed-forward (0: the
       adapted model starts exactly as the language model).
+    cross_mlp: whether each cross-attention is followed by its gated feed-forward (Flamingo's
+      xattn-dense). False: the cross-attention alone, so whatever the adapter changes in the
+      language model's computation passes through the visual tokens (the feed-forward reads
+      only the sequence, and can retrain the frozen model's text-to-motion mapping without
+      the image).
     position_head: add a linear head on the mean patch token that fine-tuning trains to
       predict where the scene's target object is (its direction and distance from the robot,
       :func:`hvla_jax.vision.model.position_target`), an auxiliary loss beside the answers':
@@ -303,6 +308,7 @@ class VisionConfig:
     cross_every: int = 1
     cross_heads: int = 4
     cross_d_ff: int = 0  # 0: the language model's d_ff
+    cross_mlp: bool = True
     gate_init: float = 0.0
     position_head: bool = False
     position_tokens: int = 0

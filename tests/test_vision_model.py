@@ -79,6 +79,68 @@ def test_precomputed_keys_values_decode_like_visual_tokens():
     np.testing.assert_array_equal(np.asarray(outs[0].tokens), np.asarray(outs[1].tokens))
 
 
+def test_cached_decoding_scores_like_the_full_forward_with_open_gates():
+    """Generation's path (prefill a prompt, then one token a step through the cache) gives the
+    adapter's full-sequence logits at every answer position when the gates are open, so what
+    the adapter is trained on (teacher-forced logits) is what it samples from."""
+    params = _params(seed=3)
+    params["vision"] = jax.tree_util.tree_map_with_path(
+        lambda p, x: jnp.full_like(x, 0.8) if "gate" in str(p[-1]) else x, params["vision"]
+    )
+    seq = jax.random.randint(jax.random.PRNGKey(7), (2, 14), 0, CFG.vocab_size)
+    visual = vm.encode_images(params, VC, _images(2, seed=9))
+    full, _ = vm.apply(params, CFG, VC, seq, visual)
+    closed = vm.apply(_params(seed=3), CFG, VC, seq, visual)[0]
+    assert float(jnp.abs(full - closed).max()) > 1e-2  # the open gates change the logits
+    fn = vm.make_apply_fn(VC)
+    first = 5  # prompt length
+    cache = decode.init_cache(CFG, 2, 32)
+    last, cache = decode.prefill(
+        params, CFG, seq[:, :first], jnp.array([first, first]), cache, fn, visual
+    )
+    steps = [last]
+    for i in range(first, seq.shape[1] - 1):
+        logits, cache = decode.decode_step(params, CFG, seq[:, i], cache, fn, visual)
+        steps.append(logits)
+    np.testing.assert_allclose(
+        np.asarray(jnp.stack(steps, 1)), np.asarray(full[:, first - 1 : -1]), atol=2e-5
+    )
+
+
+def test_cross_attention_alone_has_no_text_only_path():
+    """vision.cross_mlp=False: no feed-forward after the cross-attention, so with the values
+    it reads zeroed the adapter is the language model however open its gates; with the
+    feed-forward (the default) an open gate changes the text's logits on its own."""
+    seq = jax.random.randint(jax.random.PRNGKey(8), (2, 12), 0, CFG.vocab_size)
+    img = _images(2, seed=4)
+    lm_logits = np.asarray(lm_model.forward(_params()["lm"], CFG, seq))
+    for cross_mlp in (False, True):
+        vc = dataclasses.replace(VC, cross_mlp=cross_mlp)
+        params = {
+            "lm": _params()["lm"],
+            "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1)),
+        }
+        names = {
+            str(getattr(k, "key", k))
+            for path, _ in jax.tree_util.tree_leaves_with_path(params["vision"]["xattn"])
+            for k in path
+        }
+        assert ({"mlp_gate", "up", "down"} <= names) == cross_mlp
+
+        def edit(path, x):
+            name = [str(getattr(k, "key", k)) for k in path]
+            if name[-1] in ("attn_gate", "mlp_gate"):
+                return jnp.full_like(x, 0.8)
+            return jnp.zeros_like(x) if {"v", "o"} & set(name) else x  # values and output: 0
+
+        params["vision"] = jax.tree_util.tree_map_with_path(edit, params["vision"])
+        got = np.asarray(vm.forward(params, CFG, vc, seq, img))
+        if cross_mlp:
+            assert np.abs(got - lm_logits).max() > 1e-2
+        else:
+            np.testing.assert_allclose(got, lm_logits, atol=1e-5)
+
+
 def test_open_gates_make_the_image_matter():
     params = _params()
     params["vision"] = jax.tree_util.tree_map_with_path(
