@@ -436,6 +436,28 @@ def test_object_position_head_sees_each_kind():
     assert met["presence_accuracy"] > 0.9 and met["bearing_correlation"] > 0.8
 
 
+def test_absent_kinds_tokens_do_not_depend_on_their_predicted_position():
+    """With position_objects, an absent kind's position is zeros when recorded (teacher
+    forcing) and arbitrary when predicted; its tokens must not tell the two apart, or the
+    cross-attention reads at generation tokens it never saw in training."""
+    vc = dataclasses.replace(VC, position_head=True, position_objects=True, position_tokens=1)
+    k = vm.NUM_OBJECT_KINDS
+    pt = vm.PositionTokens(vc)
+    pred = jax.random.normal(jax.random.PRNGKey(0), (2, k, 4))
+    params = pt.init(jax.random.PRNGKey(1), pred)
+    absent = pred.at[:, 0, 3].set(-30.0)  # kind 0 absent, at some predicted position
+    moved = absent.at[:, 0, :3].set(jnp.array([0.7, -0.4, 2.0]))
+    zeros = absent.at[:, 0, :3].set(0.0)  # as teacher forcing records it
+    a, b, c = (np.asarray(pt.apply(params, x)) for x in (absent, moved, zeros))
+    np.testing.assert_allclose(a[:, 0], b[:, 0], atol=1e-5)
+    np.testing.assert_allclose(a[:, 0], c[:, 0], atol=1e-5)
+    np.testing.assert_allclose(a[:, 1:], b[:, 1:], atol=1e-6)  # the other kinds unchanged
+    present = pred.at[:, 0, 3].set(30.0)  # a present kind's tokens do follow its position
+    there = np.asarray(pt.apply(params, present))
+    gone = np.asarray(pt.apply(params, present.at[:, 0, :3].set(0.0)))
+    assert np.abs(there[:, 0] - gone[:, 0]).max() > 1e-2
+
+
 def test_position_pretraining_batches_mirror_images_and_targets():
     """vision_train.position_pretrain_steps: batches are a function of (seed, step); a mirrored
     row has its image columns reversed and y negated in every target; the count is checked."""

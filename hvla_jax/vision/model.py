@@ -207,6 +207,12 @@ class PositionTokens(nn.Module):
         pred = pred.astype(jnp.float32)
         b = pred.shape[0]
         pos = pred[..., :3]
+        if v.position_objects:
+            # a kind's position counts as much as it is there: recorded positions are zeros for
+            # an absent kind (teacher forcing), but the head's prediction for one is arbitrary
+            # (its loss covers present objects only), so without this the tokens the
+            # cross-attention reads at generation differ from those it was trained on
+            pos = pos * jax.nn.sigmoid(pred[..., 3:4])
         ang = pos[..., None] * (jnp.pi * 2.0 ** jnp.arange(4.0))
         lead = pos.shape[:-1]
         f = jnp.concatenate(
