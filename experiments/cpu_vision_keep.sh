@@ -2,7 +2,7 @@
 # Does an adapter that starts as its language model keep what that model does, and does the
 # image then add to it? (RESULTS.md, "An adapter that starts as its language model".)
 #
-#   bash experiments/cpu_vision_keep.sh     # about 45 min on the 2-core CPU; resumes
+#   bash experiments/cpu_vision_keep.sh     # about 75 min on the 2-core CPU; resumes
 #
 # Two adapters over the shipped lm/, each scored by `hvla eval vision` on the 200 held-out
 # scenes (temperature 1, seed 0) beside the language model alone:

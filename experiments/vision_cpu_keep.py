@@ -1,9 +1,9 @@
 """``vision_cpu_objects`` made to keep what its language model does: gates from 0, answers slower.
 
     hvla vision train --config experiments/vision_cpu_keep.py --data data/vision \
-        --tokenizer hvla_jax/assets/models/tokenizer --workdir runs/vision_cpu_keep
-    hvla eval vision --workdir runs/vision_cpu_keep --data data/vision \
-        --tokenizer hvla_jax/assets/models/tokenizer --out experiments/results/vision_cpu_keep
+        --tokenizer hvla_jax/assets/models/tokenizer --workdir runs/vision_keep
+    hvla eval vision --workdir runs/vision_keep --data data/vision \
+        --tokenizer hvla_jax/assets/models/tokenizer --out experiments/results/vision_keep
 
 At CPU scale the frozen language model alone (``hvla eval vision``'s ``language_model``
 column) succeeds about twice as often as the ``vision_cpu_objects`` adapter made from it
@@ -12,8 +12,8 @@ adapted model as exactly that model (``vision.gate_init`` 0: every cross-attenti
 feed-forward add nothing at step 0) and moves it less: 400 answer steps of 8 at a peak of
 3e-4 (``vision_train.answer_learning_rate``) instead of 800 at 1e-3. The position
 pretraining (1,500 steps of 64 images at 1e-3) is unchanged, so the encoder sees as well as
-before. The language model is the shipped one (``hvla_jax/assets/models/lm``). About 12 min on
-the 2-core CPU (`experiments/cpu_vision_keep.sh` runs it with its twin and evaluates both).
+before. The language model is the shipped one (``hvla_jax/assets/models/lm``). About 25 min on
+the 2-core CPU, most of it the pretraining (`experiments/cpu_vision_keep.sh` runs it with its twin and evaluates both).
 """
 
 import dataclasses

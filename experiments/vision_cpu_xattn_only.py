@@ -10,9 +10,10 @@ through their feed-forwards, which read only the sequence (their cross-attention
 near 0 or the image gain does), and in doing so retrain the frozen model's text-to-motion
 mapping: they succeed about half as often as the model alone (RESULTS.md, "An adapter that
 starts as its language model"). Here ``vision.cross_mlp`` is false: whatever the adapter
-changes passes through the six per-kind position tokens. Gates start at 0.5 (from 0 the
-attention gates never open), the rest as ``vision_cpu_objects``. About 25 min on the 2-core
-CPU.
+changes is read from the six per-kind position tokens (attention over tokens that vary
+little between scenes can still act as a transform of the text). Gates start at 0.5 (from 0 the
+attention gates never open), the rest as ``vision_cpu_objects``. About 30 min on the 2-core
+CPU (40 with the cores shared).
 """
 
 import dataclasses

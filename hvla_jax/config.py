@@ -272,9 +272,10 @@ class VisionConfig:
       adapted model starts exactly as the language model).
     cross_mlp: whether each cross-attention is followed by its gated feed-forward (Flamingo's
       xattn-dense). False: the cross-attention alone, so whatever the adapter changes in the
-      language model's computation passes through the visual tokens (the feed-forward reads
+      language model's computation is read from the visual tokens (the feed-forward reads
       only the sequence, and can retrain the frozen model's text-to-motion mapping without
-      the image).
+      the image; attention over visual tokens that vary little between scenes can still
+      act as a transform of the text).
     position_head: add a linear head on the mean patch token that fine-tuning trains to
       predict where the scene's target object is (its direction and distance from the robot,
       :func:`hvla_jax.vision.model.position_target`), an auxiliary loss beside the answers':
