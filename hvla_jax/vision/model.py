@@ -127,7 +127,7 @@ class GatedCrossAttention(nn.Module):
         a = jax.nn.dot_product_attention(q, k, val, implementation="xla")
         a = nn.DenseGeneral(c.d_model, axis=(-2, -1), dtype=dt, kernel_init=_INIT, name="o")(a)
         x = x + jnp.tanh(self.param("attn_gate", gate_init, ())).astype(dt) * a
-        if not v.cross_mlp:  # the cross-attention alone: no path that sees only the text
+        if not v.cross_mlp:  # the cross-attention alone: no feed-forward that reads only the text
             return x
         h = lm_model.RMSNorm(c.norm_eps, dt, jnp.float32, name="mlp_norm")(x)
         f = v.cross_d_ff or c.d_ff
