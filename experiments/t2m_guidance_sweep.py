@@ -43,6 +43,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--temperature", type=float, default=1.0)
     ap.add_argument("--guidance-steps", type=int, default=0,
                     help="guide only the first N token steps of each motion (0 = all)")  # fmt: skip
+    ap.add_argument(
+        "--mm-captions",
+        type=int,
+        default=0,
+        help="MultiModality over this many captions a repeat (0 = off, as before)",
+    )
+    ap.add_argument("--mm-generations", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
@@ -61,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         res = t2m_tables.run_tables(
             models, evaluator, held, tiers=("D",), repeats=args.repeats, batch=args.batch,
             temperature=args.temperature, guidance=w, guidance_steps=args.guidance_steps,
+            mm_captions=args.mm_captions, mm_generations=args.mm_generations,
             progress=lambda m, w=w: print(f"w={w}: {m}"),
         )  # fmt: skip
         real = res.pop("real")

@@ -214,6 +214,22 @@ def _add_eval_parser(sub) -> None:
                         "without its caption) + w * its difference to log p(x | prompt)")  # fmt: skip
     t.add_argument("--guidance-steps", type=int, default=0,
                    help="guide only the first N token steps of each motion (0 = all of it)")  # fmt: skip
+    t.add_argument("--time-length", choices=["free", "forced"], default="free",
+                   help="T and D+T tiers: leave the length to the model (free: the duration "
+                        "error measures it) or hold it to the asked duration, as `hvla generate "
+                        "--time` does (forced: the error is only the rounding to a token)")  # fmt: skip
+    t.add_argument(
+        "--mm-captions",
+        type=int,
+        default=32,
+        help="MultiModality (tier D): this many captions a repeat (0 = leave it out)",
+    )
+    t.add_argument(
+        "--mm-generations",
+        type=int,
+        default=10,
+        help="MultiModality: motions generated for each of those captions (>= 2)",
+    )
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", required=True, help="folder for t2m.md and t2m.json")
     from hvla_jax.vision_commands import add_eval_vision_parser

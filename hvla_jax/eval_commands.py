@@ -90,19 +90,26 @@ def t2m(args: argparse.Namespace) -> int:
     if bad:
         raise ValueError(f"--tiers: unknown {bad}; expected some of {', '.join(t2m_tables.TIERS)}")
     check_sampling_args(args)
+    if args.mm_captions < 0:
+        raise ValueError(f"--mm-captions {args.mm_captions}: expected >= 0 (0 = no MultiModality)")
+    if args.mm_captions and args.mm_generations < 2:
+        raise ValueError(f"--mm-generations {args.mm_generations}: MultiModality needs at least 2 "
+                         "motions a caption")  # fmt: skip
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
     models = load_models(args.model)
     results = t2m_tables.run_tables(
         models, evaluator, held, tiers=tiers, repeats=args.repeats, batch=args.batch,
         temperature=args.temperature, guidance=args.guidance,
-        guidance_steps=args.guidance_steps, progress=print,
+        guidance_steps=args.guidance_steps, time_length=args.time_length,
+        mm_captions=args.mm_captions, mm_generations=args.mm_generations, progress=print,
     )  # fmt: skip
     os.makedirs(args.out, exist_ok=True)
     meta = {"data": args.data, "split": args.split, "split_key": args.split_key, "clips": len(idx),
             "repeats": args.repeats, "evaluator": args.evaluator, "models": args.model,
             "temperature": args.temperature, "guidance": args.guidance,
-            "guidance_steps": args.guidance_steps}  # fmt: skip
+            "guidance_steps": args.guidance_steps, "time_length": args.time_length,
+            "mm_captions": args.mm_captions, "mm_generations": args.mm_generations}  # fmt: skip
     with open(os.path.join(args.out, "t2m.json"), "w") as f:
         json.dump({"meta": meta, "results": results}, f, indent=2)
     md = t2m_tables.to_markdown(results, tiers=tiers)

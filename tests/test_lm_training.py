@@ -430,7 +430,10 @@ def test_t2m_tier_prompts_carry_their_conditions():
         kinds = [s[0] for s in seg if isinstance(s, tuple)]
         assert ("caption" in kinds) == tier.startswith("D"), tier
         if "T" in tier.split("+"):
-            assert ("time", (34, "frames")) in seg and lo == hi == 9
+            # the length is the model's to choose, or held to the asked one when forced
+            assert ("time", (34, "frames")) in seg and (lo, hi) == (1, t2m_tables.MAX_STEPS)
+            forced = t2m_tables._prompt(tier, "a person waves", tokens, 34, 4, rng, "forced")
+            assert forced[1] == forced[2] == 9
         if tier.endswith("A"):
             (occ,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "occlusion"]
             hidden = [p for p in range(5) if (occ[:, p] == -1).all()]
@@ -440,6 +443,8 @@ def test_t2m_tier_prompts_carry_their_conditions():
             (st,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "state"]
             np.testing.assert_array_equal(st[0], tokens[n])
             assert lo >= n + 1
+    with pytest.raises(ValueError, match="time_length"):
+        t2m_tables._prompt("T", "a person waves", tokens, 34, 4, rng, "exact")
 
 
 def test_t2m_markdown_puts_the_tokenizer_round_trip_beside_real_motion():

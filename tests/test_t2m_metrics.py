@@ -208,6 +208,64 @@ def test_state_error(walk):
         t2m.state_error([walk], [poses], [[0]])
 
 
+def test_heading_aligned_state_error_ignores_where_the_body_faces(walk):
+    from hvla_jax.clip import rotate_z
+
+    root = walk[-1, skeleton.ROOT]
+    turned = rotate_z(walk[-1] - root, np.deg2rad(30.0)) + root + np.array([0.5, -0.2, 0.0])
+    # a <State> token holds the pose, not its heading: the same pose turned 30 degrees is exact
+    assert t2m.state_error([walk], [turned], [-1], heading_aligned=True)[0] == pytest.approx(
+        0.0, abs=1e-6
+    )
+    assert t2m.state_error([walk], [turned], [-1], root_relative=True)[0] > 50.0
+    # but the pose itself still counts: one joint 15 cm higher is 10 mm over 15 joints
+    raised = turned.copy()
+    raised[skeleton.NUM_JOINTS - 1, 2] += 0.15
+    assert t2m.state_error([walk], [raised], [-1], heading_aligned=True)[0] == pytest.approx(
+        10.0, abs=1e-6
+    )
+
+
+class _JointStatsEvaluator:
+    """A stand-in for the trained evaluator (unit test only): motion embedded as its mean pose
+    and length, text as a fixed random vector per caption."""
+
+    fps = 20.0
+
+    def embed_motion(self, joints):
+        return np.stack([np.r_[np.mean(j, 0).ravel(), len(j) / 100.0] for j in joints])
+
+    def embed_text(self, texts):
+        return np.stack([np.random.default_rng(sum(map(ord, t))).normal(size=46) for t in texts])
+
+
+def test_tables_report_multimodality_and_the_models_own_duration_error():
+    from hvla_jax import shipped
+    from hvla_jax.eval import t2m_tables
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.tokenizer import api
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    lm, tok = load_lm(shipped.path("lm")), load_tokenizer(shipped.path("tokenizer"))
+    captions = ["a person walks forward", "a person waves", "a person jumps", "a person turns"]
+    lengths = [24 + 4 * (i % 5) + i % 3 for i in range(32)]  # not all whole tokens
+    held = t2m_tables.HeldOut([turning_walk(n) for n in lengths],
+                              [captions[i % 4] for i in range(32)], 20.0)  # fmt: skip
+    res = t2m_tables.run_tables({"m": (lm, tok)}, _JointStatsEvaluator(), held, tiers=("D", "T"),
+                                repeats=2, batch=32, mm_captions=4, mm_generations=8,
+                                progress=lambda m: None)  # fmt: skip
+    mm = res["m"]["D"]["multimodality"]
+    assert np.isfinite(mm["mean"]) and mm["mean"] > 0
+    assert "multimodality" not in res["m"]["T"]
+    assert np.isfinite(res["m"]["T"]["duration_error_frames"]["mean"])
+    # forced lengths (as `hvla generate --time` decodes): the asked duration in whole tokens
+    clip_tokens = api.encode_many(tok, held.joints)
+    gen, conds = t2m_tables.generate_for_tier(lm, tok, held, clip_tokens, "T", seed=0, batch=32,
+                                              time_length="forced")  # fmt: skip
+    assert [len(g) for g in gen] == [4 * t.shape[0] for t in clip_tokens]
+    assert [c["frames"] for c in conds] == lengths
+
+
 def test_completion_mpjpe_reads_only_the_completed_parts(walk):
     gen = walk.copy()
     left_arm = list(skeleton.PART_JOINTS[skeleton.PART_NAMES.index("left_arm")])

@@ -384,13 +384,17 @@ def state_error(
     frames: Sequence,
     *,
     root_relative: bool = False,
+    heading_aligned: bool = False,
 ) -> np.ndarray:
     """<State>: MPJPE (mm) at the constrained frames.
 
     generated: clips [T_i, 15, 3]. target_poses: per clip the asked poses [K_i, 15, 3] (or one
     pose [15, 3]). frames: per clip the frame index of each pose [K_i] (negative counts from the
     end: -1 is the last frame, as ``<StateN>``). root_relative: compare poses with the pelvis
-    subtracted (pose only, not where the body is). Returns [N] in mm.
+    subtracted (pose only, not where the body is). heading_aligned: also turn each pose to face
+    +x (:func:`~hvla_jax.clip.facing_angle`), so that neither where the body is nor which way it
+    faces counts — what a <State> token holds, since the features it codes are in each frame's
+    own heading frame. Returns [N] in mm.
     """
     gen = _clips(generated, "generated")
     _same_count(gen, target_poses, "generated", "target_poses")
@@ -406,8 +410,19 @@ def state_error(
             raise ValueError(f"frames[{i}]: {f.size} frame indices for {p.shape[0]} poses")
         if ((f >= g.shape[0]) | (f < -g.shape[0])).any():
             raise ValueError(f"frames[{i}]: {f.tolist()} out of range for {g.shape[0]} frames")
-        out.append(float(metrics.mpjpe(g[f], p, root_relative=root_relative)))
+        g = np.asarray(g[f], np.float64)
+        if heading_aligned:
+            g, p = _heading_frame(g), _heading_frame(p)
+        out.append(float(metrics.mpjpe(g, p, root_relative=root_relative or heading_aligned)))
     return np.asarray(out)
+
+
+def _heading_frame(poses: np.ndarray) -> np.ndarray:
+    """Poses [K, 15, 3] with the pelvis at the origin, each turned to face +x."""
+    from hvla_jax.clip import facing_angle, rotate_z
+
+    centred = poses - poses[:, skeleton.ROOT : skeleton.ROOT + 1]
+    return rotate_z(centred, -facing_angle(poses)[:, None])
 
 
 def _part_joints(parts) -> list[int]:

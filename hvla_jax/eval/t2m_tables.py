@@ -39,6 +39,7 @@ from hvla_jax.lm.generation import answer_to_motion, generate_answers
 TIERS = ("D", "T", "A", "S_n", "D+T", "D+A", "D+S_n", "D+S1SN")
 MAX_STEPS = 50  # 10 s at 4 frames a token and 20 fps
 SINGLE_PARTS = tuple(n for n, idx in tasks.OCCLUSIONS if len(idx) == 1)
+TIME_LENGTHS = ("free", "forced")
 
 
 @dataclasses.dataclass
@@ -51,14 +52,22 @@ class HeldOut:
     fps: float
 
 
-def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, rng):
-    """(segments, min_steps, max_steps, condition) for one clip."""
+def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, rng,
+            time_length: str = "free"):  # fmt: skip
+    """(segments, min_steps, max_steps, condition) for one clip.
+
+    time_length: for the <Time> tiers (T, D+T), "free" leaves the answer's length to the model,
+    so that the duration error measures whether it obeys the condition; "forced" holds it to the
+    asked duration in whole tokens, as ``hvla generate --time`` decodes, so that the duration
+    error is only the rounding to a token and FID is that of the deployed decoding."""
+    if time_length not in TIME_LENGTHS:
+        raise ValueError(f"time_length: expected one of {TIME_LENGTHS}, got {time_length!r}")
     steps = tokens.shape[0]
     cond: dict = {}
     spans = {"<Caption>": tasks.caption_span(caption)}
     if "T" in tier.split("+") or tier == "T":
         spans["<Time>"] = tasks.time_span(frames, "frames")
-        lo = hi = steps
+        lo, hi = (steps, steps) if time_length == "forced" else (1, MAX_STEPS)
         cond["frames"] = frames
     else:
         lo, hi = 1, MAX_STEPS
@@ -95,16 +104,18 @@ def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, 
 def generate_for_tier(
     lm, tok, held: HeldOut, clip_tokens: Sequence[np.ndarray], tier: str, seed: int, *,
     batch: int = 64, temperature: float = 1.0, guidance: float = 1.0, guidance_steps: int = 0,
+    time_length: str = "free",
 ) -> tuple[list[np.ndarray], list[dict]]:  # fmt: skip
     """One generated clip (joints [T, 15, 3]) per held-out clip for ``tier`` (``guidance``: the
     caption-guidance weight of :func:`~hvla_jax.lm.generation.generate_answers`, 1 = off;
-    ``guidance_steps``: on the first this many token steps only, 0 = all)."""
+    ``guidance_steps``: on the first this many token steps only, 0 = all; ``time_length``: as
+    :func:`_prompt`)."""
     from hvla_jax.tokenizer import api
 
     rng = np.random.default_rng([seed, TIERS.index(tier)])
     fpt = tok.frames_per_token
     items = [
-        _prompt(tier, c, t, len(j), fpt, rng)
+        _prompt(tier, c, t, len(j), fpt, rng, time_length)
         for c, t, j in zip(held.captions, clip_tokens, held.joints, strict=True)
     ]
     out: list[np.ndarray | None] = [None] * len(items)
@@ -128,7 +139,7 @@ def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held
     """The tier's condition error (mean over clips) in mm or frames."""
     if tier in ("T", "D+T"):
         err = t2m.duration_error(gen, [c["frames"] for c in conds], held.fps)
-        # generated lengths come in whole tokens: a clip of 37 frames is asked as 10 steps
+        # generated lengths come in whole tokens: even an exact answer to 37 frames is 36 or 40
         return {"duration_error_frames": float(err.frames.mean())}
     if tier.endswith("A"):
         errs = []
@@ -146,7 +157,8 @@ def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held
             poses.append(real[f])
             frames.append(gf)
             ok.append(g)
-        err = t2m.state_error(ok, poses, frames, root_relative=True)
+        # the <State> codes hold a pose in its own heading frame, not where the body faces
+        err = t2m.state_error(ok, poses, frames, heading_aligned=True)
         return {"state_error_mm": float(err.mean())}
     return {}
 
@@ -154,12 +166,17 @@ def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held
 def run_tables(
     models: dict[str, tuple], evaluator, held: HeldOut, *, tiers: Sequence[str] = ("D",),
     repeats: int = 20, batch: int = 64, temperature: float = 1.0, guidance: float = 1.0,
-    guidance_steps: int = 0, progress=print,
+    guidance_steps: int = 0, time_length: str = "free", mm_captions: int = 32,
+    mm_generations: int = 10, progress=print,
 ) -> dict:  # fmt: skip
     """{model: {tier: {metric: Estimate-dict}}} plus the real-data reference row ("real") and,
     under "reconstructed", the real clips after each model's tokenizer round trip
     ({model: {"D": ...}}, one per distinct tokenizer): what the model's best possible answers,
-    its tokenizer's codes of the real motion, would score."""
+    its tokenizer's codes of the real motion, would score.
+
+    Tier D also gets MultiModality: in each repeat, ``mm_generations`` motions for each of the
+    first ``mm_captions`` captions (the protocol's 100 x 30 costs 3,000 generations a repeat;
+    0 leaves it out). ``time_length``: as :func:`_prompt`."""
     import hashlib
 
     from hvla_jax.tokenizer import api
@@ -187,21 +204,39 @@ def run_tables(
             if tier.endswith("A") and lm.vocab.num_parts != skeleton.NUM_PARTS:
                 progress(f"{name}: tier {tier} needs part tokens; skipped")
                 continue
-            gens, conds_all, cond_metrics = [], [], []
+            gens, mm, cond_metrics = [], [], []
+            opts = dict(batch=batch, temperature=temperature, guidance=guidance,
+                        guidance_steps=guidance_steps, time_length=time_length)  # fmt: skip
             for r in range(repeats):
-                gen, conds = generate_for_tier(lm, tok, held, clip_tokens, tier, seed=r, batch=batch,
-                                               temperature=temperature, guidance=guidance,
-                                               guidance_steps=guidance_steps)  # fmt: skip
+                gen, conds = generate_for_tier(lm, tok, held, clip_tokens, tier, seed=r, **opts)
                 gens.append(evaluator.embed_motion(gen))
                 cond_metrics.append(conditional_metric(tier, gen, conds, held))
-                conds_all.append(conds)
+                if tier == "D" and mm_captions > 0:
+                    mm.append(_multimodality_embeddings(
+                        lm, tok, evaluator, held, clip_tokens, mm_captions, mm_generations,
+                        seed=repeats + r, **opts))  # fmt: skip
                 progress(f"{name} {tier}: repeat {r + 1}/{repeats}")
-            est = t2m.evaluate_t2m(text_emb, gens, real_emb, repeats=repeats)
+            est = t2m.evaluate_t2m(text_emb, gens, real_emb, repeats=repeats, mm_emb=mm or None)
             row = _as_dict(est)
             if cond_metrics and cond_metrics[0]:
                 row.update(_as_dict(t2m.summarize(cond_metrics)))
             results[name][tier] = row
     return results
+
+
+def _multimodality_embeddings(lm, tok, evaluator, held: HeldOut, clip_tokens, captions: int,
+                              generations: int, *, seed: int, **opts) -> np.ndarray:  # fmt: skip
+    """[C, G, D]: ``generations`` tier-D motions for each of the first ``captions`` captions."""
+    c = min(captions, len(held.captions))
+    if generations < 2:
+        raise ValueError(
+            f"mm_generations: MultiModality needs at least 2 a caption, got {generations}"
+        )
+    rows = [i for i in range(c) for _ in range(generations)]
+    sub = HeldOut([held.joints[i] for i in rows], [held.captions[i] for i in rows], held.fps)
+    gen, _ = generate_for_tier(lm, tok, sub, [clip_tokens[i] for i in rows], "D", seed=seed, **opts)
+    emb = np.asarray(evaluator.embed_motion(gen))
+    return emb.reshape(c, generations, -1)
 
 
 def _as_dict(est: dict) -> dict:
@@ -217,8 +252,8 @@ def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
         v = row[key]
         return f"{v['mean']:.3f} ± {v['ci95']:.3f}"
 
-    lines = ["| model | FID ↓ | Diversity → | R-precision top-1 ↑ | top-2 | top-3 | MM-Dist ↓ |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    lines = ["| model | FID ↓ | Diversity → | R-precision top-1 ↑ | top-2 | top-3 | MM-Dist ↓ | MultiModality ↑ |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
     named = [(n, rows) for n, rows in results.items() if n != "reconstructed"]
     rec = [(f"real, {n}'s tokenizer round trip", rows)
            for n, rows in results.get("reconstructed", {}).items()]  # fmt: skip
@@ -227,7 +262,8 @@ def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
             continue
         r = rows["D"]
         lines.append(f"| {name} | {cell(r, 'fid')} | {cell(r, 'diversity')} | {cell(r, 'r_precision_top1')} | "
-                     f"{cell(r, 'r_precision_top2')} | {cell(r, 'r_precision_top3')} | {cell(r, 'mm_dist')} |")  # fmt: skip
+                     f"{cell(r, 'r_precision_top2')} | {cell(r, 'r_precision_top3')} | {cell(r, 'mm_dist')} | "
+                     f"{cell(r, 'multimodality')} |")  # fmt: skip
     if "fid_noise_floor" in results.get("real", {}).get("D", {}):
         nf = results["real"]["D"]["fid_noise_floor"]
         lines.append(f"\nReal data's FID noise floor (one half of the held-out set against the other): "
