@@ -4,7 +4,13 @@
     hvla controller eval --workdir runs/ctl_cpu --out experiments/results/controller_cpu_small.json
 
 64 envs, (128, 128) networks, 8 training and 2 held-out synthetic clips cropped to 3 s, a light
-retargeting solver; residual PD targets around the reference (``action_mode="reference"``).
+retargeting solver; residual PD targets around the reference (``action_mode="reference"``),
+scaled per joint by its torque limit (``action_scale_mode="effort"``, the default since
+2026-12-21), the pelvis linear velocity observed; the first policy is the zero action (PD
+tracking of the reference) with exploration std 0.3, which RESULTS.md found better than Brax's
+own initialisation at this scale. The shipped ``controller/`` was this file with the overrides
+its README lists, before ``action_scale_mode`` and ``linvel_obs`` existed (its config.json reads
+as ``"uniform"`` and no linear velocity).
 """
 
 from hvla_jax.control.ppo import ControllerConfig, EnvConfig, MotionConfig, PPOConfig
@@ -16,7 +22,7 @@ def get_config() -> ControllerConfig:
         ppo=PPOConfig(
             num_timesteps=102_400, num_evals=6, episode_length=150, num_envs=64, batch_size=64,
             num_minibatches=8, unroll_length=10, num_updates_per_batch=2, learning_rate=3e-4,
-            num_resets_per_eval=0, num_eval_envs=16,
+            num_resets_per_eval=0, num_eval_envs=16, policy_mean_init_scale=0.0, init_noise_std=0.3,
             policy_hidden_layer_sizes=(128, 128), value_hidden_layer_sizes=(128, 128),
         ),
         motions=MotionConfig(

@@ -143,7 +143,8 @@ def test_first_run_trains_checkpoints_and_logs(runs):
     assert ckpts == [str(STEPS)]
     layout = json.load(open(os.path.join(runs["run1_dir"], ppo.LAYOUT_FILE)))
     assert layout == json.loads(json.dumps(ppo.observation_layout(tiny_config())))
-    assert layout["observation_size"]["state"] == 93 + 2 * 83  # proprio + 2 lookahead frames
+    # proprio (with the pelvis linear velocity) + 2 lookahead frames
+    assert layout["observation_size"]["state"] == 96 + 2 * 83
 
 
 def test_second_run_starts_from_first_runs_params_and_step(runs):
@@ -582,6 +583,31 @@ def test_controllers_from_before_residual_actions_are_read_as_standing_pose_ones
     layout = ppo.read_layout(runs["workdir"])
     with pytest.raises(CheckpointError, match="action_mode: checkpoint 'default'"):
         ppo.check_layout(ppo.read_layout(old), layout, old)
+
+
+def test_controllers_from_before_effort_scales_keep_their_settings(runs, tmp_path):
+    """A run that predates env.action_scale_mode / env.linvel_obs had uniform scales and no
+    linear velocity: it is read so, resumes only with those settings, and its layout differs
+    from today's defaults."""
+    from hvla_jax.checkpoint import Checkpointer
+
+    old = str(tmp_path / "old")
+    shutil.copytree(runs["workdir"], old)
+    path = os.path.join(old, "config.json")
+    with open(path) as f:
+        d = json.load(f)
+    for k in ("action_scale_mode", "linvel_obs"):
+        d["env"].pop(k)
+    with open(path, "w") as f:
+        json.dump(d, f)
+    cfg = ppo.read_config(old)
+    assert (cfg.env.action_scale_mode, cfg.env.linvel_obs) == ("uniform", False)
+    assert isinstance(ppo._checkpointer(cfg, old), Checkpointer)  # resumes as it was
+    with pytest.raises(CheckpointError, match="env.action_scale_mode"):
+        ppo._checkpointer(tiny_config(), old)
+    diffs = ppo.layout_diff(ppo.observation_layout(cfg), ppo.observation_layout(tiny_config()))
+    assert "state_segments differ" in diffs
+    assert "action_scale_mode: checkpoint 'uniform', this env 'effort'" in diffs
 
 
 # full suite only: the StreamingTracker test below covers the controller side of streaming

@@ -109,10 +109,46 @@ def test_wrapped_rollout_has_fixed_keys_shapes_and_no_nans(rollout, env):
     last = rollout[-1]
     # Three control steps of small actions from a reference state: still standing, on track.
     assert (np.asarray(last.data.qpos[:, 2]) > 0.5).all()
-    assert (np.asarray(last.metrics["keypoint_error"]) < 0.1).all()
+    assert (np.asarray(last.metrics["keypoint_error_per_step"]) < 0.1).all()
     assert (np.asarray(last.info["step"]) == 3).all()
     rewards = np.asarray(last.reward)
     assert (rewards > 0).all() and (rewards < 1.0).all()
+
+
+def test_effort_scale_gives_each_joint_a_share_of_its_torque_limit(env):
+    model = env.mj_model
+    scales = te.action_scales(model, env._config)
+    i = g1.JOINT_INDEX["left_ankle_pitch_joint"]
+    # kp 20, 50 N·m: a full action asks for action_scale of the torque limit, not 0.5 of 50 N·m
+    assert model.actuator_gainprm[i, 0] == 20.0
+    assert scales[i] * 20.0 == pytest.approx(env._config.action_scale * 50.0)
+    legacy = te.default_config()
+    legacy.action_scale_mode = "uniform"
+    np.testing.assert_allclose(te.action_scales(model, legacy), legacy.action_scale)
+    info = {"clip": jnp.int32(0), "start": jnp.int32(0), "step": jnp.int32(0)}
+    base = env.motor_targets(jnp.zeros(g1.NU), info)
+    lo, hi = g1.joint_limits(model)
+    want = np.clip(np.asarray(base) + scales, lo, hi)
+    np.testing.assert_allclose(env.motor_targets(jnp.ones(g1.NU), info), want, atol=1e-6)
+    bad = te.default_config()
+    bad.action_scale_mode = "torque"
+    with pytest.raises(ValueError, match="config.action_scale_mode"):
+        te.TrackingEnv(bad)
+
+
+def test_policy_observes_its_pelvis_velocity_only_when_asked(rollout, env):
+    sizes = {on: te.observation_sizes(ppo.env_config(ppo.EnvConfig(linvel_obs=on)))
+             for on in (True, False)}  # fmt: skip
+    assert sizes[True]["state"] == sizes[False]["state"] + 3
+    assert sizes[True]["privileged_state"] == sizes[False]["privileged_state"] + 3
+    # noiseless, the policy's copy is the critic's (privileged_state lists it after state)
+    state = rollout[-1]
+    n = te.observation_sizes(env._config)["state"]
+    seg = 2 * g1.NU + 6
+    held = np.asarray(state.obs["privileged_state"][:, n : n + 3])
+    seen = np.asarray(state.obs["state"][:, seg : seg + 3])
+    assert np.abs(seen - held).max() <= env._config.noise_config.scales.linvel + 1e-6
+    assert np.abs(held).max() > 0  # it moves
 
 
 def test_reference_state_initialisation(rollout, reference_set):
@@ -238,7 +274,7 @@ def test_motor_targets_follow_the_reference_or_the_standing_pose(env, reference_
     np.testing.assert_allclose(env.motor_targets(jnp.zeros(g1.NU), info), q[1, 8, 7:], atol=1e-6)
     a = 0.2 * jnp.ones(g1.NU)
     lo, hi = g1.joint_limits(env.mj_model)
-    want = np.clip(q[1, 8, 7:] + env._config.action_scale * 0.2, lo, hi)
+    want = np.clip(q[1, 8, 7:] + te.action_scales(env.mj_model, env._config) * 0.2, lo, hi)
     np.testing.assert_allclose(env.motor_targets(a, info), want, atol=1e-6)
     last = {"clip": jnp.int32(1), "start": jnp.int32(70), "step": jnp.int32(9)}  # past the end
     n = int(reference_set.lengths[1])

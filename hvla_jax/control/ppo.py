@@ -77,6 +77,11 @@ class EnvConfig:
     # "reference": PD targets = reference joint angles + action_scale * action (residual);
     # "default": the standing pose + action_scale * action (Playground's G1 tasks, scale 0.5).
     action_mode: str = "reference"
+    # "effort": each joint's scale is action_scale * its torque limit / its kp (BeyondMimic), so
+    # that the ankles can push as hard as balance needs; "uniform": action_scale rad for all.
+    action_scale_mode: str = "effort"
+    # the pelvis linear velocity (odometry) in the policy's observation
+    linvel_obs: bool = True
     lookahead: tuple = (1, 2, 5, 10)
     noise_level: float = 1.0  # observation noise (0: none)
     push: bool = True
@@ -187,14 +192,19 @@ def as_config(cfg_or_dict: ControllerConfig | Mapping[str, Any]) -> ControllerCo
     return from_dict(ControllerConfig, dict(cfg_or_dict))
 
 
+# What a run made before these env fields existed was trained with.
+LEGACY_ENV = {"action_scale_mode": "uniform", "linvel_obs": False}
+
+
 def read_config(workdir: str) -> ControllerConfig:
     """The ControllerConfig a work (or exported) directory was trained with (its config.json).
-    A config written before ``env.action_mode`` existed was around the standing pose."""
+    A config written before ``env.action_mode`` existed was around the standing pose; one
+    written before ``env.action_scale_mode`` / ``env.linvel_obs`` had :data:`LEGACY_ENV`."""
     from hvla_jax.checkpoint import load_config_json
 
     d = load_config_json(workdir)
     if isinstance(d.get("env"), dict):
-        d = {**d, "env": {"action_mode": "default", **d["env"]}}
+        d = {**d, "env": {"action_mode": "default", **LEGACY_ENV, **d["env"]}}
     return as_config(d)
 
 
@@ -212,6 +222,8 @@ def env_config(cfg: EnvConfig, **overrides: Any) -> config_dict.ConfigDict:
     c.sim_dt = float(cfg.sim_dt)
     c.action_scale = float(cfg.action_scale)
     c.action_mode = str(cfg.action_mode)
+    c.action_scale_mode = str(cfg.action_scale_mode)
+    c.linvel_obs = bool(cfg.linvel_obs)
     c.lookahead = tuple(int(k) for k in cfg.lookahead)
     c.noise_config.level = float(cfg.noise_level)
     c.push_config.enable = bool(cfg.push)
@@ -271,9 +283,9 @@ def observation_layout(cfg: ControllerConfig | EnvConfig, ppo_cfg: PPOConfig | N
         for k in c.lookahead
         for name, n in (("keypoints", 45), ("root_pos", 3), ("root_rot6", 6), ("joint_pos", nj))
     ]
-    segments = [
-        ["joint_pos", nj], ["joint_vel", nj], ["gravity", 3], ["gyro", 3], ["last_action", nj],
-    ] + future  # fmt: skip
+    segments = [["joint_pos", nj], ["joint_vel", nj], ["gravity", 3], ["gyro", 3]]
+    segments += [["linvel", 3]] if c.linvel_obs else []
+    segments += [["last_action", nj]] + future
     return {
         "version": LAYOUT_VERSION,
         "env": ENV_NAME,
@@ -287,6 +299,7 @@ def observation_layout(cfg: ControllerConfig | EnvConfig, ppo_cfg: PPOConfig | N
         "sim_dt": float(c.sim_dt),
         "action_scale": float(c.action_scale),
         "action_mode": str(c.action_mode),
+        "action_scale_mode": str(c.action_scale_mode),
         "lookahead": [int(k) for k in c.lookahead],
         "policy_hidden_layer_sizes": [int(n) for n in ppo_cfg.policy_hidden_layer_sizes],
         "value_hidden_layer_sizes": [int(n) for n in ppo_cfg.value_hidden_layer_sizes],
@@ -297,7 +310,8 @@ def observation_layout(cfg: ControllerConfig | EnvConfig, ppo_cfg: PPOConfig | N
 # Differences in these make a policy meaningless for an env (the rest is reported too).
 _LAYOUT_KEYS = (
     "version", "env", "observation_size", "action_size", "policy_obs_key", "value_obs_key",
-    "state_segments", "joint_names", "ctrl_dt", "action_scale", "action_mode", "lookahead",
+    "state_segments", "joint_names", "ctrl_dt", "action_scale", "action_mode",
+    "action_scale_mode", "lookahead",
     "policy_hidden_layer_sizes", "value_hidden_layer_sizes", "normalize_observations",
 )  # fmt: skip
 
@@ -305,7 +319,7 @@ _LAYOUT_KEYS = (
 def layout_diff(saved: Mapping[str, Any], expected: Mapping[str, Any]) -> list[str]:
     # Layouts written before actions could be residuals around the reference were around the
     # standing pose.
-    saved = {"action_mode": "default", **saved}
+    saved = {"action_mode": "default", "action_scale_mode": "uniform", **saved}
     out = []
     for k in _LAYOUT_KEYS:
         a, b = saved.get(k), expected.get(k)
@@ -590,9 +604,10 @@ class TrainResult(NamedTuple):
 def _checkpointer(cfg: ControllerConfig, workdir: str):
     from hvla_jax.checkpoint import Checkpointer
 
-    return Checkpointer(
-        workdir, to_dict(cfg), must_match=MUST_MATCH, defaults=to_dict(ControllerConfig())
-    )
+    # a checkpoint that predates a field was made with its legacy value, not today's default
+    defaults = to_dict(ControllerConfig())
+    defaults["env"].update(LEGACY_ENV)
+    return Checkpointer(workdir, to_dict(cfg), must_match=MUST_MATCH, defaults=defaults)
 
 
 def restore_latest(workdir: str, cfg: ControllerConfig, layout: Mapping[str, Any], ckpt=None):
@@ -733,7 +748,7 @@ def train_controller(
     if progress_fn is None:
         from hvla_jax.progress import make_progress_fn
 
-        keys = ("eval/episode_reward", "eval/avg_episode_length", "eval/episode_keypoint_error",
+        keys = ("eval/episode_reward", "eval/avg_episode_length", "eval/episode_keypoint_error_per_step",
                 "training/sps", "training/walltime")  # fmt: skip
         progress_fn, close = make_progress_fn(
             os.path.join(workdir, "tb"), console_keys=keys, print_fn=print_fn

@@ -5,11 +5,17 @@ with PD position targets, DeepMimic style.
 
 * ``reset(rng)``: a clip and a start frame are sampled; the robot starts in the reference state
   there (reference state initialisation: qpos and qvel of that frame).
-* ``step(state, action)``: PD targets ``base + action_scale * action`` (clipped to the joint
+* ``step(state, action)``: PD targets ``base + scale * action`` (clipped to the joint
   ranges) for ``ctrl_dt / sim_dt`` physics steps, where ``base`` is, by ``config.action_mode``,
   the reference's joint angles at the frame the step should reach (``"reference"``: a residual
   policy; zero action already PD-tracks the clip, so PPO learns the balance corrections) or the
-  G1's default standing pose (``"default"``, as Playground's G1 tasks). Control at 50 Hz (``ctrl_dt`` 0.02);
+  G1's default standing pose (``"default"``, as Playground's G1 tasks). ``scale`` is, by
+  ``config.action_scale_mode``, ``action_scale`` for every joint (``"uniform"``) or
+  ``action_scale * tau_max / kp`` per joint (``"effort"``, BeyondMimic's rule): an action of 1
+  then asks every joint for the same share of its torque limit. With ``"uniform"`` 0.25 rad, an
+  ankle-pitch servo (kp 20) could add only 5 N·m of its 50, less than holding the G1's lean
+  needs (about 11 N·m at ``knees_bent``), and an ankle-roll or wrist servo (kp 2) 0.5 N·m.
+  Control at 50 Hz (``ctrl_dt`` 0.02);
   physics ``sim_dt`` 0.004, 5 substeps: Playground's G1 joystick task steps at 0.002, but the
   G1's PD gains (kp <= 75, armature >= 0.0036, damping >= 0.2) and the contact time constant
   (0.02 s) are stable at 0.004, and it halves the physics cost.
@@ -17,7 +23,9 @@ with PD position targets, DeepMimic style.
   (``state`` plus what a real robot would not sense) for the critic:
 
   state: joint angles - default (29), joint velocities (29), gravity in the pelvis frame (3),
-    pelvis angular velocity (3), previous action (29), then for each lookahead k in
+    pelvis angular velocity (3), with ``config.linvel_obs`` the pelvis linear velocity in the
+    pelvis frame (3: what a real robot estimates by odometry, as Playground's G1 policies
+    observe it), previous action (29), then for each lookahead k in
     ``config.lookahead`` (control steps ahead): the reference keypoints (45), root position (3)
     and root orientation (6: two columns of the rotation matrix) in the robot's heading frame
     (origin at the robot's pelvis, x along its facing), and the reference joint angles (29).
@@ -62,6 +70,7 @@ from hvla_jax.robot import g1
 from hvla_jax.robot import kinematics as kin
 
 ACTION_MODES = ("reference", "default")
+ACTION_SCALE_MODES = ("uniform", "effort")
 
 REWARD_TERMS = (
     "joint_pos",
@@ -86,13 +95,19 @@ def default_config() -> config_dict.ConfigDict:
         # PD targets = base + action_scale * action; base: "reference" (the reference joint
         # angles of the frame the step should reach) or "default" (the standing pose).
         action_mode="reference",
+        # "uniform": action_scale rad for every joint; "effort": action_scale * tau_max / kp.
+        action_scale_mode="effort",
+        # the pelvis linear velocity in the policy's observation
+        linvel_obs=True,
         # Control steps ahead of the current one whose reference frames the policy sees.
         lookahead=(1, 2, 5, 10),
         impl="jax",
         init_noise=config_dict.create(joint_pos=0.02, joint_vel=0.1),
         noise_config=config_dict.create(
             level=1.0,  # 0 disables observation noise
-            scales=config_dict.create(joint_pos=0.01, joint_vel=0.5, gravity=0.03, gyro=0.1),
+            scales=config_dict.create(
+                joint_pos=0.01, joint_vel=0.5, gravity=0.03, gyro=0.1, linvel=0.1
+            ),
         ),
         reward_config=config_dict.create(
             # Weights (DeepMimic: pose 0.65, velocity 0.1, end effectors 0.15, root/COM 0.1).
@@ -208,6 +223,11 @@ class TrackingEnv(mjx_env.MjxEnv):
             raise ValueError(
                 f"config.action_mode: expected one of {ACTION_MODES}, got {cfg.action_mode!r}"
             )
+        if cfg.action_scale_mode not in ACTION_SCALE_MODES:
+            raise ValueError(
+                f"config.action_scale_mode: expected one of {ACTION_SCALE_MODES}, "
+                f"got {cfg.action_scale_mode!r}"
+            )
         if abs(self.n_substeps * self.sim_dt - self.dt) > 1e-9:
             raise ValueError(
                 f"config.ctrl_dt ({self.dt}) must be a multiple of config.sim_dt ({self.sim_dt})"
@@ -234,6 +254,7 @@ class TrackingEnv(mjx_env.MjxEnv):
         self._default_pose = jnp.asarray(g1.default_pose())
         lo, hi = g1.joint_limits(self._mj_model)
         self._lower, self._upper = jnp.asarray(lo), jnp.asarray(hi)
+        self._action_scale = jnp.asarray(action_scales(self._mj_model, cfg))
         self._pelvis = int(g1.body_ids([g1.ROOT_BODY], self._mj_model)[0])
         self._tree = kin.tree_from_model(self._mj_model)
 
@@ -309,7 +330,8 @@ class TrackingEnv(mjx_env.MjxEnv):
         metrics = {f"reward/{k}": jnp.zeros(()) for k in REWARD_TERMS}
         metrics.update(
             {
-                "keypoint_error": jnp.zeros(()),
+                # per step: Brax's evaluator divides "*per_step" sums by the episode length
+                "keypoint_error_per_step": jnp.zeros(()),
                 "fall": jnp.zeros(()),
                 "tracking_lost": jnp.zeros(()),
                 "clip_end": jnp.zeros(()),
@@ -360,7 +382,7 @@ class TrackingEnv(mjx_env.MjxEnv):
         metrics = dict(state.metrics)
         for k, v in rewards.items():
             metrics[f"reward/{k}"] = v
-        metrics["keypoint_error"] = kp_err
+        metrics["keypoint_error_per_step"] = kp_err
         metrics["fall"] = fall.astype(jnp.float32)
         metrics["tracking_lost"] = lost.astype(jnp.float32)
         metrics["clip_end"] = clip_end.astype(jnp.float32)
@@ -383,7 +405,7 @@ class TrackingEnv(mjx_env.MjxEnv):
             base = self._ref.qpos[info["clip"], frame, g1.ROOT_QPOS :]
         else:
             base = self._default_pose
-        return jnp.clip(base + cfg.action_scale * action, self._lower, self._upper)
+        return jnp.clip(base + self._action_scale * action, self._lower, self._upper)
 
     # ----------------------------------------------------------------------------------------
     # Pieces
@@ -430,7 +452,9 @@ class TrackingEnv(mjx_env.MjxEnv):
 
     def _get_obs(self, data: mjx.Data, info: dict[str, Any]) -> dict[str, jax.Array]:
         scales = self._config.noise_config.scales
-        info["rng"], k1, k2, k3, k4 = jax.random.split(info["rng"], 5)
+        linvel_obs = bool(self._config.linvel_obs)
+        # (five keys without the linear velocity: the same noise as before it existed)
+        info["rng"], k1, k2, k3, k4, *k5 = jax.random.split(info["rng"], 6 if linvel_obs else 5)
         rot = data.xmat[self._pelvis].reshape(3, 3)
         root = data.xpos[self._pelvis]
         gravity = rot.T @ jnp.array([0.0, 0.0, -1.0])
@@ -442,8 +466,11 @@ class TrackingEnv(mjx_env.MjxEnv):
             self._noisy(joint_vel, k2, scales.joint_vel),
             self._noisy(gravity, k3, scales.gravity),
             self._noisy(gyro, k4, scales.gyro),
-            info["last_act"],
         ]
+        linvel = rot.T @ data.qvel[:3]  # the free joint's linear velocity is in the world frame
+        if linvel_obs:
+            proprio.append(self._noisy(linvel, k5[0], scales.linvel))
+        proprio.append(info["last_act"])
         c, s = _heading_rotation(rot)
         clip = info["clip"]
         last = self._ref.lengths[clip] - 1
@@ -465,14 +492,29 @@ class TrackingEnv(mjx_env.MjxEnv):
         state = jnp.concatenate(proprio + [future.reshape(-1)])
         now = self._ref.keypoints[clip, self._frame(info)]
         kp_err = _to_heading(self._robot_keypoints(data) - now, c, s).reshape(-1)
-        linvel = rot.T @ data.qvel[:3]
         privileged = jnp.concatenate([state, linvel, root[2:3], kp_err])
         return {"state": state, "privileged_state": privileged}
+
+
+def action_scales(model: mujoco.MjModel, config: config_dict.ConfigDict) -> np.ndarray:
+    """[29] radians per unit action: ``config.action_scale`` for every actuator ("uniform"), or
+    that times each actuated joint's torque limit over its position gain ("effort")."""
+    scale = float(config.action_scale)
+    if config.action_scale_mode == "uniform":
+        return np.full(model.nu, scale)
+    joints = model.actuator_trnid[:, 0]
+    tau = np.abs(model.jnt_actfrcrange[joints]).max(axis=1)
+    kp = model.actuator_gainprm[:, 0]
+    if (tau <= 0).any() or (kp <= 0).any():
+        raise ValueError("config.action_scale_mode 'effort' needs every actuated joint's torque "
+                         "limit (actuatorfrcrange) and a positive kp")  # fmt: skip
+    return scale * tau / kp
 
 
 def observation_sizes(config: config_dict.ConfigDict | None = None) -> dict[str, int]:
     """Sizes of ``state`` and ``privileged_state`` for a config (without building an env)."""
     config = default_config() if config is None else config
     k = len(config.lookahead)
-    state = 2 * g1.NU + 3 + 3 + g1.NU + k * (3 * skeleton.NUM_JOINTS + 3 + 6 + g1.NU)
+    linvel = 3 if config.linvel_obs else 0
+    state = 2 * g1.NU + 3 + 3 + linvel + g1.NU + k * (3 * skeleton.NUM_JOINTS + 3 + 6 + g1.NU)
     return {"state": state, "privileged_state": state + 3 + 1 + 3 * skeleton.NUM_JOINTS}
