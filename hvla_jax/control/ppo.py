@@ -342,10 +342,15 @@ def check_layout(saved: Mapping[str, Any], expected: Mapping[str, Any], path: st
 
 
 def read_layout(workdir: str) -> dict[str, Any]:
+    """The observation layout saved beside a policy; a layout that predates
+    ``action_scale_mode`` (it has ``action_mode``) was written with uniform scales."""
     path = os.path.join(workdir, LAYOUT_FILE)
     try:
         with open(path) as f:
-            return json.load(f)
+            layout = json.load(f)
+        if isinstance(layout, dict) and "action_mode" in layout:
+            layout = {"action_scale_mode": "uniform", **layout}
+        return layout
     except FileNotFoundError:
         raise CheckpointError(
             "no observation layout: not a controller work directory", path=workdir
