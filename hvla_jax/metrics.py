@@ -254,18 +254,28 @@ def foot_skating(
     floor: floor height (m); None takes, per sequence, the lowest foot height over the clip
       (as GMD/EDGE), which makes the threshold relative to where the ankle rests.
     feet: joint indices treated as feet.
-    mask: optional per-frame validity [..., T]; a pair counts only if both frames are valid.
+    mask: optional per-frame validity [..., T]; a pair counts only if both frames are valid, and
+      invalid frames (padding) neither set the floor nor enter the speed's moving average.
     Returns :class:`FootSkating` (ratio, mean_speed mm/s, weighted_speed mm/s).
     """
     joints = jnp.asarray(joints)
     if joints.ndim < 3 or joints.shape[-1] != 3 or joints.shape[-3] < 2:
         raise ValueError(f"expected joints [..., T>=2, J, 3], got {joints.shape}")
     foot = joints[..., jnp.array(feet), :]  # [..., T, F, 3]
-    if floor is None:  # per sequence: the lowest foot height over the clip, [..., 1, 1]
-        floor = foot[..., 2].min(axis=(-2, -1), keepdims=True)
+    m = None
+    if mask is not None:
+        m = jnp.asarray(mask).astype(jnp.float32)
+        if m.shape != joints.shape[:-2]:
+            raise ValueError(f"mask must be per frame {list(joints.shape[:-2])}, got {m.shape}")
+    if floor is None:  # per sequence: the lowest foot height over its valid frames, [..., 1, 1]
+        z = foot[..., 2] if m is None else jnp.where(m[..., None] > 0, foot[..., 2], jnp.inf)
+        floor = z.min(axis=(-2, -1), keepdims=True)
+        floor = jnp.where(jnp.isfinite(floor), floor, 0.0)  # no valid frame: nothing counts
     height = foot[..., 2] - floor  # [..., T, F]
     # Horizontal speed of each foot between consecutive frames, m/s: [..., T-1, F].
     speed = jnp.linalg.norm(jnp.diff(foot[..., :2], axis=-3), axis=-1) * fps
+    if m is not None:  # padding's jumps stay out of the moving average too
+        speed = speed * (m[..., :-1] * m[..., 1:])[..., None]
     speed_avg = _uniform_filter(speed, avg_window, axis=-2)
     low = height < height_thresh
     contact = low[..., :-1, :] & low[..., 1:, :]  # in contact in both frames of the pair
@@ -275,10 +285,7 @@ def foot_skating(
     weight = jnp.clip(2.0 - 2.0 ** (pair_h / height_thresh), 0.0, 1.0)
 
     valid = jnp.ones(speed.shape[:-1], jnp.float32)  # [..., T-1]
-    if mask is not None:
-        m = jnp.asarray(mask).astype(jnp.float32)
-        if m.shape != joints.shape[:-2]:
-            raise ValueError(f"mask must be per frame {list(joints.shape[:-2])}, got {m.shape}")
+    if m is not None:
         valid = m[..., :-1] * m[..., 1:]
     axes = None if reduce else (-2, -1)
     axes_t = None if reduce else -1

@@ -262,6 +262,15 @@ def test_tracking_metrics_count_frames_until_the_first_termination():
     assert m["success_rate"] == 0.5 and m["fall_rate"] == 0.5 and m["lost_rate"] == 0.0
     assert m["mpjpe_mm"] == pytest.approx(10.0 * 8 / 13, rel=1e-4)
     assert m["frames"] == 18 and m["num_clips"] == 2
+    # PHC's convention: the clips that succeed only (clip 1, 10 mm throughout)
+    assert m["success"]["mpjpe_mm"] == pytest.approx(10.0, rel=1e-4)
+    assert m["vel_error_mm_frame"] == pytest.approx(m["vel_error_mm_s"] / 50.0)
+    assert m["accel_error_mm_frame2"] == pytest.approx(m["accel_error_mm_s2"] / 2500.0)
+    rollout["fall"] = np.ones((2, 10), bool)
+    assert (
+        evaluate.tracking_metrics(rollout, SimpleNamespace(keypoints=target), 50.0)["success"]
+        is None
+    )
 
 
 def test_replaying_the_reference_scores_zero(evaluation):

@@ -272,6 +272,20 @@ def test_skating_mask():
     )
 
 
+def test_skating_of_a_zero_padded_clip_equals_the_clip_alone():
+    rng = np.random.default_rng(3)
+    j = np.zeros((30, J, 3))
+    j[:, list(skeleton.FEET), :2] = np.cumsum(rng.normal(0, 0.03, (30, 2, 2)), axis=0)
+    j[:, list(skeleton.FEET), 2] = 0.3 + rng.choice([0.0, 0.02, 0.1], size=(30, 2))
+    padded = np.concatenate([j, np.zeros((10, J, 3))])[None]
+    mask = (np.arange(40) < 30)[None]
+    alone = metrics.foot_skating(j[None], 20.0, reduce=False)
+    masked = metrics.foot_skating(padded, 20.0, mask=mask, reduce=False)
+    for a, b in zip(alone, masked, strict=True):  # the padding sets no floor and no speed
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+    assert float(alone.ratio[0]) > 0
+
+
 # --------------------------------------------------------------------------------------------
 # Ground penetration
 

@@ -7,10 +7,14 @@ track: mean keypoint error above ``termination.max_keypoint_error``; NaN).
 
 Metrics (hvla_jax.metrics, millimetres) between the robot's 15 keypoints (FK of the simulated
 qpos) and the reference keypoints, over the frames tracked before a termination:
-``mpjpe_mm`` (global), ``pa_mpjpe_mm``, ``vel_error_mm_s``, ``accel_error_mm_s2``; and
-``success_rate`` (no termination before the clip ends), ``fall_rate`` / ``lost_rate`` (clips
-in which a fall / lost track happens at any frame: the rollout runs on past the first
-termination, so one clip can count in both), ``tracked_fraction`` (frames tracked / frames).
+``mpjpe_mm`` (global), ``pa_mpjpe_mm``, ``vel_error_mm_s``, ``accel_error_mm_s2`` (and the
+same two per control frame, ``vel_error_mm_frame`` / ``accel_error_mm_frame2``, the units of
+PHC's and the seed's tables); the same four over the clips that succeed only (``success``:
+PHC's convention, None when none does; the pooled figures include the easier frames before a
+failed clip's termination); and ``success_rate`` (no termination before the clip ends),
+``fall_rate`` / ``lost_rate`` (clips in which a fall / lost track happens at any frame, lost
+track counted on frames without a fall: the rollout runs on past the first termination, so
+one clip can count in both), ``tracked_fraction`` (frames tracked / frames).
 
 * :func:`rollout_mjx`: every clip in parallel, ``vmap`` over clips, ``lax.scan`` over steps of
   the env's own ``reset_at``/``step``.
@@ -47,6 +51,8 @@ METRIC_KEYS = (
     "pa_mpjpe_mm",
     "vel_error_mm_s",
     "accel_error_mm_s2",
+    "vel_error_mm_frame",
+    "accel_error_mm_frame2",
     "success_rate",
     "fall_rate",
     "lost_rate",
@@ -230,11 +236,23 @@ def tracking_metrics(rollout: Mapping[str, np.ndarray], references, fps: float) 
     success = ~failed.any(1)
     fall = (rollout["fall"] & in_clip).any(1)
     lost = (rollout["lost"] & in_clip & ~rollout["fall"]).any(1)
+
+    def errors(rows):
+        k, tg, m = kp[rows], target[rows], valid[rows]
+        vel = float(mx.velocity_error(k, tg, fps, mask=m))
+        acc = float(mx.acceleration_error(k, tg, fps, mask=m))
+        return {
+            "mpjpe_mm": float(mx.mpjpe(k, tg, mask=m)),
+            "pa_mpjpe_mm": float(mx.pa_mpjpe(k, tg, mask=m)),
+            "vel_error_mm_s": vel,
+            "accel_error_mm_s2": acc,
+            "vel_error_mm_frame": vel / fps,
+            "accel_error_mm_frame2": acc / fps**2,
+        }
+
     return {
-        "mpjpe_mm": float(mx.mpjpe(kp, target, mask=valid)),
-        "pa_mpjpe_mm": float(mx.pa_mpjpe(kp, target, mask=valid)),
-        "vel_error_mm_s": float(mx.velocity_error(kp, target, fps, mask=valid)),
-        "accel_error_mm_s2": float(mx.acceleration_error(kp, target, fps, mask=valid)),
+        **errors(slice(None)),
+        "success": errors(success) if success.any() else None,
         "success_rate": float(success.mean()),
         "fall_rate": float(fall.mean()),
         "lost_rate": float(lost.mean()),
@@ -282,6 +300,10 @@ def markdown_table(results: Mapping[str, Mapping[str, float]]) -> str:
     lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " --- |" * len(names)]
     for k in METRIC_KEYS:
         lines.append(f"| {k} | " + " | ".join(f"{results[n][k]:.4g}" for n in names) + " |")
+    for k in ("mpjpe_mm", "pa_mpjpe_mm", "vel_error_mm_frame", "accel_error_mm_frame2"):
+        cells = [results[n].get("success") for n in names]
+        cells = ["-" if c is None else f"{c[k]:.4g}" for c in cells]
+        lines.append(f"| {k}, clips that succeed | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
