@@ -5,12 +5,12 @@
 
 64 envs, (128, 128) networks, 8 training and 2 held-out synthetic clips cropped to 3 s, a light
 retargeting solver; residual PD targets around the reference (``action_mode="reference"``),
-scaled per joint by its torque limit (``action_scale_mode="effort"``, the default since
-2026-12-21), the pelvis linear velocity observed; the first policy is the zero action (PD
+the pelvis linear velocity observed (``linvel_obs``, the default since 2026-12-21); the first
+policy is the zero action (PD
 tracking of the reference) with exploration std 0.3, which RESULTS.md found better than Brax's
 own initialisation at this scale. The shipped ``controller/`` was this file with the overrides
-its README lists, before ``action_scale_mode`` and ``linvel_obs`` existed (its config.json reads
-as ``"uniform"`` and no linear velocity).
+its README lists, before ``linvel_obs`` existed (its config.json reads as no linear
+velocity).
 """
 
 from hvla_jax.control.ppo import ControllerConfig, EnvConfig, MotionConfig, PPOConfig

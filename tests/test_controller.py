@@ -596,8 +596,8 @@ def test_controllers_from_before_residual_actions_are_read_as_standing_pose_ones
 
 def test_controllers_from_before_effort_scales_keep_their_settings(runs, tmp_path):
     """A run that predates env.action_scale_mode / env.linvel_obs had uniform scales and no
-    linear velocity: it is read so, resumes only with those settings, and its layout differs
-    from today's defaults."""
+    linear velocity: it is read so and resumes only with those settings; the layout check
+    names either difference."""
     from hvla_jax.checkpoint import Checkpointer
 
     old = str(tmp_path / "old")
@@ -612,11 +612,13 @@ def test_controllers_from_before_effort_scales_keep_their_settings(runs, tmp_pat
     cfg = ppo.read_config(old)
     assert (cfg.env.action_scale_mode, cfg.env.linvel_obs) == ("uniform", False)
     assert isinstance(ppo._checkpointer(cfg, old), Checkpointer)  # resumes as it was
-    with pytest.raises(CheckpointError, match="env.action_scale_mode"):
+    with pytest.raises(CheckpointError, match="env.linvel_obs"):
         ppo._checkpointer(tiny_config(), old)
     diffs = ppo.layout_diff(ppo.observation_layout(cfg), ppo.observation_layout(tiny_config()))
     assert "state_segments differ" in diffs
-    assert "action_scale_mode: checkpoint 'uniform', this env 'effort'" in diffs
+    effort = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, action_scale_mode="effort"))
+    diffs = ppo.layout_diff(ppo.observation_layout(cfg), ppo.observation_layout(effort))
+    assert diffs == ["action_scale_mode: checkpoint 'uniform', this env 'effort'"]
 
 
 # full suite only: the StreamingTracker test below covers the controller side of streaming

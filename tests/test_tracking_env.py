@@ -117,19 +117,20 @@ def test_wrapped_rollout_has_fixed_keys_shapes_and_no_nans(rollout, env):
 
 def test_effort_scale_gives_each_joint_a_share_of_its_torque_limit(env):
     model = env.mj_model
-    scales = te.action_scales(model, env._config)
+    effort = te.TrackingEnv(config_overrides={"action_scale_mode": "effort"})
+    scales = te.action_scales(model, effort._config)
     i = g1.JOINT_INDEX["left_ankle_pitch_joint"]
     # kp 20, 50 N·m: a full action asks for action_scale of the torque limit, not 0.5 of 50 N·m
     assert model.actuator_gainprm[i, 0] == 20.0
-    assert scales[i] * 20.0 == pytest.approx(env._config.action_scale * 50.0)
+    assert scales[i] * 20.0 == pytest.approx(effort._config.action_scale * 50.0)
     legacy = te.default_config()
     legacy.action_scale_mode = "uniform"
     np.testing.assert_allclose(te.action_scales(model, legacy), legacy.action_scale)
     info = {"clip": jnp.int32(0), "start": jnp.int32(0), "step": jnp.int32(0)}
-    base = env.motor_targets(jnp.zeros(g1.NU), info)
+    base = effort.motor_targets(jnp.zeros(g1.NU), info)
     lo, hi = g1.joint_limits(model)
     want = np.clip(np.asarray(base) + scales, lo, hi)
-    np.testing.assert_allclose(env.motor_targets(jnp.ones(g1.NU), info), want, atol=1e-6)
+    np.testing.assert_allclose(effort.motor_targets(jnp.ones(g1.NU), info), want, atol=1e-6)
     bad = te.default_config()
     bad.action_scale_mode = "torque"
     with pytest.raises(ValueError, match="config.action_scale_mode"):

@@ -77,9 +77,10 @@ class EnvConfig:
     # "reference": PD targets = reference joint angles + action_scale * action (residual);
     # "default": the standing pose + action_scale * action (Playground's G1 tasks, scale 0.5).
     action_mode: str = "reference"
-    # "effort": each joint's scale is action_scale * its torque limit / its kp (BeyondMimic), so
-    # that the ankles can push as hard as balance needs; "uniform": action_scale rad for all.
-    action_scale_mode: str = "effort"
+    # "uniform": action_scale rad for every joint; "effort": action_scale * the joint's torque
+    # limit / its kp (BeyondMimic's rule: the ankles get 2.5 times the uniform authority, the
+    # kp-2 ankle-roll and wrist joints their whole range)
+    action_scale_mode: str = "uniform"
     # the pelvis linear velocity (odometry) in the policy's observation
     linvel_obs: bool = True
     lookahead: tuple = (1, 2, 5, 10)

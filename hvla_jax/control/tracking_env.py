@@ -13,8 +13,9 @@ with PD position targets, DeepMimic style.
   ``config.action_scale_mode``, ``action_scale`` for every joint (``"uniform"``) or
   ``action_scale * tau_max / kp`` per joint (``"effort"``, BeyondMimic's rule): an action of 1
   then asks every joint for the same share of its torque limit. With ``"uniform"`` 0.25 rad, an
-  ankle-pitch servo (kp 20) could add only 5 N·m of its 50, less than holding the G1's lean
-  needs (about 11 N·m at ``knees_bent``), and an ankle-roll or wrist servo (kp 2) 0.5 N·m.
+  ankle-pitch servo (kp 20) adds at most 5 N·m of its 50 (holding ``knees_bent``'s lean takes
+  about 11 N·m at the ankles, unless the hips and knees move the centre of mass back), and an
+  ankle-roll or wrist servo (kp 2) 0.5 N·m; ``experiments/controller_balance_probe.py``.
   Control at 50 Hz (``ctrl_dt`` 0.02);
   physics ``sim_dt`` 0.004, 5 substeps: Playground's G1 joystick task steps at 0.002, but the
   G1's PD gains (kp <= 75, armature >= 0.0036, damping >= 0.2) and the contact time constant
@@ -96,7 +97,7 @@ def default_config() -> config_dict.ConfigDict:
         # angles of the frame the step should reach) or "default" (the standing pose).
         action_mode="reference",
         # "uniform": action_scale rad for every joint; "effort": action_scale * tau_max / kp.
-        action_scale_mode="effort",
+        action_scale_mode="uniform",
         # the pelvis linear velocity in the policy's observation
         linvel_obs=True,
         # Control steps ahead of the current one whose reference frames the policy sees.
