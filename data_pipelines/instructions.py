@@ -236,7 +236,7 @@ def _reads_caption(ex: tasks.Example) -> bool:
     return _has_caption(ex.prompt) or _has_caption(ex.answer)
 
 
-CAPTION_CROPS = ("random", "start")
+CAPTION_CROPS = ("random", "start", "fit")
 
 
 class PackedBatches:
@@ -257,7 +257,12 @@ class PackedBatches:
     a random step, whatever the example. "start": as "random", except that an example whose
     prompt or answer holds the clip's caption is made from the clip's first ``max_steps``
     steps instead (the same subtask and draws), since a caption describes its motion from the
-    start; a random window would pair it with a motion that may begin mid-caption.
+    start; a random window would pair it with a motion that may begin mid-caption. "fit": as
+    "start", except that such an example is made from the whole clip when it fits ``seq_len``
+    (it is cropped to its first ``max_steps`` steps only when it does not): ``max_steps`` is sized
+    for the longest subtask (an occluded motion in, the motion out), and a caption-to-motion
+    example of a whole clip is about half that long, so "start" cuts away the later clauses of
+    a caption ("walks, then squats" without the squat) that "fit" keeps.
     start_weight, start_steps: with ``start_weight`` != 1 each batch also holds ``loss_weight``
     (float32 [B, L]): 1 on answer targets, ``start_weight`` on the first ``start_steps`` token
     steps of an answer that opens with motion (its ``<Motion>`` tag and the next
@@ -322,14 +327,23 @@ class PackedBatches:
             dropped = bool(self.caption_drop and rng.random() < self.caption_drop)
             if dropped:
                 clip = tasks.dataclasses.replace(clip, captions=())
-            remake = self.caption_crop == "start" and start > 0
+            remake = self.caption_crop in ("start", "fit") and start > 0
             before = rng.bit_generator.state if remake else None
             ex = tasks.sample_example(clip, rng, self.mixture)
             if remake and _reads_caption(ex):
                 # the same subtask and draws on the clip's first steps (the crop's length and
-                # captions are the same, so the same subtasks apply)
-                rng.bit_generator.state = before
-                ex = tasks.sample_example(tasks.crop(full, 0, self.max_steps), rng, self.mixture)
+                # captions are the same, so the same subtasks apply), or with "fit" on the whole
+                # clip when its example fits the context
+                ex = None
+                if self.caption_crop == "fit":
+                    rng.bit_generator.state = before
+                    whole = tasks.sample_example(full, rng, self.mixture)
+                    if _reads_caption(whole) and self._fits(whole):
+                        ex = whole
+                if ex is None:
+                    rng.bit_generator.state = before
+                    ex = tasks.sample_example(tasks.crop(full, 0, self.max_steps), rng,
+                                              self.mixture)  # fmt: skip
             # (the draw only when blanking is on, so the example stream is otherwise unchanged)
             if self.caption_blank and _has_caption(ex.prompt):
                 if rng.random() < self.caption_blank:
@@ -339,6 +353,10 @@ class PackedBatches:
                 return prompt, answer, ex.subtask
             self.dropped += 1
         raise ValueError(f"instruction batches: examples keep exceeding seq_len {self.seq_len}")
+
+    def _fits(self, ex: tasks.Example) -> bool:
+        prompt, answer = tasks.tokenize_example(ex, self.vocab, self.text)
+        return len(prompt) + len(answer) <= self.seq_len + 1
 
     def batch(self, step: int) -> dict[str, np.ndarray]:
         b, L = self.batch_size, self.seq_len

@@ -179,10 +179,11 @@ def _add_lm_parser(sub) -> None:
         "of each condition kind (hvla_jax.lm.probe.DEFAULT_SUBTASKS); 'none' to skip",
     )
     ev.add_argument("--gain-clips", type=int, default=128, help="clips per prompt-swap gain")
-    ev.add_argument("--caption-crop", choices=("random", "start"), default="random",
+    ev.add_argument("--caption-crop", choices=("random", "start", "fit"), default="random",
                     help="where the held-out batches crop clips longer than the context: at a "
-                         "random token step (the default, as in RESULTS.md), or captioned "
-                         "examples from the clip's start (lm_train.caption_crop)")  # fmt: skip
+                         "random token step (the default, as in RESULTS.md), captioned "
+                         "examples from the clip's start, or whole when they fit "
+                         "(lm_train.caption_crop)")  # fmt: skip
     ev.add_argument("--out", help="write the metrics as JSON here")
 
 

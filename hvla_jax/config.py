@@ -207,8 +207,11 @@ class LMTrainConfig:
       caption from the clip's first steps when the clip is longer than the context, since a
       caption describes its motion from the start; other examples are cropped at a random
       token step. "random" crops every example at a random step, as runs made before
-      2026-12-20 did (RESULTS.md, "Captioned examples from the clip's start"). Held-out
-      batches follow the same rule (:class:`data_pipelines.instructions.PackedBatches`).
+      2026-12-20 did (RESULTS.md, "Captioned examples from the clip's start"). "fit" makes
+      those examples from the whole clip when it fits ``seq_len`` (the context is sized for
+      the longest subtask, so "start" still cuts a long clip's later caption clauses away),
+      from its first steps otherwise. Held-out batches follow the same rule
+      (:class:`data_pipelines.instructions.PackedBatches`).
     start_weight, start_steps: the training loss weighs the first ``start_steps`` token steps of
       every motion answer ``start_weight`` times as much as the rest (1 = a plain mean over
       answer tokens). The model reads its prompt mostly in those steps

@@ -331,6 +331,41 @@ def test_caption_crop_start_pairs_captions_with_the_clips_first_steps(tmp_path, 
                       caption_crop="end")  # fmt: skip
 
 
+def test_caption_crop_fit_keeps_whole_clips_that_fit_the_context(tmp_path, text):
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text)
+    data = TokenDataset(str(tmp_path / "tok"))
+    vocab = data.vocabulary()
+    captioned = data.indices("train", captioned_only=True)
+    whole = {data.clip(i).tokens.astype(np.int16).tobytes() for i in captioned}
+    starts = {data.clip(i).tokens[:4].astype(np.int16).tobytes() for i in captioned}
+    assert max(data.clip(i).steps for i in captioned) > 4  # some clips are longer than the crop
+
+    def answers(seq_len, crop, mixture=(("caption_to_motion", 1.0),), n=30):
+        pb = PackedBatches(data, captioned, vocab=vocab, text=data.text, seq_len=seq_len,
+                           batch_size=1, mixture=mixture, max_steps=4, caption_crop=crop)  # fmt: skip
+        out = []
+        for k in range(n):
+            prompt, answer, _ = pb.example(np.random.default_rng([7, k]))
+            ids = list(np.concatenate([prompt, answer]))
+            lo, hi = ids.index(vocab.open("Motion")), ids.index(vocab.close("Motion"))
+            codes = vocab.ids_to_motion(np.asarray(ids[lo + 1 : hi]))
+            out.append((codes.astype(np.int16).tobytes(), len(prompt) + len(answer)))
+        return out
+
+    fit = answers(256, "fit")
+    assert all(m in whole for m, _ in fit)  # the whole clip, not its first 4 steps
+    assert sum(m not in starts for m, _ in fit) >= 10
+    # a context too short for the whole clip: its first steps, as "start"
+    short = answers(60, "fit")
+    assert all(m in whole or m in starts for m, _ in short)
+    assert all(n <= 61 for _, n in short) and any(m in starts and m not in whole for m, _ in short)
+    # examples without a caption are cropped as before, draw for draw
+    uncaptioned = (("motion_to_time", 1.0), ("state_to_motion", 1.0))
+    assert answers(256, "fit", uncaptioned) == answers(256, "random", uncaptioned)
+
+
 def test_caption_blank_empties_some_captions_and_keeps_the_answers(tmp_path, text):
     from data_pipelines.instructions import PackedBatches, TokenDataset
 
