@@ -237,6 +237,7 @@ def _reads_caption(ex: tasks.Example) -> bool:
 
 
 CAPTION_CROPS = ("random", "start", "fit")
+PACKINGS = ("carry", "drop")
 
 
 class PackedBatches:
@@ -269,6 +270,13 @@ class PackedBatches:
     ``start_steps`` x P codes), 0 elsewhere. The model decides what motion it makes in those
     steps, and reads its prompt there most (:mod:`hvla_jax.lm.probe`); the weight gives them
     a larger share of the gradient.
+
+    packing: what becomes of the example that does not fit the rest of a row. "carry" (the
+    default): it opens the next row of the batch, so a batch discards at most one drawn
+    example (the last row's). "drop": it is discarded and the next row draws afresh, as runs
+    made before 2026-12-21 packed; a long example is then more often the one that does not
+    fit, so long examples are under-sampled (on the shipped model's stage-2 data, 85% of the
+    examples under 64 tokens were kept against 55% of those of 192 tokens or more).
     """
 
     def __init__(
@@ -288,6 +296,7 @@ class PackedBatches:
         start_weight: float = 1.0,
         start_steps: int = 2,
         caption_crop: str = "random",
+        packing: str = "carry",
     ):
         if not indices:
             raise ValueError(
@@ -310,6 +319,9 @@ class PackedBatches:
         if caption_crop not in CAPTION_CROPS:
             raise ValueError(f"caption_crop {caption_crop!r}: expected one of {CAPTION_CROPS}")
         self.caption_crop = caption_crop
+        if packing not in PACKINGS:
+            raise ValueError(f"packing {packing!r}: expected one of {PACKINGS}")
+        self.packing = packing
         # the longest example: an occluded motion in, the motion out (2 P ids per step), plus
         # text; tracks add 3 ids a step to 5
         p = int(data.info["num_parts"])
@@ -368,9 +380,11 @@ class PackedBatches:
         if weighted:
             out["loss_weight"] = np.zeros((b, L), np.float32)
         rng = np.random.default_rng([self.seed, int(step)])
+        pending = None
         for row in range(b):
             used, seg = 0, 0
-            pending = self.example(rng)
+            if pending is None or self.packing == "drop":
+                pending = self.example(rng)
             while True:
                 prompt, answer, _ = pending
                 seq = np.concatenate([prompt, answer])

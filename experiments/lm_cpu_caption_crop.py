@@ -24,5 +24,9 @@ from experiments.lm_cpu_start_weight import get_config as _start
 def get_config():
     cfg = _start()
     return dataclasses.replace(
-        cfg, lm_train=dataclasses.replace(cfg.lm_train, start_weight=1.0, caption_crop="start")
+        cfg,
+        # packing="drop": as the shipped run was packed (before lm_train.packing existed)
+        lm_train=dataclasses.replace(
+            cfg.lm_train, start_weight=1.0, caption_crop="start", packing="drop"
+        ),  # fmt: skip
     )

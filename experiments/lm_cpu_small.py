@@ -9,6 +9,8 @@ stage 2 the captioned clips with the default task mixture.
 
 Runs before 2026-12-20 (the ``lm/`` shipped until then, RESULTS.md's earlier tables) cropped
 every example at a random step; add ``--set lm_train.caption_crop=random`` to repeat them.
+Runs before 2026-12-21 (the shipped ``lm/`` among them) dropped the example that did not fit a
+packed row; add ``--set lm_train.packing=drop`` to repeat them.
 """
 
 import dataclasses

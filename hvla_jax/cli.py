@@ -110,10 +110,14 @@ def _add_tokenizer_parser(sub) -> None:
     enc = tsub.add_parser("encode", help="a clip to tokens (.npy [T/4, P] int32)")
     enc.add_argument("--workdir", required=True)
     enc.add_argument("--clip", required=True, help="a motion file or DATASET_DIR:INDEX")
-    enc.add_argument("--out", required=True, help=".npy")
+    enc.add_argument("--out", required=True,
+                     help=".npy (the tokens) or .npz (the tokens and the clip's frame count)")  # fmt: skip
     dec = tsub.add_parser("decode", help="tokens to motion (.npz of joints, or .gif/.mp4)")
     dec.add_argument("--workdir", required=True)
-    dec.add_argument("--tokens", required=True, help=".npy of [T', P] token ids")
+    dec.add_argument("--tokens", required=True,
+                     help=".npy of [T', P] token ids, or encode's .npz")  # fmt: skip
+    dec.add_argument("--num-frames", type=int, default=None,
+                     help="frames to keep (default: an .npz's num_frames, else T' x frames per token)")  # fmt: skip
     dec.add_argument("--out", required=True, help=".npz, .gif or .mp4")
 
 
@@ -184,6 +188,10 @@ def _add_lm_parser(sub) -> None:
                          "random token step (the default, as in RESULTS.md), captioned "
                          "examples from the clip's start, or whole when they fit "
                          "(lm_train.caption_crop)")  # fmt: skip
+    ev.add_argument("--packing", choices=("carry", "drop"), default="drop",
+                    help="the held-out batches' packing (lm_train.packing): 'drop' (the default, "
+                         "as in RESULTS.md) discards the example that does not fit a row, "
+                         "'carry' opens the next row with it")  # fmt: skip
     ev.add_argument("--out", help="write the metrics as JSON here")
 
 

@@ -23,6 +23,10 @@ class DataConfig:
     canonicalize: move the root to the origin facing +x at frame 0 before feature extraction.
     contact_speed, contact_height: foot-contact thresholds (m/s, m) for the features.
     min_frames: clips shorter than this are rejected (with a reported error) when building.
+
+    canonicalize, contact_speed and contact_height are fixed today: every dataset's feature
+    statistics, the tokenizer's windows and its encoder use the values below, so
+    :meth:`validate` refuses others rather than let them change nothing.
     """
 
     fps: float = 20.0
@@ -30,6 +34,16 @@ class DataConfig:
     contact_speed: float = features.CONTACT_SPEED
     contact_height: float = features.CONTACT_HEIGHT
     min_frames: int = 2
+
+    def validate(self) -> None:
+        fixed = {"canonicalize": True, "contact_speed": features.CONTACT_SPEED,
+                 "contact_height": features.CONTACT_HEIGHT}  # fmt: skip
+        for name, value in fixed.items():
+            if getattr(self, name) != value:
+                raise ValueError(
+                    f"data.{name} = {getattr(self, name)!r}: only {value!r} is supported (the "
+                    "features, their dataset statistics and the encoder all use it)"
+                )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,6 +226,10 @@ class LMTrainConfig:
       the longest subtask, so "start" still cuts a long clip's later caption clauses away),
       from its first steps otherwise. Held-out batches follow the same rule
       (:class:`data_pipelines.instructions.PackedBatches`).
+    packing: "carry" (the default) opens a batch's next row with the example that did not fit
+      the row before; "drop" discards it, as runs made before 2026-12-21 did, which
+      under-samples long examples (:class:`data_pipelines.instructions.PackedBatches`).
+      Held-out batches follow the same rule.
     start_weight, start_steps: the training loss weighs the first ``start_steps`` token steps of
       every motion answer ``start_weight`` times as much as the rest (1 = a plain mean over
       answer tokens). The model reads its prompt mostly in those steps
@@ -249,6 +267,7 @@ class LMTrainConfig:
     start_weight: float = 1.0
     start_steps: int = 2
     caption_crop: str = "start"
+    packing: str = "carry"
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
 

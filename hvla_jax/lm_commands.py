@@ -106,11 +106,16 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
         raise ValueError(f"--tokens {args.tokens}: no clips in split {args.split_key}={args.split}")
     pb = PackedBatches(data, idx, vocab=lm.vocab, text=lm.text, seq_len=args.seq_len,
                        batch_size=args.batch_size, seed=args.seed,
-                       caption_crop=args.caption_crop)  # fmt: skip
+                       caption_crop=args.caption_crop, packing=args.packing)  # fmt: skip
     batches = [{k: jnp.asarray(v) for k, v in pb.batch(i).items()} for i in range(args.batches)]
     result = evaluate(lm.params, lm.cfg, batches)
     result.update(
-        {"split": args.split, "split_key": args.split_key, "caption_crop": args.caption_crop}
+        {
+            "split": args.split,
+            "split_key": args.split_key,
+            "caption_crop": args.caption_crop,
+            "packing": args.packing,
+        }
     )
     print(
         ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in result.items())

@@ -96,7 +96,9 @@ def test_resume_refuses_another_config(trained, token_data):
                      progress=False, tensorboard=False)  # fmt: skip
 
 
-def test_a_run_from_before_caption_crop_resumes_as_it_was_cropped(trained, token_data, tmp_path):
+def test_a_run_from_before_caption_crop_and_packing_resumes_as_it_was_made(
+    trained, token_data, tmp_path
+):
     import json
     import shutil
 
@@ -105,7 +107,8 @@ def test_a_run_from_before_caption_crop_resumes_as_it_was_cropped(trained, token
     shutil.copytree(workdir, old)
     with open(os.path.join(old, "config.json")) as f:
         saved = json.load(f)
-    del saved["lm_train"]["caption_crop"]  # a run made before the field existed
+    del saved["lm_train"]["caption_crop"]  # a run made before the fields existed
+    del saved["lm_train"]["packing"]
     with open(os.path.join(old, "config.json"), "w") as f:
         json.dump(saved, f)
     assert runner.load_lm(old).vocab == runner.load_lm(workdir).vocab  # it still loads
@@ -113,7 +116,12 @@ def test_a_run_from_before_caption_crop_resumes_as_it_was_cropped(trained, token
     assert cfg.lm_train.caption_crop == "start"  # the default since the field came
     with pytest.raises(CheckpointError, match="caption_crop"):  # it cropped at random
         runner.train(cfg, token_data, old, progress=False, tensorboard=False)
+    assert cfg.lm_train.packing == "carry"
     random_crop = dataclasses.replace(cfg.lm_train, caption_crop="random")
+    with pytest.raises(CheckpointError, match="packing"):  # it dropped what did not fit
+        runner.train(dataclasses.replace(cfg, lm_train=random_crop), token_data, old,
+                     progress=False, tensorboard=False)  # fmt: skip
+    random_crop = dataclasses.replace(random_crop, packing="drop")
     again, _ = runner.train(dataclasses.replace(cfg, lm_train=random_crop), token_data, old,
                             progress=False, tensorboard=False)  # fmt: skip
     assert int(again.step) == int(state.step)

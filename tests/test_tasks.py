@@ -263,6 +263,45 @@ def test_packed_batches(tmp_path, text):
         PackedBatches(data, [], vocab=vocab, text=data.text, seq_len=256, batch_size=1)
 
 
+def test_packing_carries_the_example_that_does_not_fit_to_the_next_row(tmp_path, text):
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text)
+    data = TokenDataset(str(tmp_path / "tok"))
+    train = data.indices("train")
+    opts = dict(vocab=data.vocabulary(), text=data.text, seq_len=128, batch_size=6, seed=4)
+
+    def packed(packing):
+        pb = PackedBatches(data, train, packing=packing, **opts)
+        drawn = []
+        example = pb.example
+        pb.example = lambda rng: drawn.append(example(rng)) or drawn[-1]
+        b = pb.batch(2)
+        segments = [
+            b["tokens"][row, b["segment_ids"][row] == s]
+            for row in range(6)
+            for s in range(1, b["segment_ids"][row].max() + 1)
+        ]
+        return b, drawn, segments
+
+    carry, drawn, segments = packed("carry")
+    # every drawn example is packed, in the order drawn, but the last row's leftover
+    assert len(segments) == len(drawn) - 1
+    for seg, (prompt, answer, _) in zip(segments, drawn, strict=False):
+        np.testing.assert_array_equal(seg, np.concatenate([prompt, answer])[:-1])
+    drop, drawn_d, segments_d = packed("drop")
+    assert len(segments_d) == len(drawn_d) - 6  # one discarded per row
+    # the first row is the same either way; the second opens with the first row's leftover
+    first = carry["segment_ids"][0] > 0
+    np.testing.assert_array_equal(carry["tokens"][0], drop["tokens"][0])
+    leftover = drawn[int(carry["segment_ids"][0].max())]
+    assert first.sum() + len(leftover[0]) + len(leftover[1]) - 1 > 128  # it did not fit
+    np.testing.assert_array_equal(segments[int(carry["segment_ids"][0].max())],
+                                  np.concatenate(leftover[:2])[:-1])  # fmt: skip
+    with pytest.raises(ValueError, match="packing 'fill'"):
+        PackedBatches(data, train, packing="fill", **opts)
+
+
 def test_start_weight_marks_the_first_token_steps_of_motion_answers(tmp_path, text):
     from data_pipelines.instructions import PackedBatches, TokenDataset
 

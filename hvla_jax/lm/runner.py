@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from data_pipelines.instructions import CAPTION_CROPS, PackedBatches, TokenDataset
+from data_pipelines.instructions import CAPTION_CROPS, PACKINGS, PackedBatches, TokenDataset
 from data_pipelines.windows import prefetch
 from hvla_jax import config as cfg_lib
 from hvla_jax import tasks
@@ -64,6 +64,7 @@ MUST_MATCH = (
     "lm_train.start_weight",
     "lm_train.start_steps",
     "lm_train.caption_crop",
+    "lm_train.packing",
 )
 CONSOLE_KEYS = (
     "train/stage",
@@ -118,10 +119,12 @@ def is_hvla_model(path: str) -> bool:
 
 def _predating_values() -> dict:
     """What a checkpoint made before a config field existed ran with: the field's default,
-    except ``lm_train.caption_crop``, whose default changed when it was added (those runs
-    cropped every example at random)."""
+    except ``lm_train.caption_crop`` and ``lm_train.packing``, whose defaults changed when they
+    were added (those runs cropped every example at random, and dropped the example that did
+    not fit a row)."""
     values = cfg_lib.to_dict(cfg_lib.Config())
     values["lm_train"]["caption_crop"] = "random"
+    values["lm_train"]["packing"] = "drop"
     return values
 
 
@@ -194,6 +197,8 @@ def train(
         raise ValueError(
             f"lm_train.caption_crop: expected one of {CAPTION_CROPS}, got {tcfg.caption_crop!r}"
         )
+    if tcfg.packing not in PACKINGS:
+        raise ValueError(f"lm_train.packing: expected one of {PACKINGS}, got {tcfg.packing!r}")
     data = TokenDataset(token_data)
     rng = jax.random.PRNGKey(tcfg.seed)
     os.makedirs(workdir, exist_ok=True)
@@ -257,6 +262,7 @@ def train(
         batch_size=tcfg.batch_size,
         mixture=mixture,
         caption_crop=tcfg.caption_crop,
+        packing=tcfg.packing,
     )
     pools = []
     for stage, (steps, quality, captioned) in enumerate(
@@ -492,7 +498,7 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
         tcfg = cfg.lm_train
         tx = make_optimizer(tcfg)
         abstract = jax.eval_shape(lambda: init_state(abstract_params, tx, tcfg.seed))
-        ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+        ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH, read_only=True)
         try:
             if ckpt.latest_step() is None:
                 raise CheckpointError("holds no checkpoint", path=workdir)
