@@ -63,6 +63,8 @@ class Checkpointer:
 
     must_match: dotted config paths (sections or fields) that must be equal to resume;
       the rest (e.g. the number of steps, the logging period) may change between runs.
+    read_only: only restore (loading a trained model): nothing under ``workdir`` is written,
+      so a model in a read-only folder (an installed package, a shared disk) loads.
     """
 
     def __init__(
@@ -73,17 +75,24 @@ class Checkpointer:
         must_match: tuple[str, ...],
         max_to_keep: int = 3,
         defaults: dict[str, Any] | None = None,
+        read_only: bool = False,
     ):
         self.workdir = os.path.abspath(workdir)
         # compared as JSON sees them (tuples are lists once saved)
         self.config = json.loads(json.dumps(config))
         self.must_match = must_match
         self.defaults = json.loads(json.dumps(defaults)) if defaults is not None else None
-        os.makedirs(self.workdir, exist_ok=True)
-        self._check_config()
+        self.read_only = read_only
+        if not read_only:
+            os.makedirs(self.workdir, exist_ok=True)
+            self._check_config()
+        elif not os.path.isdir(os.path.join(self.workdir, "checkpoints")):
+            raise CheckpointError("no checkpoints/ folder", path=self.workdir)
         self.manager = ocp.CheckpointManager(
             os.path.join(self.workdir, "checkpoints"),
-            options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True),
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=max_to_keep, create=not read_only, read_only=read_only
+            ),
         )
 
     @property

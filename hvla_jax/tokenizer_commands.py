@@ -43,7 +43,8 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     if abs(ds.fps - tok.fps) > 1e-6:
         raise MotionDataError(f"dataset is at {ds.fps} fps, the tokenizer at {tok.fps}",
                               path=args.data)  # fmt: skip
-    clips = eval_clips(ds, args.split, args.split_key, args.limit)
+    clips = eval_clips(ds, args.split, args.split_key, args.limit,
+                       min_frames=max(tok.frames_per_token, 2))  # fmt: skip
     if not clips:
         raise MotionDataError(f"no clips in split {args.split_key}={args.split}", path=args.data)
     result = evaluate(tok, clips)
@@ -77,9 +78,20 @@ def encode(args: argparse.Namespace) -> int:
 
     tok = load_tokenizer(args.workdir)
     clip = load_clip(args.clip, fps=tok.fps)
+    ext = os.path.splitext(args.out)[1].lower()
+    if ext not in (".npy", ".npz"):
+        raise ValueError(f"--out {args.out}: expected .npy (tokens) or .npz (tokens and length)")
     tokens = api.encode(tok, clip.joints, path=args.clip)
-    np.save(args.out, tokens)
-    print(f"wrote {args.out}: {tokens.shape[0]} token steps x {tokens.shape[1]} streams")
+    n = int(clip.joints.shape[0])
+    if ext == ".npz":  # the clip's length too, so that decode gives back n frames, not T' x 4
+        np.savez(args.out, tokens=tokens, num_frames=np.int64(n), fps=np.float64(tok.fps))
+        print(f"wrote {args.out}: {tokens.shape[0]} token steps x {tokens.shape[1]} streams, "
+              f"{n} frames")  # fmt: skip
+    else:
+        np.save(args.out, tokens)
+        print(f"wrote {args.out}: {tokens.shape[0]} token steps x {tokens.shape[1]} streams (the "
+              f"clip's {n} frames decode as {tokens.shape[0] * tok.frames_per_token}: pass "
+              f"decode --num-frames {n}, or write .npz)")  # fmt: skip
     return 0
 
 
@@ -88,12 +100,28 @@ def decode(args: argparse.Namespace) -> int:
     from hvla_jax.tokenizer.runner import load_tokenizer
 
     tok = load_tokenizer(args.workdir)
+    num_frames = args.num_frames
     try:
-        tokens = np.load(args.tokens)
+        loaded = np.load(args.tokens)
+        if isinstance(loaded, np.lib.npyio.NpzFile):
+            with loaded:
+                if "tokens" not in loaded.files:
+                    raise MotionDataError(f"no 'tokens' array (has {loaded.files})",
+                                          path=args.tokens)  # fmt: skip
+                tokens = loaded["tokens"]
+                if num_frames is None and "num_frames" in loaded.files:
+                    num_frames = int(loaded["num_frames"])
+        else:
+            tokens = loaded
     except (OSError, ValueError) as e:
-        raise MotionDataError(f"not a valid .npy of token ids: {e}", path=args.tokens) from None
+        if isinstance(e, MotionDataError):
+            raise
+        raise MotionDataError(f"not a valid .npy or .npz of token ids: {e}",
+                              path=args.tokens) from None  # fmt: skip
+    if num_frames is not None and num_frames < 1:
+        raise ValueError(f"--num-frames {num_frames}: expected at least 1 frame")
     try:
-        joints = api.decode(tok, tokens)
+        joints = api.decode(tok, tokens, num_frames=num_frames)
     except MotionDataError as e:
         raise e.with_path(args.tokens) from None
     ext = os.path.splitext(args.out)[1].lower()

@@ -224,6 +224,109 @@ def test_resuming_with_another_config_is_refused(dataset, trained):
         runner.train(other, dataset, workdir, progress=False)
     with pytest.raises(CheckpointError, match="another config"):
         runner.load_tokenizer(workdir, expect=other)
+    # a longer schedule would bend the resumed run's cosine decay onto another curve
+    with pytest.raises(
+        CheckpointError, match=r"tokenizer_train\.steps: checkpoint 60, this run 120"
+    ):
+        runner.train(tiny_config(steps=120), dataset, workdir, progress=False, tensorboard=False)
+
+
+def test_resuming_on_other_data_is_refused(dataset, tmp_path):
+    other = tmp_path / "other"
+    clips = [make_clip(_waving_walk(i + 7), 20.0, meta={"split_random": "train"})
+             for i in range(6)]  # fmt: skip
+    write_dataset(clips, other, source="test", fps=20.0, progress=False)
+    cfg = tiny_config(steps=6, checkpoint_every=3, eval_every=1000, log_every=1000)
+    workdir = str(tmp_path / "run")
+    runner.train(cfg, dataset, workdir, progress=False, stop_at=4, tensorboard=False)
+    with pytest.raises(CheckpointError, match=f"other data.*--data {other}"):
+        runner.train(cfg, str(other), workdir, progress=False, tensorboard=False)
+    state, _ = runner.train(cfg, dataset, workdir, progress=False, tensorboard=False)
+    assert int(state.step) == 6  # the same data resumes
+
+
+def test_loading_a_tokenizer_writes_nothing_in_its_folder(trained):
+    import os
+
+    workdir, _, _ = trained
+
+    def snapshot():
+        return {
+            os.path.join(d, n): os.stat(os.path.join(d, n)).st_mtime_ns
+            for d, _, names in os.walk(workdir)
+            for n in names
+        }
+
+    before = snapshot()
+    runner.load_tokenizer(workdir)
+    assert snapshot() == before  # a model in a read-only folder loads
+
+
+def test_restarted_codes_are_summed_over_each_logging_interval(dataset, tmp_path, monkeypatch):
+    """A restart resets a code's usage, so a code that stays unused is found dead on one step
+    in some hundred: the logged count is the sum over the interval, not one step's."""
+    from data_pipelines.dataset import MotionDataset
+    from data_pipelines.windows import FeatureWindows
+
+    logged = {}
+    real = runner.make_progress_fn
+
+    def capture(*args, **kwargs):
+        fn, close = real(*args, **kwargs)
+
+        def progress(step, metrics):
+            logged.setdefault(step, {}).update(metrics)
+            fn(step, metrics)
+
+        return progress, close
+
+    monkeypatch.setattr(runner, "make_progress_fn", capture)
+    fast = dataclasses.replace(TINY, ema_decay=0.5)  # unused codes die within a few steps
+    cfg = C.Config(tokenizer=fast, tokenizer_train=dataclasses.replace(
+        TINY_TRAIN, steps=12, log_every=6, eval_every=1000, checkpoint_every=1000))  # fmt: skip
+    runner.train(cfg, dataset, str(tmp_path / "run"), progress=False, tensorboard=False)
+    # the same steps by hand
+    ds = MotionDataset(dataset)
+    w = FeatureWindows(ds, window=32, split="train", stats=ds.stats)
+    tcfg = cfg.tokenizer_train
+    st = T.init_state(fast, tcfg, jnp.asarray(w.batch(tcfg.seed, runner.INIT_BATCH, 8)),
+                      jax.random.PRNGKey(tcfg.seed))  # fmt: skip
+    step = T.make_train_step(fast, tcfg, ds.stats, ds.fps)
+    per_step = []
+    for i in range(12):
+        st, m = step(st, jnp.asarray(w.batch(tcfg.seed, i, 8)))
+        per_step.append(float(m["restarted_codes/left_arm"]))
+    assert sum(per_step) > 0
+    for end in (6, 12):
+        assert logged[end]["train/restarted_codes/left_arm"] == pytest.approx(
+            sum(per_step[end - 6 : end])
+        )
+
+
+def test_short_held_out_clips_are_left_out_of_evaluation(tmp_path):
+    from hvla_jax.tokenizer.evaluate import evaluate
+
+    path = tmp_path / "ds"
+    clips = [make_clip(_waving_walk(i), 20.0, meta={"split_random": "train"}) for i in range(6)]
+    clips.append(make_clip(_waving_walk(0), 20.0, meta={"split_random": "test"}))
+    clips.append(make_clip(_waving_walk(1)[:3], 20.0, meta={"split_random": "test"}))
+    write_dataset(clips, path, source="test", fps=20.0, progress=False)
+    cfg = tiny_config(steps=4, eval_every=2, log_every=1000, checkpoint_every=1000)
+    state, ev = runner.train(cfg, str(path), str(tmp_path / "run"), progress=False,
+                             tensorboard=False)  # fmt: skip
+    assert ev["clips"] == 1  # the 3-frame clip (under one token) is not scored
+    tok = runner.to_tokenizer(state, TINY, __import__("data_pipelines.dataset").dataset
+                              .MotionDataset(str(path)).stats, 20.0)  # fmt: skip
+    with pytest.raises(MotionDataError, match=r"clips\[1\]: 3 frames, fewer than one token"):
+        evaluate(tok, [_waving_walk(0), _waving_walk(1)[:3]])
+
+
+def test_data_fields_the_features_do_not_honour_are_refused(dataset, tmp_path):
+    for field, value in (("contact_speed", 10.0), ("canonicalize", False)):
+        cfg = dataclasses.replace(tiny_config(), data=dataclasses.replace(C.DataConfig(),
+                                                                          **{field: value}))  # fmt: skip
+        with pytest.raises(ValueError, match=f"data.{field}"):
+            runner.train(cfg, dataset, str(tmp_path / field), progress=False, tensorboard=False)
 
 
 # ---------------------------------------------------------------------------- API
@@ -336,6 +439,8 @@ def test_bad_inputs_are_named(trained):
         api.decode(tok, np.zeros((4, 3), np.int32))
     with pytest.raises(MotionDataError, match=r"token ids must be in \[0, 32\)"):
         api.decode(tok, np.full((4, 5), 99, np.int32))
+    with pytest.raises(MotionDataError, match="tokens: expected at least one token step"):
+        api.replace_part(tok, np.zeros((4, 5), np.int32), np.zeros((0, 5), np.int32), "left_arm")
     with pytest.raises(ValueError, match="unknown body part 'tail'"):
         api.mask_part(tok, np.zeros((4, 5), np.int32), "tail")
 

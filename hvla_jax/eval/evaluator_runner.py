@@ -474,7 +474,7 @@ def load_evaluator(workdir: str, *, step: int | None = None) -> TextMotionEvalua
 
         minilm.require_minilm()
     stats = _load_stats(workdir)
-    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH, read_only=True)
     try:
         abstract = jax.eval_shape(lambda: E.init_state(cfg, jax.random.PRNGKey(0)))
         state, _ = ckpt.restore(abstract, step)

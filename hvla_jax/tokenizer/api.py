@@ -121,6 +121,8 @@ def _check_tokens(tokens, tok: MotionTokenizer) -> np.ndarray:
         raise MotionDataError(
             f"expected [T', {p}] tokens, got {list(tokens.shape)}", field="tokens"
         )
+    if tokens.shape[0] < 1:
+        raise MotionDataError("expected at least one token step, got none", field="tokens")
     if not np.issubdtype(tokens.dtype, np.integer):
         raise MotionDataError(f"expected integer tokens, got {tokens.dtype}", field="tokens")
     bad = (tokens != MASK) & ((tokens < 0) | (tokens >= k))

@@ -18,6 +18,7 @@ import numpy as np
 from hvla_jax import features as F
 from hvla_jax import metrics
 from hvla_jax.clip import canonicalize
+from hvla_jax.errors import MotionDataError
 from hvla_jax.tokenizer import api
 from hvla_jax.tokenizer import quantizer as vq
 from hvla_jax.tokenizer.training import stream_names
@@ -30,14 +31,17 @@ def _bucket(t: int, size: int) -> int:
 def reconstruct_batch(tok: api.MotionTokenizer, clips: list[np.ndarray], *, bucket: int = 32):
     """Reconstruct joint arrays [T_i, 15, 3]; returns (reconstructions, targets, tokens) lists."""
     bucket = _bucket(bucket, tok.frames_per_token)
+    need = max(tok.frames_per_token, 2)
+    for i, j in enumerate(clips):
+        if np.shape(j)[0] < need:
+            raise MotionDataError(
+                f"{np.shape(j)[0]} frames, fewer than one token window ({need})",
+                field=f"clips[{i}]",
+            )
     targets = [canonicalize(np.asarray(j, np.float32)) for j in clips]
     feats = [np.asarray(api.normalize(tok, F.extract_features(j, tok.fps))) for j in targets]
     groups: dict[int, list[int]] = {}
     for i, f in enumerate(feats):
-        if f.shape[0] < tok.frames_per_token:
-            raise ValueError(
-                f"clip {i} has {f.shape[0]} frames, fewer than one token ({tok.frames_per_token})"
-            )
         groups.setdefault(_bucket(f.shape[0], bucket), []).append(i)
     recon: list[np.ndarray | None] = [None] * len(clips)
     tokens: list[np.ndarray | None] = [None] * len(clips)

@@ -43,6 +43,9 @@ MUST_MATCH = (
     "data",
     "tokenizer",
     "tokenizer_train.seed",
+    # the cosine schedule decays over ``steps``: another count would bend a resumed run's
+    # learning rate onto a schedule neither run follows
+    "tokenizer_train.steps",
     "tokenizer_train.batch_size",
     "tokenizer_train.window",
     "tokenizer_train.learning_rate",
@@ -76,9 +79,24 @@ def _load_stats(workdir: str) -> F.FeatureStats:
         raise CheckpointError(f"cannot read feature statistics: {e}", path=path) from None
 
 
-def eval_clips(ds: MotionDataset, split: str, split_key: str, limit: int) -> list[np.ndarray]:
-    idx = ds.indices(split, split_key)
-    return [ds.joints(i) for i in idx[:limit]]
+def eval_clips(
+    ds: MotionDataset, split: str, split_key: str, limit: int, *, min_frames: int = 2
+) -> list[np.ndarray]:
+    """The first ``limit`` clips of a split that hold at least ``min_frames`` frames (one
+    token window; training skips shorter clips too). How many were left out is printed."""
+    kept, short = [], 0
+    for i in ds.indices(split, split_key):
+        if len(kept) == limit:
+            break
+        clip = ds.joints(i)
+        if clip.shape[0] < min_frames:
+            short += 1
+        else:
+            kept.append(clip)
+    if short:
+        print(f"{ds.path}: {short} clips of {split_key}={split} are shorter than {min_frames} "
+              "frames and are not evaluated")  # fmt: skip
+    return kept
 
 
 def train(
@@ -98,6 +116,7 @@ def train(
       (for tests of resumption).
     """
     tcfg, tk = cfg.tokenizer_train, cfg.tokenizer
+    cfg.data.validate()
     tk.validate()
     if tcfg.window % tk.frames_per_token:
         raise ValueError(
@@ -116,12 +135,20 @@ def train(
         defaults=cfg_lib.to_dict(cfg_lib.Config()),
     )
     stats = ds.stats
-    if os.path.exists(os.path.join(workdir, "stats.npz")):
+    if ckpt.latest_step() is not None and os.path.exists(os.path.join(workdir, "stats.npz")):
         stats = _load_stats(workdir)  # a resumed run keeps the statistics it started with
+        if not (np.array_equal(stats.mean, ds.stats.mean) and np.array_equal(stats.std, ds.stats.std)
+                and stats.count == ds.stats.count):  # fmt: skip
+            raise CheckpointError(
+                f"was trained on other data: the feature statistics of --data {data_dir} "
+                f"({ds.stats.count} frames) are not the ones it started with ({stats.count} "
+                "frames); resume with the same data, or use a new --workdir",
+                path=workdir,
+            )
     else:
         _save_stats(workdir, stats)
     windows = FeatureWindows(ds, window=tcfg.window, split="train", stats=stats)
-    held_out = eval_clips(ds, *eval_split, eval_limit)
+    held_out = eval_clips(ds, *eval_split, eval_limit, min_frames=max(tk.frames_per_token, 2))
 
     rng = jax.random.PRNGKey(tcfg.seed)
     x0 = jnp.asarray(windows.batch(tcfg.seed, INIT_BATCH, tcfg.batch_size))
@@ -143,11 +170,16 @@ def train(
     try:
         steps = range(start, tcfg.steps)
         batches = prefetch_batches(windows, tcfg.seed, steps, tcfg.batch_size)
+        restarted = None  # codes restarted since the last logging point, summed on device
         for step, host_batch in zip(steps, batches, strict=True):
             state, m = step_fn(state, jnp.asarray(host_batch))
+            r = {k: v for k, v in m.items() if k.startswith("restarted_codes/")}
+            restarted = r if restarted is None else jax.tree.map(jnp.add, restarted, r)
             done = step + 1
             bar.update(1)
             if done % tcfg.log_every == 0 or done == tcfg.steps:
+                m = {**m, **restarted}
+                restarted = None
                 host = jax.device_get(m)  # the only host sync between logging points
                 now = time.perf_counter()
                 rate = (done - s_last) / (now - t_last)
@@ -223,7 +255,7 @@ def load_tokenizer(
             params=tree["params"], codebook=tree["codebook"], mean=jnp.asarray(stats.mean),
             std=jnp.asarray(stats.std), cfg=tk, fps=float(cfg.data.fps),
         )  # fmt: skip
-    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+    ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH, read_only=True)
     try:
         state, _ = ckpt.restore(abstract, step)
     finally:

@@ -212,7 +212,10 @@ def train_step(
     ppl = vq.perplexity(idx, k)
     for i, name in enumerate(stream_names(cfg)):
         m[f"perplexity/{name}"] = ppl[i]
-        m[f"dead_codes/{name}"] = dead[i]
+        # codes found dead (usage under the threshold) and re-seeded at this step; a restart
+        # resets a code's usage, so a code that stays unused is found dead again only some
+        # hundred steps later: the runner sums this over each logging interval
+        m[f"restarted_codes/{name}"] = dead[i] * k
     m["perplexity/mean_fraction"] = jnp.mean(ppl) / k
     m["mpjpe_mm"] = aux["mpjpe_mm"]
     new_state = TrainState(state.step + 1, params, opt_state, new_vq, rng)
