@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import html
+import itertools
 import json
 import os
 import time
@@ -77,24 +78,69 @@ def add_run_parser(sub) -> None:
 
 
 def infer_task(text: str) -> str:
-    """The vision task whose phrasings share the most words with ``text``."""
+    """The vision task whose phrasings share the most words with ``text``.
+
+    A phrasing scores the share of its words (less "the", "a", "to") that ``text`` has outside
+    its object noun phrases (:func:`hvla_jax.vision.tasks.noun_phrases`); a task scores its
+    best phrasing. Ties go, in turn, to a task that can target the object that
+    ``text`` names (:func:`hvla_jax.vision.tasks.mentioned_kinds`), then to the task whose
+    matched words come last in ``text``: in "look at the person and wave" or "turn to the
+    ball and kick it" the first act leads up to the last, which is the task (every task
+    starts by turning to its target)."""
     import re
 
+    from hvla_jax.vision import scenes as vscenes
     from hvla_jax.vision import tasks as vtasks
 
-    words = set(re.findall(r"[a-z]+", text.lower()))
-    best, score = None, 0.0
+    seq = re.findall(r"[a-z]+", text.lower())
+    phrases = vtasks.noun_phrases(text)
+    for a, b, _ in phrases:  # "the hurdle" is the object, not the verb "hurdle"
+        seq[a:b] = [""] * (b - a)
+    words = set(seq) - {""}
+    last = {w: i for i, w in enumerate(seq)}  # each word's last position
+    kinds = {kind for _, _, kind in phrases}
+    best, key = None, (0.0,)
     for task in vtasks.TASKS:
+        fits = bool(kinds & set(vscenes.LAYOUTS[task].kinds))
         for p in vtasks.PHRASINGS[task]:
             pw = set(re.findall(r"[a-z]+", p.replace("{obj}", "").lower())) - {"the", "a", "to"}
-            s = len(words & pw) / max(len(pw), 1)
-            if s > score:
-                best, score = task, s
+            common = words & pw
+            k = (len(common) / max(len(pw), 1), fits, max((last[w] for w in common), default=-1))
+            if k[0] > 0.0 and k > key:
+                best, key = task, k
     if best is None:
         raise ValueError(
             f"--task: cannot tell the task of {text!r}; pass one of {', '.join(vtasks.TASKS)}"
         )
     return best
+
+
+def check_scene_kind(text: str, scene) -> None:
+    """Refuse a scene whose target is not an object that ``text`` names (when it names any):
+    the criterion judges the motion against the scene's target, so "turn to the ball" on a
+    scene whose target is the marker would be judged against the marker."""
+    from hvla_jax.vision import scenes as vscenes
+    from hvla_jax.vision import tasks as vtasks
+
+    named = vtasks.mentioned_kinds(text)
+    kind = scene.target.kind
+    if not named or kind in named:
+        return
+    want = named[0]
+    if want not in vscenes.LAYOUTS[scene.task].kinds:
+        raise ValueError(
+            f"--task: {scene.task} scenes target the {' or '.join(vscenes.LAYOUTS[scene.task].kinds)}"
+            f", but {text!r} names the {want}; pass a --task whose target can be the {want}, or "
+            "reword the instruction"
+        )
+    later = (s for s in range(scene.seed + 1, scene.seed + 2000)
+             if vscenes.sample_scene(scene.task, s).target.kind == want)  # fmt: skip
+    seeds = list(itertools.islice(later, 3))
+    raise ValueError(
+        f"--scene: {scene.task} scene {scene.seed}'s target is the {kind}, but {text!r} names "
+        f"a {want}; pass a --scene whose target is a {want} (e.g. "
+        f"{', '.join(map(str, seeds))}) or name the {kind} in the instruction"
+    )
 
 
 def is_vision_dir(workdir: str) -> bool:
@@ -243,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
 
         task = args.task or infer_task(args.text)
         scene = scenes.sample_scene(task, args.scene)
+        check_scene_kind(args.text, scene)
         size = _image_size(args.model)
         with scenes.Renderer(size, size) as r:
             image = r.render(scene)

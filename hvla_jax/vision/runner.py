@@ -205,7 +205,11 @@ def prepare_data(lm, tokenizer, dataset, seq_len: int = 0) -> dict[str, np.ndarr
 
     items = [dataset[i] for i in range(len(dataset))]
     if not items:
-        raise ValueError("vision dataset split is empty")
+        info = getattr(dataset, "info", None) or {}
+        raise ValueError(
+            f"{getattr(dataset, 'path', '<in-memory dataset>')}: vision dataset split "
+            f"{info.get('split', '<unknown>')!r} is empty (no items)"
+        )
     if abs(float(dataset.info["fps"]) - float(tokenizer.fps)) > 1e-6:
         raise ValueError(
             f"{dataset.path}: motions at {dataset.info['fps']} fps, but the tokenizer reads "
@@ -533,7 +537,7 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
             }
             return vt.init_state(params, tx, 0)
 
-        ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH)
+        ckpt = Checkpointer(workdir, saved, must_match=MUST_MATCH, read_only=True)
         try:
             if ckpt.latest_step() is None:
                 raise CheckpointError("holds no checkpoint", path=workdir)

@@ -33,7 +33,7 @@ scene with one criterion per task (see its docstring and :data:`CRITERIA`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -226,6 +226,40 @@ def instruction(task: str, rng: np.random.Generator, kind: str | None = None) ->
 def scene_instruction(scene: Scene, rng: np.random.Generator) -> str:
     """A random instruction for a scene (about its target)."""
     return instruction(scene.task, rng, scene.target.kind)
+
+
+_DETERMINERS = ("the", "a", "an", "that", "this", "your")
+
+
+def noun_phrases(text: str) -> list[tuple[int, int, str]]:
+    """The object noun phrases in ``text``: (first word, one past the last word, kind), word
+    indices into ``re.findall("[a-z]+", text.lower())``. A phrase is a head noun of
+    :data:`NOUNS` after a determiner and up to two other words ("the ball", "a red ball",
+    "that big yellow bar"); so "box the pillar" holds one phrase, the obstacle's."""
+    import re
+
+    heads: dict[str, str] = {}
+    for kind, nouns in NOUNS.items():
+        for n in nouns:
+            heads.setdefault(n.split()[-1], kind)
+    words = re.findall(r"[a-z]+", text.lower())
+    spans: list[tuple[int, int, str]] = []
+    for i, w in enumerate(words):
+        if w not in heads:
+            continue
+        dets = [j for j in range(max(0, i - 3), i) if words[j] in _DETERMINERS]
+        if dets and (not spans or spans[-1][1] <= dets[-1]):
+            spans.append((dets[-1], i + 1, heads[w]))
+    return spans
+
+
+def mentioned_kinds(text: str) -> list[str]:
+    """The object kinds that ``text`` names (:func:`noun_phrases`), in order of first mention."""
+    found: list[str] = []
+    for _, _, kind in noun_phrases(text):
+        if kind not in found:
+            found.append(kind)
+    return found
 
 
 def _check_task(task: str) -> None:
@@ -504,7 +538,8 @@ PUNCH_REACH = 0.08
 PUNCH_SPEED = 1.5
 PUNCH_EXTENSION = 0.9  # shoulder-wrist distance / arm length at contact
 BODY_CLEARANCE = 0.15  # the pelvis keeps this far from a punched obstacle
-AVOID_MARGIN = 0.25  # the pelvis keeps this far from an avoided obstacle's surface
+AVOID_MARGIN = 0.25  # the pelvis keeps this far from an avoided obstacle's surface...
+AVOID_PASS_BY = 0.5  # ...and comes within AVOID_MARGIN + this of it (passes close by)
 HOLD_REACH = 0.10  # both wrists this close to the box...
 HOLD_SECONDS = 1.0  # ...for this long
 SOLE = 0.04  # the sole is about this far below the ankle joint
@@ -523,10 +558,11 @@ CRITERIA: Mapping[str, str] = {
     f">= {HOLD_SECONDS} s",
     "wave": f"finally facing the person (<= {FACE_TOLERANCE_DEG:g} deg) and a wrist above the "
     f"head for >= {WAVE_SECONDS} s, moving side to side (>= 2 reversals)",
-    "avoid": f"the pelvis ends past the obstacle (along x) and never comes within "
-    f"{AVOID_MARGIN} m of its surface",
-    "jump_over": "no foot touches the hurdle; both feet are above its top when the pelvis "
-    "crosses it; both land beyond it",
+    "avoid": f"the pelvis ends past the obstacle (along x), never comes within "
+    f"{AVOID_MARGIN} m of its surface, and passes it within {AVOID_MARGIN + AVOID_PASS_BY:g} m",
+    "jump_over": "the pelvis crosses the bar within its length; each foot passes over the bar "
+    "within its length and above its top, and no foot touches it; both feet are above its top "
+    "when the pelvis crosses it; both land beyond it",
     "dance": f"faces the partner (<= {FACE_TOLERANCE_DEG:g} deg) for >= {DANCE_SECONDS} s at the "
     f"end, in place (pelvis travel <= {DANCE_TRAVEL} m), each foot stepping >= {DANCE_STEPS} "
     f"times, moving (mean joint speed >= {DANCE_SPEED} m/s)",
@@ -574,6 +610,17 @@ def _to_local(points: np.ndarray, obj: SceneObject) -> np.ndarray:
     d = points - np.asarray(obj.xy)
     c, s = math.cos(obj.yaw), math.sin(obj.yaw)
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
+
+
+def _crossing(u: np.ndarray, values: np.ndarray) -> np.ndarray | None:
+    """``values`` [T, K] linearly interpolated where ``u`` [T] last goes from below 0 to 0 or
+    above (a point's last passage over a line), or None if it never does."""
+    up = np.flatnonzero((u[:-1] < 0.0) & (u[1:] >= 0.0))
+    if not len(up):
+        return None
+    t = int(up[-1])
+    w = float(-u[t] / (u[t + 1] - u[t]))
+    return (1.0 - w) * values[t] + w * values[t + 1]
 
 
 def _longest_run(mask: np.ndarray) -> int:
@@ -638,7 +685,7 @@ def success(scene: Scene, joints: np.ndarray, fps: float = 20.0) -> tuple[bool, 
     if task == "avoid":
         clear = float((np.linalg.norm(pelvis[:, :2] - c, axis=-1) - tgt.size).min())
         beyond = float(pelvis[-1, 0] - (c[0] + tgt.size))
-        ok = clear >= AVOID_MARGIN and beyond > 0.0
+        ok = AVOID_MARGIN <= clear <= AVOID_MARGIN + AVOID_PASS_BY and beyond > 0.0
         return ok, {"pelvis_clearance": clear, "final_beyond": beyond}
 
     if task == "jump_over":
@@ -648,18 +695,27 @@ def success(scene: Scene, joints: np.ndarray, fps: float = 20.0) -> tuple[bool, 
             np.abs(uv[..., 1]) <= tgt.size + 0.05
         )
         lift = feet[..., 2] - SOLE - tgt.height  # sole above the top (m)
-        touch = float(lift[over].min()) if over.any() else float("inf")
-        pu = _to_local(pelvis[:, :2], tgt)[:, 0]
+        # each foot's last passage over the bar's line: within its length, above its top
+        passes = [_crossing(uv[:, k, 0], np.stack([uv[:, k, 1], lift[:, k]], -1)) for k in (0, 1)]
+        feet_over = all(p is not None and abs(p[0]) <= tgt.size for p in passes)
+        pass_lift = min(p[1] if p is not None else -np.inf for p in passes)
+        touch = min(float(lift[over].min()) if over.any() else np.inf, pass_lift)
+        pl = _to_local(pelvis[:, :2], tgt)
+        pu = pl[:, 0]
         crossed = bool(pu[0] < -HURDLE_HALF_DEPTH and pu[-1] > HURDLE_HALF_DEPTH)
         cross_t = int(np.argmax(pu >= 0.0)) if crossed else 0
         above = float(lift[cross_t].min()) if crossed else float("-inf")
+        along = float(abs(pl[cross_t, 1])) if crossed else float("inf")
+        crossed = crossed and along <= tgt.size
         landed = float(uv[-1, :, 0].min() - HURDLE_HALF_DEPTH)
-        ok = touch > 0.0 and crossed and above > 0.0 and landed > 0.0
+        ok = touch > 0.0 and crossed and feet_over and above > 0.0 and landed > 0.0
         return ok, {
-            "foot_clearance": touch,
+            "foot_clearance": float(touch),
             "feet_above_at_crossing": above,
             "landed_beyond": landed,
             "crossed": float(crossed),
+            "crossing_off_centre": along,
+            "feet_over_bar": float(feet_over),
         }
 
     if task == "hold":
@@ -714,3 +770,62 @@ def success(scene: Scene, joints: np.ndarray, fps: float = 20.0) -> tuple[bool, 
         "steps_per_foot": float(steps),
         "final_facing_error_deg": float(err[-1]),
     }
+
+
+def fixed_motion_floor(
+    scenes: Sequence[Scene],
+    motions: Sequence[np.ndarray] | Mapping[str, Sequence[np.ndarray]],
+    fps: float = 20.0,
+    paired: bool = False,
+) -> dict[str, dict[str, Any]]:
+    """What ignoring the image can reach: per task of ``scenes``, the success rate on them of
+    the best single motion among ``motions`` (the same motion whatever the scene).
+
+    A model told the task but blind to the scene can at best learn one motion per task; if
+    that motion solves a share of the scenes anyway (the target's range is inside the
+    criterion's tolerance), that share is a floor the image-conditioned model must beat.
+
+    scenes: the held-out scenes (any tasks). motions: the candidates, joints [T, 15, 3] each
+    (e.g. the scripted motions of the training scenes), for every task or as a mapping task ->
+    candidates. paired: ``motions`` is a sequence aligned with ``scenes`` (motion i solves
+    scene i, e.g. the held-out scenes' own scripted motions): each candidate is scored on the
+    other scenes of its task only (leave-one-out), never on its own.
+
+    Returns per task: ``rate`` (the best candidate's success rate), ``successes``, ``trials``
+    (scenes it was scored on), ``best`` (its index in that task's candidates; in ``motions``
+    when paired), ``mean_rate`` (the average candidate's rate: a fixed motion picked at random).
+    """
+    scenes = list(scenes)
+    for sc in scenes:
+        if not isinstance(sc, Scene):
+            raise ValueError(f"scenes: expected Scenes, got {type(sc).__name__}")
+        _check_task(sc.task)
+    if paired and (isinstance(motions, Mapping) or len(motions) != len(scenes)):
+        raise ValueError(
+            "motions: paired needs a sequence of one motion per scene, got "
+            + (type(motions).__name__ if isinstance(motions, Mapping) else f"{len(motions)}")
+            + f" for {len(scenes)} scenes"
+        )
+    out: dict[str, dict[str, Any]] = {}
+    for task in TASKS:
+        idx = [i for i, sc in enumerate(scenes) if sc.task == task]
+        if not idx:
+            continue
+        if paired:
+            cands = [(i, motions[i]) for i in idx]
+        else:
+            pool = motions.get(task, ()) if isinstance(motions, Mapping) else motions
+            cands = list(enumerate(pool))
+        if not cands:
+            raise ValueError(f"motions: no candidate motion for task {task!r}")
+        best, rates = None, []
+        for ci, joints in cands:
+            judged = [i for i in idx if not (paired and i == ci)]
+            wins = sum(bool(success(scenes[i], joints, fps)[0]) for i in judged)
+            rates.append(wins / max(len(judged), 1))
+            if judged and (best is None or wins / len(judged) > best[0] / best[1]):
+                best = (wins, len(judged), ci)
+        wins, n, ci = best if best is not None else (0, 0, cands[0][0])
+        out[task] = {"rate": wins / max(n, 1), "successes": wins, "trials": n, "best": ci,
+                     "mean_rate": float(np.mean(rates))}  # fmt: skip
+    return out
