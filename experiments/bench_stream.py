@@ -7,11 +7,15 @@
 For each chunk size, ``hvla_jax.lm.generation.stream_motion`` generates a 10 s motion
 (50 token steps) from a caption and ``stream_joints`` decodes it into frames as the chunks
 arrive. Time to the first frame: from the call to the first decoded frames (prefill + the
-first chunk + its decode), compilation excluded (a warm-up run first). Real-time factor:
+chunks until the tokens reach past the decoder's look-ahead, token step 9 for the shipped
+tokenizer, + their decode), compilation excluded (a warm-up run first). Real-time factor:
 seconds of motion produced per second of wall time after the first frame (> 1: faster than
 the motion plays, so a controller fed by the stream never waits). Median of --repeats runs;
-the first run of each chunk size, compilation included, is reported beside them
-(``cold_*``: what a user's first streamed motion costs).
+a cold run of each chunk size is reported beside them (``cold_*``: what a user's first
+streamed motion costs): before it, ``jax.clear_caches()`` and the generation code's own cache
+(``grammar.make_logits_fn``) are emptied, so every chunk size's cold figure compiles
+everything again (the compiled programs are otherwise shared across chunk sizes); a
+persistent compilation cache, if one is set (``JAX_COMPILATION_CACHE_DIR``), still serves.
 
 With ``--controller``, the frames go on as they arrive to per-frame retargeting and the
 tracking controller in CPU MuJoCo (``hvla_jax.control.streaming``, what ``hvla run --stream``
@@ -30,6 +34,7 @@ import time
 import jax
 import numpy as np
 
+from hvla_jax.lm import grammar
 from hvla_jax.lm.generation import stream_joints, stream_motion
 from hvla_jax.lm.runner import load_lm
 from hvla_jax.tokenizer.runner import load_tokenizer
@@ -66,6 +71,13 @@ def run_physics(lm, tok, tracker, prompt, key, chunk_steps, steps, guidance=1.0)
             "control_steps": int(tracker.t), "real_time_factor": seconds / t["total_s"]}  # fmt: skip
 
 
+def clear_compiled() -> None:
+    """Forget every compiled program (and the cached grammar functions the programs close
+    over), so that the next run compiles as a fresh process would."""
+    jax.clear_caches()
+    grammar.make_logits_fn.cache_clear()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lm", required=True)
@@ -95,6 +107,7 @@ def main():
 
     rows = []
     for c in args.chunks:
+        clear_compiled()
         cold = once(lm, tok, args.prompt, jax.random.PRNGKey(0), c, steps, args.guidance)
         runs = [once(lm, tok, args.prompt, jax.random.PRNGKey(i + 1), c, steps, args.guidance)
                 for i in range(args.repeats)]  # fmt: skip

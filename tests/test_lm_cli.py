@@ -135,7 +135,12 @@ def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
 def test_streamed_motion_equals_one_shot_generation(pipeline):
     import jax
 
-    from hvla_jax.lm.generation import generate_motion, stream_joints, stream_motion
+    from hvla_jax.lm.generation import (
+        decoder_lookahead_frames,
+        generate_motion,
+        stream_joints,
+        stream_motion,
+    )
     from hvla_jax.lm.runner import load_lm
     from hvla_jax.tokenizer import api
     from hvla_jax.tokenizer.runner import load_tokenizer
@@ -148,11 +153,13 @@ def test_streamed_motion_equals_one_shot_generation(pipeline):
                                 max_steps=12))  # fmt: skip
     assert [len(c) for c in chunks] == [5, 5, 2]
     np.testing.assert_array_equal(np.concatenate(chunks), whole)
-    frames = list(stream_joints(tok, chunks, margin_steps=2))
+    frames = list(stream_joints(tok, chunks))
     joined = np.concatenate(frames)
     assert joined.shape == (48, 15, 3) and np.isfinite(joined).all()
-    assert len(frames[0]) == 3 * tok.frames_per_token  # 5 steps in, 2 held back
-    np.testing.assert_allclose(joined[-8:], api.decode(tok, whole)[-8:], atol=1e-5)
+    # 5 steps in, the decoder's look-ahead held back (15 frames for this tokenizer's shape)
+    assert len(frames[0]) == 5 * tok.frames_per_token - decoder_lookahead_frames(tok.cfg)
+    # every frame handed out is the whole decode's, not only the last decode's tail
+    np.testing.assert_allclose(joined, api.decode(tok, whole), atol=1e-4)
     # caption guidance (the twin prompt has its caption emptied) streams the same way
     guided = generate_motion(lm, "a person walks", key, min_steps=12, max_steps=12, guidance=3.0)
     streamed = np.concatenate(list(stream_motion(lm, "a person walks", key, chunk_steps=5,

@@ -10,8 +10,14 @@ The reference set is rebuilt from all frames received so far (padded to ``max_fr
 jitted policy step compiles once) each time a chunk arrives. Control step ``t`` (the action
 taken at the t-th state) runs once the reference has ``t + max(lookahead) + 1`` control frames
 (``+ margin``): the policy looks at frames up to ``t + max(lookahead)``. Frames that exist never
-change as later ones arrive (linear resampling reads only existing frames; the streamed
-motion frames and their retargeting are final), so the rollout is the one of the whole motion.
+change as later ones arrive, so the rollout is the one of the whole motion: linear resampling
+reads only existing frames, a retargeted frame is final once computed, and the motion frames
+of :func:`hvla_jax.lm.generation.stream_joints` are final too: it hands out only frames the
+tokenizer decoder's look-ahead has passed (:func:`hvla_jax.lm.generation.decoder_lookahead_frames`,
+33 frames or 8.25 token steps for the shipped tokenizer), which equal the decode of the whole
+answer. The price is latency: the first motion frames wait until the tokens reach past that
+look-ahead (token step 9 for the shipped tokenizer), and the first control step until
+``max(lookahead) + 1`` control frames of them exist.
 """
 
 from __future__ import annotations

@@ -305,27 +305,78 @@ def stream_motion(
         until = step + P * chunk_steps
 
 
-def stream_joints(tokenizer, chunks, *, margin_steps: int = 2, bucket_steps: int = 16):
-    """15-joint frames from streamed motion tokens: yields [n, 15, 3] arrays of frames that
-    later tokens will not change (the decoder looks ``margin_steps`` token steps ahead: each
-    chunk re-decodes every token so far and hands out the frames older than that margin; the
-    rest follows at the end). Concatenated, the frames equal a decode of the whole answer up
-    to the decoder's look-ahead at chunk edges.
+def _same_right(kernel: int, dilation: int = 1) -> int:
+    """Frames a stride-1 "SAME" convolution reads to the right of its output frame (the pad
+    split of :class:`hvla_jax.tokenizer.model.StreamConv` and of lax: left span // 2)."""
+    span = dilation * (kernel - 1)
+    return span - span // 2
 
+
+def _decoder_reach(cfg, frame: int) -> int:
+    """The last token step that output ``frame`` of :class:`~hvla_jax.tokenizer.model.StreamDecoder`
+    reads (frames and steps counted from 0; shift-invariant: frame + fpt reaches one step
+    more). Walks the decoder backwards: conv_out, conv_mid (k 3), then per level up_i (k 3),
+    the nearest-neighbour repeat (frame j reads j // 2), the residual stack (k 3 at each
+    dilation, then k 1); conv_in (k 3) and the cross-part context (k 1)."""
+    res = sum(_same_right(3, cfg.dilation_growth**i) + _same_right(1) for i in range(cfg.depth))
+    pos = frame + _same_right(3) + _same_right(3)  # conv_out, conv_mid
+    for _ in range(cfg.down_t):
+        pos += _same_right(3)  # up_i
+        pos //= 2  # jnp.repeat(h, 2): output j is input j // 2
+        pos += res  # res_i
+    return pos + _same_right(3) + _same_right(1)  # conv_in, context
+
+
+def decoder_lookahead_frames(cfg) -> int:
+    """How many frames at the end of a decode of n token steps later tokens can still change
+    (for n at least the look-ahead; fewer steps leave at least as many final frames as this
+    counts): frames ``[0, n * fpt - lookahead)`` of a prefix decode equal the decode of any
+    longer sequence. cfg: a :class:`~hvla_jax.config.TokenizerConfig`.
+
+    Exact for the decoder of :mod:`hvla_jax.tokenizer.model` (tests/test_streaming_margin.py
+    checks it against prefix decodes): the shipped tokenizer (down_t 2, depth 2, dilation
+    growth 3) looks 33 frames, 8.25 token steps, ahead."""
+    return sum(_decoder_reach(cfg, r) for r in range(cfg.frames_per_token))
+
+
+def stream_joints(tokenizer, chunks, *, margin_steps: int | None = None, bucket_steps: int = 16):
+    """15-joint frames from streamed motion tokens: yields [n, 15, 3] arrays of frames that
+    later tokens will not change. Each chunk re-decodes every token so far and hands out the
+    frames older than the decoder's look-ahead (:func:`decoder_lookahead_frames` of the
+    tokenizer's config: the frames whose receptive field lies within the tokens so far); the
+    rest follows at the end. Concatenated, the frames equal ``api.decode`` of the whole answer
+    (up to float rounding), whatever the chunk sizes.
+
+    Time to the first frame: nothing comes out until the tokens so far reach past the
+    look-ahead: for the shipped tokenizer (33 frames, 8.25 token steps) the first frames
+    come with the chunk that completes token step 9 (chunks of 1 step: the first 3 frames
+    after 9 steps; chunks of 5: the first 7 after 10 steps, where a 2-step margin gave 12
+    after 5); a motion shorter than that comes whole at the end of the stream.
+
+    margin_steps: an override: hold back this many whole token steps instead (None: the
+      decoder's exact look-ahead). Fewer than ``decoder_lookahead_frames / fpt`` hands frames
+      out sooner but they differ from the full decode near each chunk's edge.
     bucket_steps: the tokens so far are decoded padded (their last step repeated) to a
-    multiple of this many steps, so a 50-step stream compiles the decoder for 4 lengths, not
-    one per chunk (what made a first streamed run take minutes); 1: exact lengths. The last
-    decode, at the end of the stream, is never padded."""
+      multiple of this many steps, so a 50-step stream compiles the decoder for 4 lengths,
+      not one per chunk (what made a first streamed run take minutes); 1: exact lengths. The
+      padding lies past the frames handed out, beyond their receptive field. The last
+      decode, at the end of the stream, is never padded."""
     from hvla_jax.tokenizer import api
 
     if bucket_steps < 1:
         raise ValueError(f"bucket_steps {bucket_steps}: expected at least 1")
     fpt = tokenizer.frames_per_token
+    if margin_steps is None:
+        held = decoder_lookahead_frames(tokenizer.cfg)
+    elif margin_steps < 0:
+        raise ValueError(f"margin_steps {margin_steps}: expected at least 0 (or None)")
+    else:
+        held = int(margin_steps) * fpt
     tokens = np.zeros((0, tokenizer.codebook.shape[0]), np.int32)
     sent = 0
     for chunk in chunks:
         tokens = np.concatenate([tokens, np.asarray(chunk, np.int32)])
-        final = max(0, (len(tokens) - margin_steps) * fpt)
+        final = max(0, len(tokens) * fpt - held)
         if final > sent:
             padded = np.pad(tokens, [(0, (-len(tokens)) % bucket_steps), (0, 0)], mode="edge")
             frames = api.decode(tokenizer, padded)
