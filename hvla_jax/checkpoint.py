@@ -87,7 +87,7 @@ class Checkpointer:
             os.makedirs(self.workdir, exist_ok=True)
             self._check_config()
         elif not os.path.isdir(os.path.join(self.workdir, "checkpoints")):
-            raise CheckpointError("no checkpoints/ folder", path=self.workdir)
+            raise CheckpointError("holds no checkpoint (no checkpoints/ folder)", path=self.workdir)
         self.manager = ocp.CheckpointManager(
             os.path.join(self.workdir, "checkpoints"),
             options=ocp.CheckpointManagerOptions(

@@ -53,9 +53,20 @@ def add_controller_parser(subparsers) -> None:
     ro.add_argument("--out", required=True, help="video file (.mp4 or .gif)")
     ro.add_argument("--clip", type=int, default=0, help="index into the held-out clips")
     ro.add_argument("--sim", choices=["mjx", "mujoco"], default="mjx")
-    ro.add_argument("--stride", type=int, default=2, help="keep every n-th control step")
+    ro.add_argument("--stride", type=_stride, default=2, help="keep every n-th control step (>= 1)")
     ro.add_argument("--height", type=int, default=240)
     ro.add_argument("--width", type=int, default=320)
+
+
+def _stride(text: str) -> int:
+    """--stride's type: an integer >= 1 (argparse names the flag when this fails)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
 
 
 def _config(args: argparse.Namespace, *, saved: bool):
@@ -128,6 +139,7 @@ def rollout(args: argparse.Namespace) -> int:
     from hvla_jax.control import evaluate
     from hvla_jax.control import rollout as video
 
+    video.check_stride(args.stride)  # before loading and compiling anything
     env, policy, _ = _eval_env(args)
     n = env.references.num_clips
     if not 0 <= args.clip < n:

@@ -11,6 +11,7 @@ retargeting, which has its own tests).
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import os
@@ -273,10 +274,48 @@ def test_tracking_metrics_count_frames_until_the_first_termination():
     )
 
 
-def test_replaying_the_reference_scores_zero(evaluation):
-    env = evaluation[0]
+@pytest.fixture(scope="module")
+def untrained_env(clips):
+    """An evaluation env on the held-out clips, without training."""
+    return ppo.make_env(tiny_config().env, clips[1], evaluation=True)
+
+
+def _zero_policy(obs, key):
+    return jnp.zeros(g1.NU), None
+
+
+def test_replaying_the_reference_scores_zero(untrained_env):
+    """The replayed keypoints are the FK of the reference qpos, scored against the reference
+    keypoints: ~0 mm for a consistent set, the shift for keypoints moved by a metre."""
+    env = untrained_env
     m = evaluate.reference_metrics(env)
-    assert m["mpjpe_mm"] == 0.0 and m["vel_error_mm_s"] == 0.0 and m["success_rate"] == 1.0
+    assert m["mpjpe_mm"] < 0.1 and m["vel_error_mm_s"] < 1.0 and m["success_rate"] == 1.0, m
+    shifted = copy.copy(env)
+    ref = env.references
+    shifted._ref = ref.replace(keypoints=ref.keypoints + jnp.array([1.0, 0.0, 0.0]))
+    m = evaluate.reference_metrics(shifted)
+    assert m["mpjpe_mm"] == pytest.approx(1000.0, abs=1.0), m
+    assert m["vel_error_mm_s"] < 1.0  # a constant shift: velocities still agree
+
+
+def test_cpu_mujoco_flags_a_diverged_state_instead_of_resetting_it(untrained_env):
+    """mj_step would put a NaN/Inf state back at qpos0 (finite, at the origin) and go on; the
+    stepper flags it as nan, keeps flagging it, and leaves the env's own model unchanged."""
+    env = untrained_env
+    flags = int(env.mj_model.opt.disableflags)
+    stepper = evaluate.MujocoStepper(env, _zero_policy)
+    ref = env.references
+    kp = np.asarray(ref.keypoints)[0, 1]
+    stepper.reset(np.asarray(ref.qpos)[0, 0], np.asarray(ref.qvel)[0, 0], 0, jax.random.PRNGKey(0))
+    assert not stepper.step(ref, jax.random.PRNGKey(1), kp)[3]  # a sound step is not flagged
+    stepper.data.qvel[6] = np.inf
+    q, fall, lost, nan = stepper.step(ref, jax.random.PRNGKey(2), kp)
+    assert nan and not np.isfinite(q).all()
+    assert stepper.step(ref, jax.random.PRNGKey(3), kp)[3]  # stays flagged
+    assert int(env.mj_model.opt.disableflags) == flags
+    # a reset starts sound again
+    stepper.reset(np.asarray(ref.qpos)[0, 0], np.asarray(ref.qvel)[0, 0], 0, jax.random.PRNGKey(0))
+    assert not stepper.step(ref, jax.random.PRNGKey(1), kp)[3]
 
 
 def test_cpu_mujoco_matches_mjx_at_the_start(evaluation):
@@ -392,6 +431,52 @@ def test_reference_cache_is_made_once(tmp_path, monkeypatch):
     none = dataclasses.replace(m, num_clips=3)  # no test-split clip among the first 3
     with pytest.raises(ValueError, match="no eval clips"):
         ppo.load_references(none, workdir=str(tmp_path), print_fn=lambda s: None)
+
+
+def test_a_bad_clip_in_the_reference_cache_is_named_with_the_file_and_clip_id(tmp_path):
+    from hvla_jax.errors import MotionDataError
+
+    m = tiny_config().motions
+    path = ppo.reference_cache_path(m, str(tmp_path))
+    os.makedirs(os.path.dirname(path))
+
+    def write(eval_q, eval_lengths):
+        q = np.stack([walking_qpos(20)] * 2).astype(np.float32)
+        np.savez(path, train_qpos=q, train_lengths=np.array([20, 20]), train_ids=np.array([3, 5]),
+                 eval_qpos=eval_q, eval_lengths=np.asarray(eval_lengths), eval_ids=np.array([7, 9]),
+                 fps=np.float64(20.0), config=np.array("{}"))  # fmt: skip
+
+    bad = np.stack([walking_qpos(20)] * 2).astype(np.float32)
+    bad[1, 4, 10] = np.nan
+    write(bad, [20, 20])
+    with pytest.raises(MotionDataError, match=r"eval_qpos\[1\]: clip id 9 .*non-finite") as e:
+        ppo.load_references(m, workdir=str(tmp_path), print_fn=lambda s: None)
+    assert e.value.path == path and e.value.field == "eval_qpos[1]"
+    write(np.stack([walking_qpos(20)] * 2).astype(np.float32), [20, 4])  # clip 9: too short
+    with pytest.raises(
+        MotionDataError, match=r"references_.*npz: eval_qpos\[1\]: clip id 9 .*at least"
+    ):
+        ppo.load_references(m, workdir=str(tmp_path), print_fn=lambda s: None)
+
+
+def test_rollout_stride_below_one_is_refused(capsys):
+    from hvla_jax import control_commands
+    from hvla_jax.control import rollout
+
+    parser = argparse.ArgumentParser()
+    control_commands.add_controller_parser(parser.add_subparsers(dest="command"))
+    base = ["controller", "rollout", "--workdir", "w", "--out", "v.gif"]
+    assert parser.parse_args(base + ["--stride", "3"]).stride == 3
+    for bad in ("0", "-2", "x"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(base + ["--stride", bad])
+        assert "argument --stride: expected an integer >= 1" in capsys.readouterr().err
+    args = parser.parse_args(base)
+    args.stride = 0  # set past the parser: refused before anything loads
+    with pytest.raises(ValueError, match="--stride 0: expected an integer >= 1"):
+        control_commands.rollout(args)
+    with pytest.raises(ValueError, match="--stride -1"):
+        rollout.save_rollout_video("v.gif", {}, None, stride=-1)
 
 
 def test_cli_arguments():

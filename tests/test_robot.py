@@ -207,10 +207,70 @@ def test_nan_padding_does_not_reach_the_result(walk_result, synthetic_walk):
     joints[b, lengths[b] :] = np.nan
     r = rt.retarget_batch(joints, lengths, 20.0, FAST)
     mask = np.asarray(walk_result.mask, bool)
-    assert np.isfinite(np.asarray(r.qpos)).all()
+    assert np.isfinite(np.asarray(r.qpos)).all() and np.isfinite(np.asarray(r.error_mm)).all()
     np.testing.assert_allclose(
         np.asarray(r.qpos)[mask], np.asarray(walk_result.qpos)[mask], atol=1e-4
     )
+    np.testing.assert_array_equal(np.asarray(r.contact), np.asarray(walk_result.contact))
+    # the test can fail: without retarget_batch's replacement of the padding, the NaN would
+    # reach every frame (through the masked means of the trajectory scale)
+    _, _, scale = rt.scale_to_g1(jnp.asarray(joints[b]), jnp.asarray(mask[b]), 20.0)
+    assert not np.isfinite(float(scale))
+
+
+# Few steps: the padding tests compare two solves, they do not judge their quality.
+TINY = rt.RetargetConfig(first_frame_steps=20, frame_steps=5, clip_steps=10, soft_limit_factor=0.8)
+
+
+def _sliding_foot_clip(synthetic_walk, n: int = 10, speed: float = 0.45) -> np.ndarray:
+    """A still pose for ``n`` frames whose lowest ankle slides at ``speed`` m/s over the last
+    one: not planted at the last frame (0.45 m/s > contact_speed), while a central difference
+    over a repeated padding frame would halve it to 0.225 m/s, planted."""
+    joints, _ = synthetic_walk
+    clip = np.repeat(joints[0, :1], n, 0).copy()
+    foot = skeleton.FEET[int(np.argmin(clip[0, list(skeleton.FEET), 2]))]
+    clip[-1, foot, 0] += speed / 20.0
+    return clip
+
+
+@pytest.fixture(scope="module")
+def alone_and_padded(synthetic_walk):
+    joints, _ = synthetic_walk
+    clip = _sliding_foot_clip(synthetic_walk)
+    longer = joints[1, :16]
+    alone = rt.retarget_batch(clip[None], [len(clip)], 20.0, TINY)
+    padded, lengths = rt.pad_clips([clip, longer])
+    together = rt.retarget_batch(padded, lengths, 20.0, TINY)
+    return clip, alone, together
+
+
+def test_a_clips_contacts_do_not_depend_on_the_other_clips_in_its_batch(alone_and_padded):
+    clip, alone, together = alone_and_padded
+    n = len(clip)
+    a, b = rt.unbatch(alone)[0], rt.unbatch(together)[0]
+    foot = int(np.argmin(clip[0, list(skeleton.FEET), 2]))
+    assert a.contact[n - 2, foot] and not a.contact[n - 1, foot]  # 0.225 m/s, then 0.45 m/s
+    np.testing.assert_array_equal(a.contact, b.contact)
+    np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
+    # the streamed chunk's padding is ignored too (chunks of 10 frames are padded to 16)
+    state = rt.stream_start(clip, 20.0, TINY)
+    contact = rt._planted(jnp.asarray(np.concatenate([clip, np.repeat(clip[-1:], 6, 0)])),
+                          state.ankle_low, jnp.int32(n - 1), 20.0, TINY)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(contact)[:n], a.contact)
+
+
+def test_summary_counts_soft_limits_of_the_config_the_motion_was_solved_with(alone_and_padded):
+    _, alone, _ = alone_and_padded
+    r = rt.unbatch(alone)[0]
+    assert r.soft_limit_factor == alone.soft_limit_factor == 0.8
+    lo, hi = g1.joint_limits()
+    q = np.array(r.qpos)
+    q[:, 7:] = (lo + hi) / 2
+    q[3, 7 + 3] = (lo[3] + hi[3]) / 2 + 0.9 * (hi[3] - lo[3]) / 2  # in the outer 20 %, not 5 %
+    r = r.replace(qpos=q)
+    assert rt.summarize(r)["soft_limit_violations"] == 1
+    assert rt.summarize(r, soft_limit_factor=0.95)["soft_limit_violations"] == 0
+    assert rt.summarize(r.replace(soft_limit_factor=0.95))["soft_limit_violations"] == 0
 
 
 def test_scale_normalisation_gives_g1_bone_lengths(synthetic_walk):

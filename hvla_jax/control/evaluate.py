@@ -118,12 +118,26 @@ class MujocoStepper:
     for the qpos before the last substep, where ``mjx.step`` leaves them), the policy and the
     env's PD targets, jitted once with the reference set as an argument; the PD targets held
     for the env's substeps of ``mujoco.mj_step``; the env's termination tests on the frames it
-    reads. Used by :func:`rollout_mujoco` and :class:`hvla_jax.control.streaming.StreamingTracker`."""
+    reads. Used by :func:`rollout_mujoco` and :class:`hvla_jax.control.streaming.StreamingTracker`.
+
+    Divergence: MuJoCo's automatic reset is off on the stepper's own copy of the model
+    (``mjDSBL_AUTORESET``; by default ``mj_step`` silently puts a NaN/Inf/huge state back at
+    ``qpos0``, finite), and a bad-qpos/qvel/qacc warning or a non-finite state raises the
+    ``nan`` flag, which stays raised, with no further stepping, until the next :meth:`reset`
+    (MJX carries the NaN on, so both simulators flag every frame after it)."""
+
+    _BAD_STATE = (
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADQACC,
+    )
 
     def __init__(self, env: TrackingEnv, policy: Policy):
         self.env = env
-        self.model = env.mj_model
+        self.model = copy.copy(env.mj_model)  # its own copy: the env's model is not changed
+        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         self.data = mujoco.MjData(self.model)
+        self.diverged = False
         self.pelvis = int(g1.body_ids([g1.ROOT_BODY], self.model)[0])
         self.tree = env._tree
         template = mjx.make_data(env.mjx_model)
@@ -148,6 +162,7 @@ class MujocoStepper:
         d.qvel[:] = qvel
         d.ctrl[:] = d.qpos[g1.ROOT_QPOS :]
         mujoco.mj_forward(self.model, d)
+        self.diverged = self._bad_state()
         self._frames_q = d.qpos.copy()  # the qpos the body frames were computed from
         self.info = {"rng": key, "clip": jnp.int32(clip), "start": jnp.int32(0),
                      "step": jnp.int32(0), "last_act": jnp.zeros(g1.NU)}  # fmt: skip
@@ -155,23 +170,37 @@ class MujocoStepper:
 
     def step(self, ref, key: jax.Array, ref_keypoints: np.ndarray):
         """One control step on reference set ``ref``; ``ref_keypoints`` [15, 3]: the frame
-        the new state should match. Returns (qpos [36], fall, lost, nan)."""
+        the new state should match. Returns (qpos [36], fall, lost, nan); once the state has
+        diverged (``nan``), the state is left as it is and every later step returns nan."""
         cfg = self.env._config
         d = self.data
+        if self.diverged:
+            self.info["step"] = self.info["step"] + 1
+            return d.qpos.copy(), False, False, True
         action, targets = self._act(ref, d.qpos, d.qvel, self._frames_q, self.info, key)
         d.ctrl[:] = np.asarray(targets, np.float64)
+        self.info["step"] = self.info["step"] + 1
+        self.info["last_act"] = jnp.asarray(action, jnp.float32)
         for _ in range(self.env.n_substeps):
             self._frames_q = d.qpos.copy()  # mj_step computes the frames before integrating
             mujoco.mj_step(self.model, d)
-        self.info["step"] = self.info["step"] + 1
-        self.info["last_act"] = jnp.asarray(action, jnp.float32)
+            if self._bad_state():
+                self.diverged = True
+                return d.qpos.copy(), False, False, True
         err = np.linalg.norm(_frames_keypoints(self.tree, d) - ref_keypoints, axis=-1).mean()
         return (
             d.qpos.copy(),
             bool(d.xpos[self.pelvis, 2] < cfg.termination.min_pelvis_height),
             bool(err > cfg.termination.max_keypoint_error),
-            bool(~np.isfinite(d.qpos).all() or ~np.isfinite(d.qvel).all()),
+            False,
         )
+
+    def _bad_state(self) -> bool:
+        """MuJoCo warned of a NaN/Inf/huge qpos, qvel or qacc (since the last reset), or the
+        state is not finite."""
+        d = self.data
+        warned = any(d.warning[int(w)].number > 0 for w in self._BAD_STATE)
+        return bool(warned or not np.isfinite(d.qpos).all() or not np.isfinite(d.qvel).all())
 
 
 def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 0) -> dict:
@@ -283,11 +312,16 @@ def evaluate(
 
 
 def reference_metrics(env: TrackingEnv, clips=None) -> dict[str, Any]:
-    """The metrics of replaying the reference qpos itself (0 mm): a check of the pipeline."""
+    """The metrics of replaying the reference qpos itself: a check of the pipeline.
+
+    The robot keypoints are the FK of ``ref.qpos`` the rollouts use (``kin.keypoints`` on the
+    env's kinematic tree), scored against ``ref.keypoints``; ~0 mm when the reference set's
+    keypoints are the FK of its qpos (as :func:`hvla_jax.control.references.make_reference_set`
+    makes them), more when they disagree."""
     ref = env.references
     clips = np.arange(ref.num_clips) if clips is None else np.asarray(clips)
     L = ref.max_length
-    kp = np.asarray(ref.keypoints)[clips]
+    kp = np.asarray(kin.keypoints(env._tree, jnp.asarray(ref.qpos)[jnp.asarray(clips)]))
     z = np.zeros((len(clips), L), bool)
     r = {"keypoints": kp, "fall": z, "lost": z, "nan": z, "clips": clips,
          "lengths": np.asarray(ref.lengths)[clips]}  # fmt: skip

@@ -43,6 +43,7 @@ import functools
 import hashlib
 import json
 import os
+import re
 import time
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
@@ -55,7 +56,7 @@ from ml_collections import config_dict
 from hvla_jax.control import envs
 from hvla_jax.control import references as refs
 from hvla_jax.control import tracking_env as te
-from hvla_jax.errors import CheckpointError
+from hvla_jax.errors import CheckpointError, MotionDataError
 from hvla_jax.robot import g1
 
 LAYOUT_FILE = "observation_layout.json"
@@ -486,11 +487,34 @@ def load_references(
                 f"{m.train_split if name == 'train' else m.eval_split!r} of {m.source} "
                 f"(num_clips={m.num_clips}); generate more clips"
             )
-        out[name] = refs.make_reference_set(
-            [q[i, : n[i]] for i in range(len(q))], float(data["fps"]), dt=dt, min_frames=min_frames
-        )
+        try:
+            out[name] = refs.make_reference_set(
+                [q[i, : n[i]] for i in range(len(q))], float(data["fps"]), dt=dt,
+                min_frames=min_frames,
+            )  # fmt: skip
+        except ValueError as e:
+            err = _cached_clip_error(e, path, name, data[f"{name}_ids"])
+            if err is None:
+                raise
+            raise err from e
         out[f"{name}_ids"] = data[f"{name}_ids"]
     return out
+
+
+def _cached_clip_error(e: ValueError, path: str, split: str, ids):
+    """make_reference_set's ``qpos[i]: ...`` error on a cached split, as a MotionDataError
+    naming the cache file, the field (``train_qpos[i]``) and the clip's id (None for an error
+    about no one clip)."""
+    match = re.match(r"qpos\[(\d+)\]: (.*)", str(e), re.DOTALL)
+    if match is None:
+        return None
+    i, reason = int(match.group(1)), match.group(2)
+    clip = f"clip id {ids[i]}" if i < len(ids) else f"clip {i}"
+    return MotionDataError(
+        f"{clip} of the cached {split} split: {reason}",
+        path=path,
+        field=f"{split}_qpos[{i}]",
+    )
 
 
 def save_reference_set(path: str, r: refs.ReferenceSet) -> None:
@@ -607,13 +631,14 @@ class TrainResult(NamedTuple):
     wall_s: float
 
 
-def _checkpointer(cfg: ControllerConfig, workdir: str):
+def _checkpointer(cfg: ControllerConfig, workdir: str, *, read_only: bool = False):
     from hvla_jax.checkpoint import Checkpointer
 
     # a checkpoint that predates a field was made with its legacy value, not today's default
     defaults = to_dict(ControllerConfig())
     defaults["env"].update(LEGACY_ENV)
-    return Checkpointer(workdir, to_dict(cfg), must_match=MUST_MATCH, defaults=defaults)
+    return Checkpointer(workdir, to_dict(cfg), must_match=MUST_MATCH, defaults=defaults,
+                        read_only=read_only)  # fmt: skip
 
 
 def restore_latest(workdir: str, cfg: ControllerConfig, layout: Mapping[str, Any], ckpt=None):
@@ -883,7 +908,9 @@ def load_policy(
         tree = ck.restore_export(workdir, want, "policy", step)
         tree["value"] = template[2]
         return saved_cfg, _params_from_tree(tree, template), saved_layout, int(meta.get("step", 0))
-    ckpt = _checkpointer(saved_cfg, workdir)
+    if not os.path.isdir(os.path.join(workdir, "checkpoints")):
+        raise CheckpointError("no checkpoint to load", path=workdir)
+    ckpt = _checkpointer(saved_cfg, workdir, read_only=True)  # loading writes nothing
     try:
         step = ckpt.latest_step() if step is None else step
         if step is None:

@@ -118,7 +118,9 @@ def save_rollout_video(
     width: int = 320,
 ) -> str:
     """Video of clip ``index`` of a rollout (:func:`hvla_jax.control.evaluate.rollout_mjx` or
-    ``rollout_mujoco``) beside its reference; ``stride`` keeps every n-th control step."""
+    ``rollout_mujoco``) beside its reference; ``stride`` keeps every n-th control step
+    (an int >= 1; ValueError naming ``--stride`` otherwise)."""
+    check_stride(stride)
     clip = int(rollout["clips"][index])
     n = int(rollout["lengths"][index])
     failed = rollout["fall"][index] | rollout["lost"][index] | rollout["nan"][index]
@@ -132,3 +134,10 @@ def save_rollout_video(
     )
     fps = fps or 1.0 / (references.dt * stride)
     return write_video(path, frames, fps)
+
+
+def check_stride(stride) -> int:
+    """``stride`` (``--stride`` of ``hvla controller rollout``): an int >= 1."""
+    if isinstance(stride, bool) or not isinstance(stride, (int, np.integer)) or stride < 1:
+        raise ValueError(f"--stride {stride!r}: expected an integer >= 1 (keep every n-th step)")
+    return int(stride)

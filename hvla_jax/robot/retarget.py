@@ -115,6 +115,8 @@ class RetargetResult:
     scale: [] root-trajectory scale (G1 leg / human leg).
     error_mm: [T] per-frame mean keypoint error |keypoints - targets| (mm; 0 on padding).
     fps: frames per second.
+    soft_limit_factor: the config's soft range the motion was solved with (what
+      :func:`summarize` counts soft-limit violations against).
     """
 
     qpos: jax.Array
@@ -125,6 +127,9 @@ class RetargetResult:
     scale: jax.Array
     error_mm: jax.Array
     fps: float = flax.struct.field(pytree_node=False, default=20.0)
+    soft_limit_factor: float = flax.struct.field(
+        pytree_node=False, default=RetargetConfig.soft_limit_factor
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,7 +200,8 @@ def scale_to_g1(
     big = jnp.where(mask[:, None], targets[:, feet, 2], jnp.inf)
     targets = targets.at[..., 2].add(g1.ANKLE_HEIGHT - big.min())
     low = jnp.where(mask[:, None], joints[:, feet, 2], jnp.inf).min()
-    return targets, _planted(joints, low, fps, config) & mask[:, None], scale
+    last = jnp.maximum(mask.sum() - 1, 0)  # valid frames are a prefix
+    return targets, _planted(joints, low, last, fps, config) & mask[:, None], scale
 
 
 def _trajectory_scale(joints: jax.Array, mask: jax.Array) -> jax.Array:
@@ -222,12 +228,34 @@ def _g1_sized(joints: jax.Array, scale: jax.Array) -> jax.Array:
     return jnp.stack(out, axis=1)
 
 
-def _planted(joints: jax.Array, low: jax.Array, fps: float, config: RetargetConfig) -> jax.Array:
-    """Planted human feet [T, 2]: near the lowest ankle height ``low`` and (almost) still."""
+def _planted(
+    joints: jax.Array, low: jax.Array, last: jax.Array, fps: float, config: RetargetConfig
+) -> jax.Array:
+    """Planted human feet [T, 2]: near the lowest ankle height ``low`` and (almost) still.
+
+    ``last``: the index of the last valid frame (frames after it are padding, ignored): the
+    speed is a central difference inside frames 0..last and a one-sided one at either end, so a
+    clip's contacts do not depend on how far (or with what) it is padded."""
     ankle = joints[:, np.array(skeleton.FEET)]  # [T, 2, 3]
     near = ankle[..., 2] - low < config.contact_height
-    vel = jnp.gradient(ankle[..., :2], axis=0) * fps if joints.shape[0] > 1 else ankle[..., :2] * 0
+    vel = _valid_gradient(ankle[..., :2], last) * fps
     return near & (jnp.linalg.norm(vel, axis=-1) < config.contact_speed)
+
+
+def _valid_gradient(x: jax.Array, last: jax.Array) -> jax.Array:
+    """``np.gradient(x[:last + 1], axis=0)`` (0 for a single frame), padded to x's length with
+    the last valid frame's value. x [T, ...], last [] int (traced)."""
+    if x.shape[0] < 2:
+        return jnp.zeros_like(x)
+    d = jnp.diff(x, axis=0)  # d[t] = x[t + 1] - x[t]
+    forward = jnp.concatenate([d, d[-1:]])  # x[t + 1] - x[t]
+    backward = jnp.concatenate([d[:1], d])  # x[t] - x[t - 1]
+    t = jnp.arange(x.shape[0]).reshape((-1,) + (1,) * (x.ndim - 1))
+    inner = jnp.where(t == 0, forward, 0.5 * (forward + backward))
+    end = jnp.where(last > 0, backward, jnp.zeros_like(x))
+    out = jnp.where(t < last, inner, end)
+    # frames past ``last`` copy its value (padding; masked by the callers)
+    return jnp.take(out, jnp.minimum(jnp.arange(x.shape[0]), last), axis=0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -405,6 +433,7 @@ def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetRes
         scale=scale,
         error_mm=err,
         fps=fps,
+        soft_limit_factor=config.soft_limit_factor,
     )
 
 
@@ -499,7 +528,7 @@ def stream_start(joints, fps: float = 20.0, config: RetargetConfig = RetargetCon
 def _stream_chunk(state: StreamState, joints, valid, fps: float, config: RetargetConfig):
     targets = _g1_sized(joints, state.scale)
     targets = targets.at[..., 2].add(state.z_shift)
-    contact = _planted(joints, state.ankle_low, fps, config)
+    contact = _planted(joints, state.ankle_low, valid - 1, fps, config)
     root = targets[:, skeleton.ROOT]
     shifts = jnp.diff(jnp.concatenate([state.root[None], root]), axis=0)
     first = (jnp.arange(joints.shape[0]) == 0) & (state.frames == 0)
@@ -575,12 +604,16 @@ def limit_violations(qpos, mask=None, *, tol: float = 1e-6, soft_limit_factor: f
     return int(bad.sum())
 
 
-def summarize(result: RetargetResult) -> dict[str, float]:
+def summarize(result: RetargetResult, soft_limit_factor: float | None = None) -> dict[str, float]:
     """Figures of a (batched or single) result over its valid frames.
 
     keypoint error mean / 95th percentile over frames (mm), hard- and soft-limit violation
     counts, deepest sole corner below the floor (mm), planted-ankle slide (mm/s).
+    soft_limit_factor: the soft range to count against (default: the one the result was solved
+      with, ``result.soft_limit_factor``).
     """
+    if soft_limit_factor is None:
+        soft_limit_factor = result.soft_limit_factor
     r = jax.tree.map(np.asarray, result)
     mask = r.mask.astype(bool)
     err = r.error_mm[mask]
@@ -597,7 +630,7 @@ def summarize(result: RetargetResult) -> dict[str, float]:
         "keypoint_error_mm_max": float(err.max()),
         "limit_violations": limit_violations(r.qpos, mask),
         "soft_limit_violations": limit_violations(
-            r.qpos, mask, soft_limit_factor=RetargetConfig().soft_limit_factor
+            r.qpos, mask, soft_limit_factor=soft_limit_factor
         ),
         "floor_penetration_mm_max": float(depth.max() * 1000.0),
         "planted_slide_mm_s_mean": float(speed[planted].mean() * 1000.0) if planted.any() else 0.0,
