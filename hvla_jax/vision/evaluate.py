@@ -21,6 +21,12 @@ and the scene). Columns, per task:
   G1's simulated keypoints while it tracks the ``vision`` motion (retargeted), mapped back to
   the scene's human scale.
 
+Beside them, ``fixed_motion_floor`` per task: the success rate of the best single motion
+(one of the held-out scenes' scripted motions, scored on the task's other scenes:
+:func:`hvla_jax.vision.tasks.fixed_motion_floor`, paired). A model blind to the scene can at
+best make one motion per task, so this is what ignoring the image can reach; it is an
+optimistic floor (the best motion is picked on these very scenes).
+
 Each rate comes with its number of trials and a 95% Wilson interval. Free of I/O.
 """
 
@@ -184,13 +190,16 @@ def evaluate(
             trials.append(row)
         if progress is not None:
             progress(n)
+    floor = vtasks.fixed_motion_floor([e["scene"] for e in examples],
+                                      [np.asarray(e["joints"]) for e in examples], fps,
+                                      paired=True)  # fmt: skip
     if track_fn is not None:
         kps, kp_fps = track_fn([j for _, j in generated])
         for (row, _), kp in zip(generated, kps, strict=True):
             # None: the robot fell / lost track / could not track it: not done in physics
             r = trials[row]
             r[PHYSICS] = kp is not None and _judge(examples[row]["scene"], kp, kp_fps, r, PHYSICS)
-    return summarize(trials)
+    return {**summarize(trials), "fixed_motion_floor": floor}
 
 
 def _columns(trials) -> tuple[str, ...]:
@@ -236,17 +245,34 @@ def summarize(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
 def markdown(result: dict[str, Any], title: str = "Vision tasks: success rate") -> str:
     """The seed's vision table (tasks as rows here), rates in % with trials and 95% CI."""
     cols = _columns(result["trials"])
-    head = ["task", "trials", *cols]
+    floor = result.get("fixed_motion_floor") or {}
+    head = ["task", "trials", *cols, *(["best fixed motion"] if floor else [])]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
 
     def cells(r):
         return [f"{100 * r[c]['rate']:.0f}% ({100 * r[c]['ci95'][0]:.0f}–{100 * r[c]['ci95'][1]:.0f})"
                 for c in cols]  # fmt: skip
 
+    def floor_cell(task):
+        f = floor.get(task)
+        return [] if not floor else ["—" if f is None else f"{100 * f['rate']:.0f}%"]
+
     for task, r in result["per_task"].items():
-        lines.append(f"| {task} | {r['scripted']['n']} | " + " | ".join(cells(r)) + " |")
+        lines.append(f"| {task} | {r['scripted']['n']} | "
+                     + " | ".join(cells(r) + floor_cell(task)) + " |")  # fmt: skip
     o = result["overall"]
-    lines.append(f"| **all** | {o['scripted']['n']} | " + " | ".join(cells(o)) + " |")
+    if floor:  # the floor over all trials: each task's best fixed motion, trial-weighted
+        s = sum(f["successes"] for f in floor.values())
+        n = sum(f["trials"] for f in floor.values())
+        overall_floor = [f"{100 * s / max(n, 1):.0f}%"]
+    else:
+        overall_floor = []
+    lines.append(f"| **all** | {o['scripted']['n']} | " + " | ".join(cells(o) + overall_floor)
+                 + " |")  # fmt: skip
+    if floor:
+        lines += ["", "Best fixed motion: the task's best single held-out scripted motion, "
+                  "scored on the task's other scenes (what a model blind to the scene can "
+                  "reach; `hvla_jax.vision.tasks.fixed_motion_floor`)."]  # fmt: skip
     measures = result.get("measures") or {}
     if measures:
         # why trials fail: each criterion's measured quantities, median over the task's trials
