@@ -485,7 +485,13 @@ def test_a_run_killed_with_sigkill_resumes_to_the_state_of_an_uninterrupted_run(
     assert first and first[-1] < 40
     subprocess.run(cmd(killed), env=env, check=True, capture_output=True)
     subprocess.run(cmd(tmp_path / "straight"), env=env, check=True, capture_output=True)
-    a = runner.load_tokenizer(str(killed))
-    b = runner.load_tokenizer(str(tmp_path / "straight"))
+    # the whole training state: parameters, optimiser moments, codebook statistics, rng
+    from hvla_jax.checkpoint import load_config_json
+
+    cfg = C.from_dict(C.Config, load_config_json(str(killed)))
+    a, _ = runner.train(cfg, dataset, str(killed), progress=False, tensorboard=False)
+    b, _ = runner.train(cfg, dataset, str(tmp_path / "straight"), progress=False,
+                        tensorboard=False)  # fmt: skip
+    assert int(a.step) == int(b.step) == 40
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
