@@ -29,7 +29,9 @@ for layout in parts whole_body; do
   python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
     --no-progress --set tokenizer_train.steps="$steps" --set tokenizer_train.eval_every="$steps" \
     --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40))
-  for split in split_random split_param; do
+  # (a split_param evaluation needs a tokenizer trained with tokenizer_train.split_key=split_param:
+  # this one trained on split_random's train clips, most of split_param's test clips among them)
+  for split in split_random; do
     stamp "eval $layout $split"
     python3 -m hvla_jax.cli tokenizer eval --workdir "/tmp/tok_$layout" --data /tmp/synth \
       --split test --split-key "$split" --limit 500 --out "$out/eval_${layout}_${split}.json"

@@ -121,7 +121,13 @@ class TokenizerConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TokenizerTrainConfig:
-    """Optimisation of the tokenizer: AdamW with linear warm-up then cosine decay."""
+    """Optimisation of the tokenizer: AdamW with linear warm-up then cosine decay.
+
+    split_key: the dataset split the tokenizer trains on (its ``train`` clips) and evaluates
+      on during training (its ``test`` clips): "split_random", or "split_param" to hold out
+      the synthetic motions' parameter ranges (``hvla tokenizer eval`` refuses to score clips
+      the tokenizer trained on).
+    """
 
     steps: int = 20000
     batch_size: int = 128
@@ -135,6 +141,7 @@ class TokenizerTrainConfig:
     eval_every: int = 2000
     checkpoint_every: int = 1000
     keep_checkpoints: int = 3
+    split_key: str = "split_random"
 
 
 @dataclasses.dataclass(frozen=True)

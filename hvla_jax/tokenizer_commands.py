@@ -43,6 +43,7 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     if abs(ds.fps - tok.fps) > 1e-6:
         raise MotionDataError(f"dataset is at {ds.fps} fps, the tokenizer at {tok.fps}",
                               path=args.data)  # fmt: skip
+    _refuse_trained_clips(args, ds, tok)
     clips = eval_clips(ds, args.split, args.split_key, args.limit,
                        min_frames=max(tok.frames_per_token, 2))  # fmt: skip
     if not clips:
@@ -57,6 +58,29 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
             json.dump(result, f, indent=2)
         print(f"wrote {args.out}")
     return 0
+
+
+def _refuse_trained_clips(args: argparse.Namespace, ds, tok) -> None:
+    """Refuse to score clips the tokenizer trained on. The dataset is the training one when its
+    feature statistics are the tokenizer's (a dataset's statistics are its own); the training
+    clips are that dataset's ``train`` clips of ``tokenizer_train.split_key``."""
+    from hvla_jax.checkpoint import load_config_json
+
+    if not (np.array_equal(np.asarray(tok.mean), ds.stats.mean)
+            and np.array_equal(np.asarray(tok.std), ds.stats.std)):  # fmt: skip
+        return  # other data: nothing of it was trained on
+    key = load_config_json(args.workdir).get("tokenizer_train", {}).get("split_key", "split_random")
+    trained = set(ds.indices("train", key))
+    scored = ds.indices(args.split, args.split_key)
+    both = [i for i in scored if i in trained]
+    if both:
+        raise MotionDataError(
+            f"{len(both)} of the {len(scored)} clips of {args.split_key}={args.split} are "
+            f"clips the tokenizer trained on ({key}=train): their errors would not be "
+            f"held-out; evaluate a split of {key}, or train a tokenizer with "
+            f"--set tokenizer_train.split_key={args.split_key}",
+            path=args.data,
+        )
 
 
 def _render_reconstructions(tok, clips, out_dir: str) -> None:

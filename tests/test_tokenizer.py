@@ -495,3 +495,37 @@ def test_a_run_killed_with_sigkill_resumes_to_the_state_of_an_uninterrupted_run(
     assert int(a.step) == int(b.step) == 40
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_eval_refuses_clips_the_tokenizer_trained_on_and_split_key_trains_on_another_split(
+    tmp_path, capsys
+):
+    from hvla_jax.cli import main
+
+    path = tmp_path / "ds"
+    # clip i: split_random train unless i % 4 == 0; split_param test for i % 3 == 0
+    clips = [
+        make_clip(_waving_walk(i), 20.0, meta={
+            "split_random": "test" if i % 4 == 0 else "train",
+            "split_param": "test" if i % 3 == 0 else "train"})
+        for i in range(12)
+    ]  # fmt: skip
+    write_dataset(clips, path, source="test", fps=20.0, progress=False)
+    cfg = tiny_config(steps=2, eval_every=1000, log_every=1000, checkpoint_every=1000)
+    runner.train(cfg, str(path), str(tmp_path / "rand"), progress=False, tensorboard=False)
+
+    def evaluate(workdir, key):
+        return main(["tokenizer", "eval", "--workdir", str(workdir), "--data", str(path),
+                     "--split", "test", "--split-key", key])  # fmt: skip
+
+    assert evaluate(tmp_path / "rand", "split_random") == 0
+    # split_param's test clips 3, 6 and 9 are split_random train clips: refused
+    assert evaluate(tmp_path / "rand", "split_param") != 0
+    assert "3 of the 4 clips of split_param=test are clips the tokenizer trained on" in (
+        capsys.readouterr().err
+    )
+    param = dataclasses.replace(cfg, tokenizer_train=dataclasses.replace(
+        cfg.tokenizer_train, split_key="split_param"))  # fmt: skip
+    runner.train(param, str(path), str(tmp_path / "param"), progress=False, tensorboard=False)
+    assert evaluate(tmp_path / "param", "split_param") == 0
+    assert evaluate(tmp_path / "param", "split_random") != 0  # now split_random's test overlaps

@@ -52,6 +52,7 @@ MUST_MATCH = (
     "tokenizer_train.warmup_steps",
     "tokenizer_train.weight_decay",
     "tokenizer_train.grad_clip",
+    "tokenizer_train.split_key",
 )
 # The batch that seeds the codebooks: drawn apart from every training step's batch.
 INIT_BATCH = 2**62
@@ -106,7 +107,7 @@ def train(
     *,
     progress: bool = True,
     stop_at: int | None = None,
-    eval_split: tuple[str, str] = ("test", "split_random"),
+    eval_split: tuple[str, str] | None = None,
     eval_limit: int = 256,
     tensorboard: bool = True,
 ):
@@ -114,6 +115,8 @@ def train(
 
     stop_at: leave the loop after this step without a final save, as a killed run would
       (for tests of resumption).
+    eval_split: (split, split_key) of the held-out clips; default ``("test",
+      tokenizer_train.split_key)``.
     """
     tcfg, tk = cfg.tokenizer_train, cfg.tokenizer
     cfg.data.validate()
@@ -147,7 +150,14 @@ def train(
             )
     else:
         _save_stats(workdir, stats)
-    windows = FeatureWindows(ds, window=tcfg.window, split="train", stats=stats)
+    windows = FeatureWindows(ds, window=tcfg.window, split="train", split_key=tcfg.split_key,
+                             stats=stats)  # fmt: skip
+    if windows.skipped:
+        n = len(windows) + windows.skipped
+        print(f"{data_dir}: {windows.skipped} of {n} training clips "
+              f"({100 * windows.skipped / n:.1f}%) are shorter than the {tcfg.window}-frame "
+              "window and are not trained on")  # fmt: skip
+    eval_split = eval_split or ("test", tcfg.split_key)
     held_out = eval_clips(ds, *eval_split, eval_limit, min_frames=max(tk.frames_per_token, 2))
 
     rng = jax.random.PRNGKey(tcfg.seed)
