@@ -10,7 +10,10 @@ A dataset is a folder::
     report.json   what went into it: items read, clips kept, and every bad file with its error
 
 Building from a folder never drops a file silently: each bad file is listed with its error in
-``report.json`` and on the console, and every good file is kept.
+``report.json`` and on the console, and every good file is kept (HumanML3D captions skipped
+for spans too short for a clip, and motions no split file lists, are listed there too).
+Folder builds give every clip a ``split_random`` (HumanML3D's split files, else a hash of the
+file path: :mod:`data_pipelines.file_splits`), so ``stats.npz`` and training see train only.
 """
 
 from __future__ import annotations
@@ -279,3 +282,19 @@ def print_report(report: dict[str, Any], file=None) -> None:
     )
     for b in bad:
         print(f"  bad: {b['error']}", file=file)
+    dropped = report.get("dropped_captions") or []
+    if dropped:
+        print(f"{len(dropped)} captions dropped (spans too short for a clip):", file=file)
+        for d in dropped[:20]:
+            print(f"  dropped: {d['path']}: {d['reason']}", file=file)
+        if len(dropped) > 20:
+            print(f"  ... and {len(dropped) - 20} more (all listed in report.json)", file=file)
+    unlisted = report.get("not_in_split_files") or []
+    if unlisted:
+        print(
+            f"{len(unlisted)} motions listed in no split file were not built "
+            f"(e.g. {', '.join(unlisted[:5])}; all listed in report.json)",
+            file=file,
+        )
+    if report.get("split_note"):
+        print(f"split_random: {report['split_note']}", file=file)

@@ -15,7 +15,9 @@ Captions on the whole clip (including a span [0, end] reaching the last frame) g
 clip. A caption on a sub-span makes its own clip, cropped to frames
 [floor(start*20), floor(end*20)) and named ``<name>#<start>-<end>``; captions sharing a span
 share one clip. The full clip is produced only when some caption covers it, or when the file
-has no captions at all (no texts file, or an empty one: unlabeled motion), as HumanML3D does.
+has no captions at all (no texts file for it, or an empty one: unlabeled motion), as HumanML3D
+does. A root without a ``texts/`` folder at all raises MotionDataError naming the folder (an
+empty ``texts/`` folder is how to build motion without captions).
 
 A sub-span leaving fewer than 2 frames (e.g. starting past the end of the motion, or too
 short for the target fps) is skipped with a logged warning, not an error: the rest of the
@@ -102,11 +104,25 @@ def list_items(root: str | os.PathLike, split: str | None = None) -> list[str]:
             f"{TEXTS_DIR}/<name>.txt",
             root,
         )
+    check_texts_dir(os.path.join(root, TEXTS_DIR))
     if split is None:
         names = sorted(f[: -len(".npy")] for f in os.listdir(jdir) if f.endswith(".npy"))
     else:
         names = read_split(root, split)
     return [os.path.join(jdir, f"{n}.npy") for n in names]
+
+
+def check_texts_dir(texts_dir: str | os.PathLike) -> None:
+    """MotionDataError naming ``texts_dir`` when that folder is absent: without it every motion
+    would silently become unlabeled (a missing per-motion .txt still means unlabeled)."""
+    texts_dir = os.fspath(texts_dir)
+    if not os.path.isdir(texts_dir):
+        raise MotionDataError(
+            f"no {TEXTS_DIR}/ folder of captions beside {JOINTS_DIR}/ (expected "
+            f"{TEXTS_DIR}/<name>.txt); for motion without captions, create an empty "
+            f"{TEXTS_DIR}/ folder",
+            texts_dir,
+        )
 
 
 def parse_captions(path: str) -> list[tuple[str, float, float, int]]:
@@ -166,12 +182,17 @@ def read_item(
     root: str | os.PathLike | None = None,
     quality: str = "mocap",
     texts_dir: str | os.PathLike | None = None,
+    dropped_captions: list[dict[str, str]] | None = None,
 ) -> list[Clip]:
     """Clips of one HumanML3D motion ``<root>/new_joints/<name>.npy`` at ``fps``.
 
     The captions come from ``<texts_dir>/<name>.txt`` (default: the ``texts`` folder beside
-    ``new_joints``). ``skeleton_map`` overrides the SMPL-22 order (it needs source_joints).
+    ``new_joints``). A texts folder that does not exist raises MotionDataError naming it (given
+    explicitly, or by default for a .npy inside a ``new_joints`` folder; a lone .npy elsewhere
+    reads as unlabeled). ``skeleton_map`` overrides the SMPL-22 order (it needs source_joints).
     ``root`` is accepted for interface uniformity: source ids are HumanML3D names either way.
+    ``dropped_captions``: a list to which each caption skipped for a too-short span is
+    appended as {"path": the .txt file, "reason": ...} (for a build report).
     Returns the full clip (when captioned on the whole or uncaptioned) first, then the
     sub-span clips ordered by span. Raises MotionDataError naming the .npy or .txt file.
     """
@@ -183,7 +204,12 @@ def read_item(
         raise ValueError(f"skeleton map {smap.name!r} needs source_joints for .npy arrays")
     name = os.path.basename(path).removesuffix(".npy")
     if texts_dir is None:
-        texts_dir = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(path))), TEXTS_DIR)
+        jdir = os.path.dirname(os.path.abspath(path))
+        texts_dir = os.path.join(os.path.dirname(jdir), TEXTS_DIR)
+        if os.path.basename(jdir) == JOINTS_DIR:
+            check_texts_dir(texts_dir)
+    else:
+        check_texts_dir(texts_dir)
     txt_path = os.path.join(os.fspath(texts_dir), f"{name}.txt")
 
     arr = sources.load_npy(path)
@@ -255,6 +281,8 @@ def read_item(
         )
     for reason in skipped:
         log.warning("%s: skipped a caption (a clip needs 2 frames): %s", txt_path, reason)
+        if dropped_captions is not None:
+            dropped_captions.append({"path": txt_path, "reason": reason})
     return out
 
 

@@ -24,8 +24,11 @@ Features per example: ``joints`` [T, 15, 3] float32 (metres, z up, our joint ord
 ``captions`` (a sequence of text; empty = unlabeled), ``source_id``, ``quality``, ``meta``
 (a JSON object).
 
-Splits: "train" holds everything, except for HumanML3D roots with split files
-(train.txt / val.txt / test.txt), which give those splits.
+Splits: for the file builders, "train" holds everything, except for HumanML3D roots with
+split files (train.txt / val.txt / test.txt), which give those splits. (The folder format of
+``hvla data build`` also holds out AMASS/BVH files by a path hash; these builders do not.)
+SyntheticMotion puts each clip in the split of its ``meta["split_random"]`` (train / val /
+test, as the folder dataset of the same clips does); a split without clips is left out.
 
 Bad files are skipped, never silently: each is logged with ``logging.warning`` and listed in
 the dataset's metadata (``builder.info.metadata["bad_files"]``: split, path and error, saved
@@ -54,9 +57,10 @@ from hvla_jax.clip import Clip, make_meta
 from hvla_jax.errors import MotionDataError
 
 try:  # written alongside this module; the file-based builders do not need it
-    from data_pipelines.synthetic import generate_clips
+    from data_pipelines.synthetic import generate_clip, generate_clips
+    from data_pipelines.synthetic import splits as synthetic_splits
 except ImportError as _e:  # pragma: no cover - depends on the checkout
-    generate_clips = None
+    generate_clip = generate_clips = synthetic_splits = None
     _SYNTHETIC_IMPORT_ERROR: ImportError | None = _e
 else:
     _SYNTHETIC_IMPORT_ERROR = None
@@ -348,10 +352,14 @@ class BvhMotion(_FileMotionBuilder):
 
 
 class SyntheticMotion(_LocalModuleBuilder):
-    """Procedurally generated clips from data_pipelines.synthetic.generate_clips."""
+    """Procedurally generated clips from data_pipelines.synthetic.generate_clips, in the
+    train / val / test splits of their ``split_random``."""
 
-    VERSION = VERSION
-    RELEASE_NOTES = {"1.0.0": "Initial release."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release (every clip in train).",
+        "1.1.0": "Splits train / val / test follow each clip's split_random.",
+    }
     BUILDER_CONFIGS = [make_synthetic_config(256, 0)]
 
     def __init__(
@@ -391,11 +399,21 @@ class SyntheticMotion(_LocalModuleBuilder):
                 f"SyntheticMotion needs data_pipelines.synthetic.generate_clips: "
                 f"{_SYNTHETIC_IMPORT_ERROR}"
             )
-        return {"train": self._generate_examples()}
-
-    def _generate_examples(self) -> Iterator[tuple[str, dict[str, Any]]]:
         cfg: SyntheticConfig = self.builder_config
-        for i, clip in enumerate(generate_clips(cfg.num_clips, cfg.seed, cfg.fps)):
+        by_split: dict[str, list[int]] = {}
+        for i in range(cfg.num_clips):  # split_random is a hash of (seed, index): no clip needed
+            by_split.setdefault(synthetic_splits.split_random(cfg.seed, i), []).append(i)
+        order = [name for name, _ in synthetic_splits.RANDOM_FRACTIONS]
+        return {s: self._generate_examples(by_split[s], s) for s in order if s in by_split}
+
+    def _generate_examples(
+        self, indices: list[int], split: str
+    ) -> Iterator[tuple[str, dict[str, Any]]]:
+        cfg: SyntheticConfig = self.builder_config
+        for i in indices:
+            clip = generate_clip(i, cfg.seed, cfg.fps)  # the clip generate_clips gives at i
+            if clip.meta_dict.get("split_random") != split:  # pragma: no cover - a safety net
+                raise AssertionError(f"clip {i}: split_random is not {split!r}")
             # Index prefix: unique keys even if the generator repeats a source_id.
             yield f"{i:08d}/{clip.source_id}", clip_to_example(clip)
 

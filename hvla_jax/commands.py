@@ -91,6 +91,9 @@ def _joint_map(name_or_path: str | None):
 
 def data_build(args: argparse.Namespace) -> int:
     if args.source == "synthetic":
+        given = [f for f, v in (("--joint-map", args.joint_map), ("--quality", args.quality)) if v]
+        if given:
+            raise ValueError(f"{', '.join(given)}: not used by --source synthetic")
         if args.format == "tfds":
             return _build_tfds(args)
         _synthesize(args.out, args.num_clips, args.seed, args.fps, workers=os.cpu_count() or 1)
@@ -102,6 +105,7 @@ def data_build(args: argparse.Namespace) -> int:
     if args.format == "tfds":
         return _build_tfds(args)
 
+    from data_pipelines import file_splits
     from data_pipelines.dataset import print_report, read_items_lenient, write_dataset
     from data_pipelines.sources import get_source
 
@@ -116,26 +120,48 @@ def data_build(args: argparse.Namespace) -> int:
     }
     if args.quality:
         opts["quality"] = args.quality
-    bad: list[dict[str, str]] = []
-    clips = read_items_lenient(items, functools.partial(source.read_item, **opts), bad=bad)
-    report = {"source": args.source, "path": os.path.abspath(args.path), "items": len(items)}
-    report["bad"] = bad
+    report: dict[str, Any] = {"source": args.source, "path": os.path.abspath(args.path)}
+    plan = None
+    if args.source == "humanml3d":
+        report["dropped_captions"] = opts["dropped_captions"] = []
+        if os.path.isdir(args.path):
+            plan = file_splits.humanml3d_plan(args.path)
+    read = functools.partial(source.read_item, **opts)
+    if plan is not None:  # HumanML3D's split files decide; sub-span crops keep their file's
+        items, split_of, report["not_in_split_files"] = plan
+
+        def read(item: str, _read=read) -> list[Clip]:
+            split = split_of[os.path.basename(item).removesuffix(".npy")]
+            return [file_splits.with_split(c, split) for c in _read(item)]
+
+    report["items"] = len(items)
+    report["bad"] = bad = []
+    clips = list(read_items_lenient(items, read, bad=bad))
+    if not clips:
+        print_report({**report, "clips_written": 0}, file=sys.stderr)
+        raise MotionDataError(f"none of the {len(items)} items could be read", path=args.path)
+    if plan is None:
+        clips, note = file_splits.hashed_splits(clips)
+        if note:
+            report["split_note"] = note
+    made_by = {"path": os.path.abspath(args.path), "joint_map": args.joint_map}
+    made_by["split_random"] = "split files" if plan is not None else "file path hash"
     try:
         info = write_dataset(
             clips,
             args.out,
             source=args.source,
             fps=args.fps,
-            made_by={"path": os.path.abspath(args.path), "joint_map": args.joint_map},
+            made_by=made_by,
             report=report,
+            total=len(clips),
         )
     except MotionDataError:
         print_report({**report, "clips_written": 0}, file=sys.stderr)
-        raise MotionDataError(
-            f"none of the {len(items)} items could be read", path=args.path
-        ) from None
+        raise
     report["clips_written"] = info["num_clips"]
     print_report(report)
+    print(f"splits: {info['splits'].get('split_random', {})}")
     print(f"wrote {args.out}")
     return EXIT_BAD_FILE if (args.strict and bad) else EXIT_OK
 
@@ -143,6 +169,15 @@ def data_build(args: argparse.Namespace) -> int:
 def _build_tfds(args: argparse.Namespace) -> int:
     from data_pipelines import tfds_builders
 
+    reader_options: dict[str, Any] = {}
+    if args.joint_map:
+        from hvla_jax.skeleton import BUILTIN_MAPS
+
+        _joint_map(args.joint_map)  # a bad map fails here, before any file is read
+        jm = args.joint_map
+        # A file by its absolute path: the config name (a digest of the options) and the
+        # reader then name the same file wherever the command runs from.
+        reader_options["skeleton_map"] = jm if jm in BUILTIN_MAPS else os.path.abspath(jm)
     builder = tfds_builders.make_builder(
         args.source,
         data_dir=args.out,
@@ -150,12 +185,19 @@ def _build_tfds(args: argparse.Namespace) -> int:
         fps=args.fps,
         num_clips=args.num_clips,
         seed=args.seed,
+        quality=args.quality,
+        reader_options=reader_options or None,
     )
     builder.download_and_prepare(download_config=tfds_builders.download_config(args.path))
     for split, info in builder.info.splits.items():
         print(f"{split}: {info.num_examples} clips")
+    bad = list(builder.info.metadata.get("bad_files", []) if builder.info.metadata else [])
+    if bad:
+        print(f"{len(bad)} bad files skipped:")
+        for b in bad:
+            print(f"  bad: {b['error']}")
     print(f"wrote TFDS dataset {builder.name} to {builder.data_dir}")
-    return EXIT_OK
+    return EXIT_BAD_FILE if (args.strict and bad) else EXIT_OK
 
 
 # --------------------------------------------------------------------------------------------

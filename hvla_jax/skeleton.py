@@ -266,15 +266,28 @@ def load_skeleton_map(path: str | os.PathLike) -> SkeletonMap:
         raise ValueError(f"{path}: cannot read skeleton map JSON: {e}") from None
     if not isinstance(obj, dict):
         raise ValueError(f"{path}: expected a JSON object mapping our joint names to yours")
-    if "joints" in obj:
-        src = obj.get("source_joints")
+    try:
+        if "joints" not in obj:
+            return SkeletonMap(
+                os.path.basename(str(path)), {str(k): str(v) for k, v in obj.items()}
+            )
+        joints, src = obj["joints"], obj.get("source_joints")
+        if not isinstance(joints, dict) or not all(isinstance(v, str) for v in joints.values()):
+            raise ValueError(
+                f'"joints" must be an object from our joint names to yours (names as '
+                f"strings), got {json.dumps(joints)[:80]}"
+            )
+        if src is not None and (
+            not isinstance(src, list) or not all(isinstance(n, str) for n in src)
+        ):
+            raise ValueError(
+                f'"source_joints" must be a list of joint names, got {json.dumps(src)[:80]}'
+            )
         return SkeletonMap(
-            str(obj.get("name", os.path.basename(path))),
-            dict(obj["joints"]),
+            str(obj.get("name", os.path.basename(str(path)))),
+            dict(joints),
             tuple(src) if src is not None else None,
         )
-    try:
-        return SkeletonMap(os.path.basename(str(path)), {str(k): str(v) for k, v in obj.items()})
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
 

@@ -92,12 +92,34 @@ def test_humanml3d_missing_or_empty_texts_is_unlabeled(tmp_path):
         assert clip.captions == () and not clip.labeled
 
 
+def test_humanml3d_missing_texts_folder_is_an_error(tmp_path):
+    path = make_hml(tmp_path, "a", smpl_motion(10), None)
+    os.rmdir(tmp_path / "texts")
+    texts = str(tmp_path / "texts")
+    with pytest.raises(MotionDataError, match="no texts/ folder") as e:
+        humanml3d.read_item(path)
+    assert texts in str(e.value)
+    with pytest.raises(MotionDataError, match="no texts/ folder") as e:
+        humanml3d.list_items(str(tmp_path))
+    assert texts in str(e.value)
+    with pytest.raises(MotionDataError, match="no texts/ folder"):
+        humanml3d.read_item(path, texts_dir=tmp_path / "elsewhere")
+    # A lone .npy outside a new_joints folder has no texts folder to expect: unlabeled.
+    lone = tmp_path / "lone.npy"
+    np.save(lone, smpl_motion(10))
+    (clip,) = humanml3d.read_item(lone)
+    assert clip.captions == ()
+
+
 def test_humanml3d_too_short_spans_are_skipped_unless_nothing_is_left(tmp_path, caplog):
     path = make_hml(tmp_path, "s", smpl_motion(40), ["ok#t#0#0", "tiny#t#1.0#1.04", "past#t#5#6"])
+    dropped: list = []
     with caplog.at_level(logging.WARNING):
-        clips = humanml3d.read_item(path)
+        clips = humanml3d.read_item(path, dropped_captions=dropped)
     assert [c.captions for c in clips] == [("ok",)]
     assert "line 2" in caplog.text and "line 3" in caplog.text
+    assert [d["reason"][:6] for d in dropped] == ["line 2", "line 3"]
+    assert all(d["path"] == str(tmp_path / "texts" / "s.txt") for d in dropped)
     bad = make_hml(tmp_path, "t", smpl_motion(40), ["tiny#t#1.0#1.04", "past#t#5#6"])
     with pytest.raises(MotionDataError, match="no usable clip") as e:
         humanml3d.read_item(bad)

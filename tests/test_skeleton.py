@@ -79,3 +79,26 @@ def test_bone_lengths(walk_joints):
     lengths = S.bone_lengths(walk_joints)
     assert lengths.shape == (walk_joints.shape[0], 14)
     assert (lengths > 0.05).all()
+
+
+def test_user_map_with_name_and_joints_names_the_file_on_errors(tmp_path):
+    names = [f"j{k}" for k in range(15)]
+    joints = dict(zip(S.JOINT_NAMES, names, strict=True))
+    p = tmp_path / "idx.json"
+    p.write_text(json.dumps({"name": "idx", "joints": joints, "source_joints": names}))
+    assert S.load_skeleton_map(p).indices().tolist() == list(range(15))
+    p.write_text(json.dumps({"name": "idx", "joints": {**joints, "head": "nope"},
+                             "source_joints": names}))  # fmt: skip
+    with pytest.raises(ValueError, match=r"idx.json: .*\['nope'\] not among its source_joints"):
+        S.load_skeleton_map(p)
+    for bad in (["pelvis", "Hips"], "Hips", {"pelvis": 3}):
+        p.write_text(json.dumps({"joints": bad}))
+        with pytest.raises(ValueError, match=r'idx.json: "joints" must be an object'):
+            S.load_skeleton_map(p)
+    p.write_text(json.dumps({"joints": joints, "source_joints": "j0 j1"}))
+    with pytest.raises(ValueError, match=r'idx.json: "source_joints" must be a list'):
+        S.load_skeleton_map(p)
+    del joints["head"]
+    p.write_text(json.dumps({"joints": joints}))
+    with pytest.raises(ValueError, match=r"idx.json: .*missing \['head'\]"):
+        S.load_skeleton_map(p)

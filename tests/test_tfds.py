@@ -123,10 +123,22 @@ def test_synthetic_builder(tmp_path):
     pytest.importorskip("data_pipelines.synthetic")
     if tb.generate_clips is None:
         pytest.skip("data_pipelines.synthetic.generate_clips is not available")
+    from data_pipelines.synthetic import generate_clips
+
     builder = build(tb.SyntheticMotion(num_clips=4, seed=3, data_dir=tmp_path / "data"), None)
-    ds = builder.as_data_source(split="train")
-    assert len(ds) == 4
-    clips = [tb.clip_from_example(ds[i]) for i in range(4)]
+    # Each clip is in the split of its split_random, as in the folder dataset (seed 3: clips
+    # 0-2 are train, clip 3 test; no val clip, so no val split).
+    assert set(builder.info.splits) == {"train", "test"}
+    got = {s: read_split(builder, s) for s in ("train", "test")}
+    want = list(generate_clips(4, 3, 20.0))
+    for split in ("train", "test"):
+        ids = [c.source_id for c in want if c.meta_dict["split_random"] == split]
+        assert sorted(got[split]) == ids
+        for c in want:
+            if c.source_id in got[split]:
+                np.testing.assert_array_equal(got[split][c.source_id].joints, c.joints)
+    assert len(got["train"]) == 3 and len(got["test"]) == 1
+    clips = list(got["train"].values())
     assert all(c.joints.shape[1:] == (15, 3) and c.fps == 20.0 for c in clips)
     assert builder.builder_config.name == "n4_seed3_fps20"
 
