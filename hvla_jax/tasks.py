@@ -162,7 +162,7 @@ def render_segments(segments: Sequence[Segment], vocab: Vocabulary, text) -> lis
     ids: list[int] = []
     for s in segments:
         if isinstance(s, str):
-            ids.extend(text.encode(s))
+            ids.extend(text.encode(s, add_bos=False))  # a fragment: the row has its own bos
             continue
         kind, payload = s
         if kind in ("motion", "occlusion", "state"):
@@ -176,7 +176,8 @@ def render_segments(segments: Sequence[Segment], vocab: Vocabulary, text) -> lis
             tid = vocab.frames_id(value) if unit == "frames" else vocab.deciseconds_id(value)
             ids += [vocab.open("Time"), tid, vocab.close("Time")]
         elif kind == "caption":
-            ids += [vocab.open("Caption"), *text.encode(payload), vocab.close("Caption")]
+            caption = text.encode(payload, add_bos=False)
+            ids += [vocab.open("Caption"), *caption, vocab.close("Caption")]
         else:
             raise ValueError(f"unknown span kind {kind!r}")
     return ids

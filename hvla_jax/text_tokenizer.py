@@ -7,8 +7,8 @@ space), so decoding is concatenation and the round trip is exact. A piece that i
 vocabulary is spelled as its UTF-8 bytes (256 byte tokens), so no text is ever lost.
 
 A pretrained model's own tokenizer (``third_party_models``) offers the same interface:
-``encode(text) -> list[int]``, ``decode(ids) -> str``, ``vocab_size``, ``bos_id``, ``eos_id``,
-``pad_id``.
+``encode(text, add_bos=None) -> list[int]``, ``decode(ids) -> str``, ``vocab_size``, ``bos_id``,
+``eos_id``, ``pad_id``, ``unk_id``, ``special_ids``.
 """
 
 from __future__ import annotations
@@ -44,10 +44,16 @@ class TextTokenizer:
             raise ValueError("text tokenizer: duplicate pieces in the vocabulary")
 
     pad_id, bos_id, eos_id, unk_id = 0, 1, 2, 3
+    add_bos = False  # encode never puts <bos> first unless asked
 
     @property
     def vocab_size(self) -> int:
         return self._offset + len(self.pieces)
+
+    @property
+    def special_ids(self) -> tuple[int, ...]:
+        """Ids of the special tokens (pad, bos, eos, unk): never plain text."""
+        return tuple(range(len(SPECIALS)))
 
     @classmethod
     def train(cls, texts: Iterable[str], max_pieces: int = 4000, min_count: int = 1):
@@ -60,8 +66,9 @@ class TextTokenizer:
         )
         return cls(ranked[:max_pieces])
 
-    def encode(self, text: str) -> list[int]:
-        ids = []
+    def encode(self, text: str, add_bos: bool | None = None) -> list[int]:
+        """Text -> ids. add_bos: put ``bos_id`` first (None: ``self.add_bos``, False)."""
+        ids = [self.bos_id] if (self.add_bos if add_bos is None else add_bos) else []
         for piece in split_pieces(text):
             i = self._index.get(piece)
             if i is not None:

@@ -379,10 +379,19 @@ def config_from_gguf(meta: Mapping[str, Any], tensor_names: set[str], **override
             raise ValueError(f"GGUF metadata has no {arch}.{key}")
         return value
 
-    if meta.get(f"{arch}.rope.scaling.type", "none") not in ("none", "linear") or (
-        "rope_freqs.weight" in tensor_names
-    ):
+    scaling = meta.get(f"{arch}.rope.scaling.type")
+    if scaling not in (None, "none", "linear") or "rope_freqs.weight" in tensor_names:
         raise ValueError("GGUF: rope scaling (rope_freqs / rope.scaling.type) is not implemented")
+    if scaling != "none":
+        # linear scaling (llama.cpp's default type) divides positions by the factor; the model
+        # implements none, so only a factor of 1 (or 0 / absent: llama.cpp reads 1) passes
+        for key in (f"{arch}.rope.scaling.factor", f"{arch}.rope.scale_linear"):
+            factor = meta.get(key)
+            if factor not in (None, 0, 0.0, 1, 1.0):
+                raise ValueError(
+                    f"GGUF {key} = {factor} (rope.scaling.type {scaling or 'absent'}): linear "
+                    f"rope scaling is not implemented"
+                )
     d, n = int(get("embedding_length")), int(get("attention.head_count"))
     head_dim = int(meta.get(f"{arch}.attention.key_length", d // n))
     rope_dims = int(meta.get(f"{arch}.rope.dimension_count", head_dim))
@@ -419,7 +428,10 @@ def load_gguf(path: str, **cfg_overrides: Any) -> tuple[dict, LMConfig]:
     import gguf
 
     meta, tensors = read_gguf(path)
-    cfg = config_from_gguf(meta, set(tensors), **cfg_overrides)
+    try:
+        cfg = config_from_gguf(meta, set(tensors), **cfg_overrides)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
 
     to_gguf = {v: k for k, v in _GGUF_TOP_NAMES.items()}
     for i in range(cfg.n_layers):

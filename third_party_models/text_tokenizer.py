@@ -1,4 +1,5 @@
-"""The text tokenizer stored in a GGUF file's metadata (byte-level BPE, GPT-2 family).
+"""The text tokenizer of a pretrained checkpoint: a GGUF file's metadata (byte-level BPE, GPT-2
+family) or a Hugging Face folder's ``tokenizer.json`` (:func:`load_hf_tokenizer`).
 
 ``tokenizer.ggml.tokens`` / ``merges`` / ``token_type`` and the special ids become a Hugging
 Face ``tokenizers`` BPE (runs offline; no file is downloaded). The pre-tokenizer follows
@@ -17,6 +18,8 @@ tokens (motion codes, tags) at ids ``vocab_size ...``, matching
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import re
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -69,8 +72,9 @@ def build_backend(
 class TextTokenizer:
     """Byte-level BPE text tokenizer with special ids and the ChatML chat format.
 
-    backend: the ``tokenizers.Tokenizer``; bos_id/eos_id/pad_id: special ids (or None);
-    default_system: system message inserted when a chat starts without one (None: none).
+    backend: the ``tokenizers.Tokenizer``; bos_id/eos_id/pad_id/unk_id: special ids (or None);
+    default_system: system message inserted when a chat starts without one (None: none);
+    add_bos: whether :meth:`encode` puts ``bos_id`` first unless told otherwise.
     """
 
     backend: Any
@@ -79,13 +83,23 @@ class TextTokenizer:
     pad_id: int | None = None
     default_system: str | None = None
     add_bos: bool = False
+    unk_id: int | None = None
 
     @property
     def vocab_size(self) -> int:
         return self.backend.get_vocab_size(with_added_tokens=True)
 
+    @property
+    def special_ids(self) -> tuple[int, ...]:
+        """Ids of the special (control) tokens: never plain text."""
+        return tuple(
+            sorted(i for i, t in self.backend.get_added_tokens_decoder().items() if t.special)
+        )
+
     def encode(self, text: str, add_bos: bool | None = None) -> list[int]:
-        """Text -> ids; special tokens written in the text (e.g. '<|im_end|>') become their id."""
+        """Text -> ids; special tokens written in the text (e.g. '<|im_end|>') become their id.
+        add_bos: put ``bos_id`` first (None: the tokenizer's own ``add_bos`` flag; a fragment
+        of a longer sequence, e.g. a prompt's text segment, passes False)."""
         ids = self.backend.encode(text, add_special_tokens=False).ids
         if (self.add_bos if add_bos is None else add_bos) and self.bos_id is not None:
             ids = [self.bos_id, *ids]
@@ -162,6 +176,7 @@ def tokenizer_from_gguf_metadata(meta: Mapping[str, Any]) -> TextTokenizer:
         pad_id=opt("tokenizer.ggml.padding_token_id"),
         default_system=found.group(1) if found else None,
         add_bos=bool(meta.get("tokenizer.ggml.add_bos_token", False)),
+        unk_id=opt("tokenizer.ggml.unknown_token_id"),
     )
 
 
@@ -170,3 +185,98 @@ def load_gguf_tokenizer(path: str) -> TextTokenizer:
     from third_party_models.llama_import import read_gguf
 
     return tokenizer_from_gguf_metadata(read_gguf(path, tensors=False)[0])
+
+
+def _read_json(path: str) -> dict:
+    if not os.path.isfile(path):
+        return {}
+    try:
+        with open(path) as f:
+            d = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not readable JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a JSON object")
+    return d
+
+
+def load_hf_tokenizer(folder: str) -> TextTokenizer:
+    """The text tokenizer of a Hugging Face model folder: its ``tokenizer.json``, with the
+    special ids of ``tokenizer_config.json`` (``bos_token`` / ``eos_token`` / ``pad_token`` /
+    ``unk_token``, ``add_bos_token``, ``chat_template``), else ``special_tokens_map.json``,
+    else ``config.json`` (``bos_token_id`` ...; of a list, the first).
+
+    Without ``add_bos_token`` the flag is what ``tokenizer.json``'s post-processor does (a
+    Llama-3-style template puts BOS first). Raises ValueError for a missing tokenizer.json, a
+    special token the vocabulary lacks, or token ids with holes (the motion tokens are
+    appended at ``vocab_size``, which must be the first unused id)."""
+    from tokenizers import Tokenizer
+
+    path = os.path.join(folder, "tokenizer.json")
+    if not os.path.isfile(path):
+        raise ValueError(f"{folder}: no tokenizer.json (the Hugging Face tokenizer file)")
+    try:
+        backend = Tokenizer.from_file(path)
+    except Exception as e:  # tokenizers raises a bare Exception for a bad file
+        raise ValueError(f"{path}: not a Hugging Face tokenizer file ({e})") from None
+    ids = set(backend.get_vocab(with_added_tokens=True).values())
+    n = backend.get_vocab_size(with_added_tokens=True)
+    if ids != set(range(n)):
+        raise ValueError(
+            f"{path}: token ids are not 0..{n - 1} without holes (max id {max(ids, default=-1)})"
+        )
+    tcfg = _read_json(os.path.join(folder, "tokenizer_config.json"))
+    smap = _read_json(os.path.join(folder, "special_tokens_map.json"))
+    mcfg = _read_json(os.path.join(folder, "config.json"))
+
+    def special(name: str) -> int | None:
+        for source, d in (("tokenizer_config.json", tcfg), ("special_tokens_map.json", smap)):
+            tok = d.get(f"{name}_token")
+            if isinstance(tok, dict):  # an AddedToken written out: {"content": ...}
+                tok = tok.get("content")
+            if isinstance(tok, str):
+                i = backend.token_to_id(tok)
+                if i is None:
+                    raise ValueError(
+                        f"{os.path.join(folder, source)}: {name}_token {tok!r} is not in "
+                        f"tokenizer.json's vocabulary"
+                    )
+                return int(i)
+        i = mcfg.get(f"{name}_token_id")
+        if isinstance(i, list):
+            i = i[0] if i else None
+        if i is None:
+            return None
+        if not (isinstance(i, int) and 0 <= i < n):
+            raise ValueError(f"{folder}/config.json: {name}_token_id {i!r} is not an id < {n}")
+        return int(i)
+
+    bos = special("bos")
+    add_bos = tcfg.get("add_bos_token")
+    if not isinstance(add_bos, bool):
+        # what the post-processor does to a text (Llama-3: BOS first)
+        probe = backend.encode("a", add_special_tokens=True).ids
+        add_bos = bos is not None and bool(probe) and probe[0] == bos
+    template = tcfg.get("chat_template") or ""
+    if not isinstance(template, str):  # a list of named templates
+        template = next((t.get("template", "") for t in template if isinstance(t, dict)), "")
+    found = _DEFAULT_SYSTEM_RE.search(template)
+    return TextTokenizer(
+        backend=backend,
+        bos_id=bos,
+        eos_id=special("eos"),
+        pad_id=special("pad"),
+        default_system=found.group(1) if found else None,
+        add_bos=add_bos,
+        unk_id=special("unk"),
+    )
+
+
+def load_pretrained_tokenizer(ref: str) -> TextTokenizer:
+    """The tokenizer of a pretrained checkpoint: a ``.gguf`` file's or a Hugging Face folder's
+    (what a work directory's ``text_tokenizer.ref`` names)."""
+    if os.path.isdir(ref):
+        return load_hf_tokenizer(ref)
+    if os.path.isfile(ref):
+        return load_gguf_tokenizer(ref)
+    raise ValueError(f"{ref}: no such GGUF file or Hugging Face folder")

@@ -131,23 +131,43 @@ class GenerateOutput:
     done: jax.Array
 
 
+def check_sampling(temperature: float, top_k: int, top_p: float) -> None:
+    """Raise ValueError naming the sampling argument that is out of range: temperature a
+    finite number >= 0 (0 = greedy), top_k an integer >= 0 (0 = all), 0 < top_p <= 1."""
+    import math
+    import numbers
+
+    if not (isinstance(temperature, numbers.Real) and math.isfinite(temperature)
+            and temperature >= 0):  # fmt: skip
+        raise ValueError(f"temperature {temperature!r}: expected a finite number >= 0 (0 = greedy)")
+    if isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 0:
+        raise ValueError(f"top_k {top_k!r}: expected an integer >= 0 (0 = all tokens)")
+    if not (isinstance(top_p, numbers.Real) and 0 < top_p <= 1):
+        raise ValueError(f"top_p {top_p!r}: expected a probability in (0, 1] (1 = all tokens)")
+
+
 def sample_logits(
     logits: jax.Array, rng: jax.Array, temperature: float = 0.0, top_k: int = 0, top_p: float = 1.0
 ) -> jax.Array:
-    """Greedy (temperature 0) or temperature sampling among the top_k (0 = all) and within the
-    smallest set of tokens whose probability reaches top_p (nucleus; 1.0 = all). [B, V] -> [B]."""
+    """Greedy (temperature 0) or temperature sampling among the top_k (0 = all; more than V
+    is all) and within the smallest set of tokens whose probability reaches top_p (nucleus;
+    1.0 = all; the most likely token always stays). [B, V] -> [B]. Arguments out of range:
+    ValueError (:func:`check_sampling`)."""
+    check_sampling(temperature, top_k, top_p)
     if temperature == 0.0:
         return jnp.argmax(logits, axis=-1).astype(jnp.int32)
     logits = logits / temperature
-    if top_k:
-        kth = jax.lax.top_k(logits, top_k)[0][..., -1:]
+    if 0 < top_k < logits.shape[-1]:
+        kth = jax.lax.top_k(logits, int(top_k))[0][..., -1:]
         logits = jnp.where(logits < kth, -jnp.inf, logits)
     if top_p < 1.0:
         order = jnp.argsort(-logits, axis=-1)
         sorted_logits = jnp.take_along_axis(logits, order, axis=-1)
         probs = jax.nn.softmax(sorted_logits, axis=-1)
-        # keep a token if the mass before it is below top_p (the most likely one always stays)
+        # keep a token if the mass before it is below top_p; the most likely one always stays
+        # (rounding in the cumulative sum cannot drop it)
         keep_sorted = jnp.cumsum(probs, axis=-1) - probs < top_p
+        keep_sorted = keep_sorted.at[..., 0].set(True)
         keep = (
             jnp.zeros_like(keep_sorted)
             .at[jnp.arange(logits.shape[0])[:, None], order]
@@ -225,6 +245,7 @@ def start(
 ) -> DecodeState:
     """Prefill the prompts: the state :func:`advance` continues from (arguments as
     :func:`generate`; the sampling ones only fix the signature :func:`advance` must repeat)."""
+    check_sampling(temperature, top_k, top_p)
     del eos_ids, temperature, top_k, top_p, logits_fn, guidance_tokens
     apply_fn = apply_fn or lm_apply
     b, t = prompt.shape
@@ -266,6 +287,7 @@ def advance(
     :func:`start` give exactly the tokens of one :func:`generate` call."""
     if guidance_tokens < 0:
         raise ValueError(f"guidance_tokens {guidance_tokens}: expected >= 0 (0 = every token)")
+    check_sampling(temperature, top_k, top_p)
     del cache_len
     apply_fn = apply_fn or lm_apply
     guided = guidance != 1.0

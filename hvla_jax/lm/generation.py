@@ -116,6 +116,7 @@ def generate_answers(
     the answer's first this many token steps (its open tag and their codes), then sample at
     w = 1; 0 guides it all (the prompt is read mostly in the first steps: RESULTS.md, "Where in
     the answer the prompt is read")."""
+    decode.check_sampling(temperature, top_k, top_p)
     _check_context(lm, context)
     ids, context = _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context)
     batch, lengths = _padded(lm, ids)
@@ -144,7 +145,7 @@ def generate_answers(
         aux = {"min_steps": jnp.asarray(lo), "max_steps": jnp.asarray(hi)}
     fn = grammar.make_logits_fn(
         lm.vocab, kind, unit=unit, min_steps=min_steps, max_steps=max_steps, max_text=46,
-        vocab_rows=lm.cfg.vocab_size,
+        vocab_rows=lm.cfg.vocab_size, exclude_ids=grammar.text_special_ids(lm.text),
     )  # fmt: skip
     if t + max_new > lm.cfg.max_len:
         raise ValueError(
@@ -265,6 +266,7 @@ def stream_motion(
     a program compiled once. guidance / uncond_prompt / uncond_context / guidance_steps: as
     :func:`generate_answers` (one twin).
     """
+    decode.check_sampling(temperature, top_k, top_p)
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
     _check_context(lm, context)
     twins = None if uncond_prompt is None else [tuple(uncond_prompt)]

@@ -9,7 +9,9 @@ Every answer is one span and then ``<eos>``. The grammar follows the vocabulary'
 - ``state``: ``<State>``, exactly P codes (part k at position k), ``</State>``;
 - ``track``: ``<Track>``, (x, y, z) bin triples, ``</Track>`` at a triple boundary;
 - ``time``: ``<Time>``, one frame-count (unit "frames") or decisecond token, ``</Time>``;
-- ``caption``: ``<Caption>``, 1 to ``max_text`` text tokens, ``</Caption>``.
+- ``caption``: ``<Caption>``, 1 to ``max_text`` text tokens, ``</Caption>``: never bos, eos or
+  pad, nor the ids of ``exclude_ids`` (:func:`text_special_ids`: unk and the tokenizer's
+  special / control tokens).
 
 The position inside the answer is the generation step (the grammar forces the first token),
 so the state machine needs no memory beyond ``step`` and the previous token.
@@ -55,12 +57,15 @@ def make_logits_fn(
     max_steps: int = 64,
     max_text: int = 46,
     vocab_rows: int | None = None,
+    exclude_ids: tuple[int, ...] = (),
 ):
     """A ``logits_fn(logits [B, V], StepState) -> logits`` enforcing the answer grammar.
 
     Cached on its arguments, so the same function object comes back and ``generate`` (which
     takes it as a static argument) compiles once. vocab_rows: the model's logits width if it
-    is larger than the vocabulary (padding rows are never allowed).
+    is larger than the vocabulary (padding rows are never allowed). exclude_ids: text ids a
+    caption may not contain besides bos, eos and pad (a tuple: hashable; e.g.
+    :func:`text_special_ids` of the model's text tokenizer).
     """
     if kind not in KINDS:
         raise ValueError(f"answer kind {kind!r}: expected one of {', '.join(KINDS)}")
@@ -68,6 +73,10 @@ def make_logits_fn(
     P, K = vocab.num_parts, vocab.num_codes
     open_id, close_id = vocab.open(_TAG[kind]), vocab.close(_TAG[kind])
     eos = vocab.eos_id
+    banned_ids = sorted(
+        {int(i) for i in (eos, vocab.bos_id, vocab.pad_id, *exclude_ids) if i is not None}
+    )
+    banned = jnp.isin(jnp.arange(V), jnp.asarray(banned_ids, jnp.int32))[None, :]
 
     def body_mask(step, batch, aux):
         pos = step - 1  # index inside the span body
@@ -95,8 +104,7 @@ def make_logits_fn(
             hi = lo + (vocab.max_frames + 1 if unit == "frames" else vocab.max_deciseconds + 1)
             allowed = jnp.where(pos == 0, _range_mask(V, lo, hi), _one(V, close_id))
         else:  # caption
-            allowed = _range_mask(V, 0, vocab.text_size)
-            allowed = allowed & ~_one(V, eos) & ~_one(V, vocab.bos_id)
+            allowed = _range_mask(V, 0, vocab.text_size) & ~banned
             allowed = allowed & (pos < max_text) | (_one(V, close_id) & (pos >= 1))
         return jnp.broadcast_to(allowed, (batch, V))
 
@@ -110,6 +118,14 @@ def make_logits_fn(
         return jnp.where(allowed, logits, NEG)
 
     return logits_fn
+
+
+def text_special_ids(text) -> tuple[int, ...]:
+    """Ids of a text tokenizer that are never caption text: pad, bos, eos, unk and the
+    tokens it marks special (control tokens such as ``<|im_start|>``), those it exposes."""
+    ids = {getattr(text, k, None) for k in ("pad_id", "bos_id", "eos_id", "unk_id")}
+    ids.update(getattr(text, "special_ids", ()))
+    return tuple(sorted(int(i) for i in ids if i is not None))
 
 
 def answer_kind(subtask_name: str) -> tuple[str, str]:

@@ -139,12 +139,9 @@ def _pretrained(init: str):
         raise ValueError(f"lm_train.init {init!r}: no such file or folder")
     if init.endswith(".gguf"):
         params, cfg = llama_import.load_gguf(init)
-        return (
-            params,
-            cfg,
-            tt.load_gguf_tokenizer(init),
-            ("text_tokenizer.ref", os.path.abspath(init)),
-        )
+        text = tt.load_gguf_tokenizer(init)
+        params, cfg = _fit_to_tokenizer(params, cfg, text, init)
+        return params, cfg, text, ("text_tokenizer.ref", os.path.abspath(init))
     if is_hvla_model(init):  # a model of this project: continue training it (new data, stage)
         lm = load_lm(init)
         ref = os.path.join(init, "text_tokenizer.ref")
@@ -155,16 +152,39 @@ def _pretrained(init: str):
                 side = ("text_tokenizer.ref", f.read().strip())
         return jax.device_get(lm.params), lm.cfg, lm.text, side
     if os.path.isdir(init):
-        params, cfg = llama_import.load_hf_safetensors(init)
-        loader = getattr(tt, "load_hf_tokenizer", None)
-        if loader is None or not os.path.exists(os.path.join(init, "tokenizer.json")):
+        if not os.path.exists(os.path.join(init, "tokenizer.json")):
             raise ValueError(f"lm_train.init {init}: needs a tokenizer.json beside the weights")
-        return params, cfg, loader(init), ("text_tokenizer.ref", os.path.abspath(init))
+        params, cfg = llama_import.load_hf_safetensors(init)
+        text = tt.load_hf_tokenizer(init)
+        params, cfg = _fit_to_tokenizer(params, cfg, text, init)
+        return params, cfg, text, ("text_tokenizer.ref", os.path.abspath(init))
     raise ValueError(
         f"lm_train.init {init!r}: expected a .gguf file, a Hugging Face folder "
         f"(config.json + model.safetensors) or an hvla language model (an `hvla lm train` "
         f"work directory or an `hvla export` of one)"
     )
+
+
+def _fit_to_tokenizer(params: dict, cfg: cfg_lib.LMConfig, text, init: str):
+    """A pretrained checkpoint's (params, cfg) with exactly one embedding row per text token.
+
+    The vocabulary puts its tags and motion codes at ``text.vocab_size ...`` and
+    :func:`~third_party_models.llama_import.extend_vocab` appends rows at ``cfg.vocab_size``:
+    an embedding padded beyond its tokenizer (rows no token reaches, e.g. rounded up to a
+    multiple of 64) loses the padding rows so the two agree. A tokenizer with more ids than the
+    embedding has rows is refused."""
+    n = int(text.vocab_size)
+    if cfg.vocab_size == n:
+        return params, cfg
+    if cfg.vocab_size < n:
+        raise ValueError(
+            f"lm_train.init {init}: its tokenizer has {n} ids but the embedding only "
+            f"{cfg.vocab_size} rows"
+        )
+    out = dict(params, embedding=params["embedding"][:n])
+    if "lm_head" in params:
+        out["lm_head"] = params["lm_head"][:, :n]
+    return out, dataclasses.replace(cfg, vocab_size=n)
 
 
 def _vocab(text, data: TokenDataset) -> Vocabulary:
@@ -543,9 +563,16 @@ def read_vocab_and_text(workdir: str) -> dict[str, Any]:
         with open(tpath) as f:
             text = TextTokenizer.from_json(f.read(), path=tpath)
     else:
-        with open(os.path.join(workdir, "text_tokenizer.ref")) as f:
-            ref = f.read().strip()
+        rpath = os.path.join(workdir, "text_tokenizer.ref")
+        try:
+            with open(rpath) as f:
+                ref = f.read().strip()
+        except OSError as e:
+            raise CheckpointError(f"cannot read the text tokenizer: {e}", path=rpath) from None
         from third_party_models import text_tokenizer as tt
 
-        text = tt.load_gguf_tokenizer(ref)
+        try:  # a .gguf file or a Hugging Face folder (tokenizer.json)
+            text = tt.load_pretrained_tokenizer(ref)
+        except ValueError as e:
+            raise CheckpointError(f"the pretrained tokenizer it names: {e}", path=rpath) from None
     return {"vocab": vocab, "text": text, "fpt": int(fpt), "fps": float(fps)}
