@@ -12,7 +12,9 @@
 # + CPU-MuJoCo metrics, capped at $EVAL_CAP s).
 # The work directory travels between calls as one tar file: it is read from
 # runs/gpu/controller.tar when carried there and written to $OUT/controller.tar every minute
-# (device calls return at most 8 files, no more than 2 folders deep).
+# (device calls return at most 8 files, no more than 2 folders deep): config, layout,
+# TensorBoard logs and the latest checkpoint only (with its optimizer state ~10 MB of the
+# default networks; all three orbax keeps would pass the 16 MiB a returned file may have).
 set -uo pipefail
 stages=${1:-train}
 train_s=${2:-420}
@@ -34,12 +36,40 @@ wd=/tmp/controller
 mkdir -p $wd
 [ -f runs/gpu/controller.tar ] && tar -xf runs/gpu/controller.tar -C $wd && stamp "restored workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
 [ -f runs/gpu/references.tar ] && tar -xf runs/gpu/references.tar -C $wd && stamp "restored references"
-# Two files (each call may return files of at most 16 MiB): the checkpoints, and the
-# retargeted reference clips once they exist.
+# Two files (each call may return files of at most 16 MiB): the work directory (its latest
+# checkpoint), and the retargeted reference clips once they exist. Each is written to a
+# temporary file beside it and renamed over it, so $OUT never holds half a tar.
 snapshot() {
-  tar -cf /tmp/controller.tar -C $wd --exclude=tb --exclude=references . && mv /tmp/controller.tar "$out/controller.tar"
-  [ -d $wd/references ] && [ ! -f "$out/references.tar" ] && tar -cf "$out/references.tar" -C $wd references
+  local members=() f latest tmp="$out/controller.tar.tmp$BASHPID"
+  for f in "$wd"/*; do
+    case ${f##*/} in references|checkpoints|*.tmp*) ;; *) members+=("${f##*/}") ;; esac
+  done
+  latest=$(ls "$wd/checkpoints" 2>/dev/null | grep -E '^[0-9]+$' | sort -n | tail -1)
+  [ -n "$latest" ] && members+=("checkpoints/$latest")
+  if [ ${#members[@]} -gt 0 ]; then
+    if tar -cf "$tmp" -C "$wd" "${members[@]}"; then
+      mv -f "$tmp" "$out/controller.tar"
+      (( $(stat -c %s "$out/controller.tar") > 16 * 1024 * 1024 )) && stamp "WARNING: controller.tar is over 16 MiB: it will not come back"
+    else
+      rm -f "$tmp"
+    fi
+  fi
+  if [ -d "$wd/references" ] && [ ! -f "$out/references.tar" ]; then
+    tmp="$out/references.tar.tmp$BASHPID"
+    if tar -cf "$tmp" -C "$wd" references; then mv -f "$tmp" "$out/references.tar"; else rm -f "$tmp"; fi
+  fi
   true
+}
+# Snapshots every minute until TERM; a TERM stops it between snapshots or after the one in
+# progress (it waits for its tar), so no tar of it outlives `kill; wait`.
+snapshot_loop() {
+  stop=0 nap=
+  trap 'stop=1; [ -n "$nap" ] && kill "$nap" 2>/dev/null' TERM
+  while [ "$stop" = 0 ]; do
+    sleep 60 & nap=$!
+    wait "$nap"; nap=
+    [ "$stop" = 0 ] && snapshot
+  done
 }
 # Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls.
 sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50)
@@ -77,12 +107,12 @@ if [[ $stages == *train* ]]; then
   # DEADLINE (seconds since the script started) caps the train stage, e.g. DEADLINE=540.
   [ -n "${DEADLINE:-}" ] && train_s=$(( DEADLINE - SECONDS < train_s ? DEADLINE - SECONDS : train_s ))
   stamp "train (at most $train_s s)"
-  (while sleep 60; do snapshot; done) &
+  snapshot_loop &
   snap=$!
   timeout --signal=INT --kill-after=20 "$train_s" python3 -m hvla_jax.cli controller train \
     --config experiments/controller_default.py --workdir $wd "${sets[@]}"
   stamp "train exited $?"
-  kill $snap 2>/dev/null
+  kill $snap 2>/dev/null; wait $snap 2>/dev/null
   snapshot
   stamp "workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
 fi

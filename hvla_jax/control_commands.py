@@ -32,7 +32,8 @@ def add_controller_parser(subparsers) -> None:
         p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                        help="override a config field, e.g. --set ppo.num_envs=64 (repeatable)")  # fmt: skip
 
-    train = csub.add_parser("train", help="train with Brax PPO; resumes from the latest checkpoint")
+    train = csub.add_parser("train", help="train with Brax PPO; resumes from the latest checkpoint "
+                            "(with WORKDIR/config.json's settings unless --config is given)")  # fmt: skip
     config_args(train)
     train.add_argument("--data", help="a motion dataset folder (= --set motions.source=DIR); "
                        "default: synthetic clips")  # fmt: skip
@@ -70,13 +71,15 @@ def _stride(text: str) -> int:
 
 
 def _config(args: argparse.Namespace, *, saved: bool):
-    """--config (else, for eval/rollout, the run's own config), then --set and named flags."""
+    """--config, else the run's own config (for eval/rollout always; for train when the
+    workdir already holds one, so that a resume keeps its settings; a new train run: the
+    defaults), then --set and named flags."""
     from hvla_jax import config as cfg_lib
     from hvla_jax.control import ppo
 
     if args.config:
         cfg = ppo.load_config_file(args.config)
-    elif saved:
+    elif saved or os.path.exists(os.path.join(args.workdir, "config.json")):
         cfg = ppo.read_config(args.workdir)
     else:
         cfg = ppo.ControllerConfig()
@@ -92,6 +95,8 @@ def train(args: argparse.Namespace) -> int:
     from hvla_jax.control import ppo
 
     cfg = _config(args, saved=False)
+    if not args.config and os.path.exists(os.path.join(args.workdir, "config.json")):
+        print(f"continuing with {os.path.join(args.workdir, 'config.json')} (no --config)")
     result = ppo.train_controller(cfg, args.workdir)
     last = {k: v for k, v in result.metrics.items() if k.startswith("eval/episode_reward")}
     print(

@@ -86,7 +86,13 @@ def runs(tmp_path_factory, clips, compile_cache):
 
         return randomize
 
+    # the optimizer state each epoch of each call starts from / ends with (host copies)
+    opt_in: list[list] = [[], []]
+    opt_out: list[list] = [[], []]
+    call = [0]
+
     with pytest.MonkeyPatch.context() as mp:
+        _spy_optimizer_states(mp, opt_in, opt_out, lambda: call[0])
         mp.setattr(te, "domain_randomize", spy(0))
         r1 = ppo.train_controller(
             tiny_config(), workdir, references=train, eval_references=held_out,
@@ -95,6 +101,7 @@ def runs(tmp_path_factory, clips, compile_cache):
         run1_dir = workdir + "_after_run1"
         shutil.copytree(workdir, run1_dir)
         mp.setattr(te, "domain_randomize", spy(1))
+        call[0] = 1
         r2 = ppo.train_controller(
             tiny_config(num_timesteps=2 * STEPS), workdir, references=train,
             eval_references=held_out, progress_fn=lambda s, m: logged2.append((s, dict(m))),
@@ -103,8 +110,26 @@ def runs(tmp_path_factory, clips, compile_cache):
     return {
         "workdir": workdir, "run1_dir": run1_dir, "r1": r1, "r2": r2,
         "logged1": logged1, "logged2": logged2, "start_params": start_params,
-        "rand_keys": rand_keys,
+        "rand_keys": rand_keys, "opt_in": opt_in, "opt_out": opt_out,
     }  # fmt: skip
+
+
+def _spy_optimizer_states(mp, opt_in, opt_out, call=lambda: 0):
+    """Record (host copies) the optimizer state of every Brax PPO epoch's input and output:
+    Brax passes both through ``_strip_weak_type``; ppo.train_controller wraps whatever it finds
+    there, so this spy sees the state after a restored one was swapped in."""
+    from brax.training.agents.ppo import train as ppo_train
+
+    real = ppo_train._strip_weak_type
+
+    def strip(tree):
+        if isinstance(tree, tuple) and tree and isinstance(tree[0], ppo_train.TrainingState):
+            host = jax.tree.map(lambda x: np.asarray(x.addressable_shards[0].data)[0],
+                                tree[0].optimizer_state)  # fmt: skip
+            (opt_in if len(tree) == 2 else opt_out)[call()].append(host)
+        return real(tree)
+
+    mp.setattr(ppo_train, "_strip_weak_type", strip)
 
 
 @pytest.fixture(scope="module")
@@ -185,6 +210,194 @@ def test_a_finished_run_loads_instead_of_training(runs, clips):
     )  # fmt: skip
     assert r.step == 2 * STEPS and r.wall_s == 0.0
     assert _leaves_equal(r.params, runs["r2"].params)
+
+
+def _adam(opt_state):
+    """The ScaleByAdamState inside an optax state (Brax's: clip_by_global_norm, then adam)."""
+    import optax
+
+    is_adam = lambda x: isinstance(x, optax.ScaleByAdamState)  # noqa: E731
+    found = [x for x in jax.tree.leaves(opt_state, is_leaf=is_adam) if is_adam(x)]
+    assert len(found) == 1, opt_state
+    return found[0]
+
+
+def _adam_updates(p: ppo.PPOConfig, env_steps: int) -> int:
+    """Adam steps Brax's PPO takes in ``env_steps``: per training step, num_updates_per_batch
+    passes over num_minibatches minibatches."""
+    steps = env_steps // (p.batch_size * p.unroll_length * p.num_minibatches)
+    return steps * p.num_updates_per_batch * p.num_minibatches
+
+
+def _saved_optimizer(workdir: str):
+    """The optimizer state {"paths", "leaves"} of ``workdir``'s latest checkpoint (None: none)."""
+    ckpt = ppo._checkpointer(tiny_config(), workdir, read_only=True)
+    try:
+        return ppo._restore_latest_state(workdir, tiny_config(), ppo.read_layout(workdir), ckpt)[2]
+    finally:
+        ckpt.close()
+
+
+def test_resumed_run_trains_on_from_the_saved_optimizer_state(runs):
+    """Brax builds a fresh optimizer state in every train call; train_controller checkpoints
+    the one each epoch ends with and hands the resumed call's first epoch the saved one: Adam's
+    step count and moments go on as in one run, not from 0."""
+    n = _adam_updates(tiny_config().ppo, STEPS)
+    (in1, in2), (out1, out2) = runs["opt_in"], runs["opt_out"]
+    assert len(in1) == len(out1) == len(in2) == len(out2) == 1  # one epoch per call
+    assert int(_adam(in1[0]).count) == 0 and int(_adam(out1[0]).count) == n == 16
+    assert int(_adam(in2[0]).count) == n  # not 0
+    assert _leaves_equal(in2[0], out1[0])  # count, mu and nu, bit for bit
+    assert max(float(np.abs(x).max()) for x in jax.tree.leaves(_adam(in2[0]).nu)) > 0
+    assert int(_adam(out2[0]).count) == 2 * n
+    # what each call's checkpoint holds: the state its last epoch ended with
+    for workdir, want in ((runs["run1_dir"], out1[0]), (runs["workdir"], out2[0])):
+        saved = _saved_optimizer(workdir)
+        assert _leaves_equal(saved["leaves"], jax.tree.leaves(want))
+        paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(want)[0]]
+        assert saved["paths"] == paths
+
+
+def _without_optimizer_state(src: str, dst: str) -> None:
+    """A copy of work directory ``src`` with checkpoints as runs wrote them before optimizer
+    states were checkpointed: (normalizer, policy, value) and extra env_steps and layout."""
+    from hvla_jax.checkpoint import Checkpointer
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("checkpoints"))
+    cfg, layout = ppo.read_config(src), ppo.read_layout(src)
+    template = ppo.init_params(cfg.ppo, layout)
+    old = ppo._checkpointer(cfg, src, read_only=True)
+    new = Checkpointer(dst, ppo.to_dict(cfg), must_match=ppo.MUST_MATCH)
+    try:
+        for step in old.manager.all_steps():
+            params, opt, extra = ppo._restore_step(old, template, step)
+            assert opt is not None
+            new.save(step, ppo._params_tree(params),
+                     extra={k: extra[k] for k in ("env_steps", "layout")})  # fmt: skip
+    finally:
+        old.close()
+        new.close()
+
+
+def test_a_checkpoint_without_optimizer_state_resumes_with_a_fresh_adam(runs, clips, tmp_path):
+    """Checkpoints written before optimizer states were still load and resume: Adam starts
+    afresh, with a printed note; the resumed run's checkpoint then holds the state."""
+    old = str(tmp_path / "old")
+    _without_optimizer_state(runs["run1_dir"], old)
+    assert _saved_optimizer(old) is None
+    for workdir in (old, runs["run1_dir"]):  # either kind loads as a policy
+        _, params, _, step = ppo.load_policy(workdir)
+        assert step == STEPS and _leaves_equal(params, runs["r1"].params)
+    printed: list[str] = []
+    opt_in: list[list] = [[]]
+    with pytest.MonkeyPatch.context() as mp:
+        _spy_optimizer_states(mp, opt_in, [[]])
+        r = ppo.train_controller(
+            tiny_config(num_timesteps=2 * STEPS), old, references=clips[0],
+            eval_references=clips[1], progress_fn=lambda *a: None, print_fn=printed.append,
+        )  # fmt: skip
+    assert (r.start_step, r.step) == (STEPS, 2 * STEPS)
+    assert any("no optimizer state" in m and "Adam" in m and "restart" in m for m in printed)
+    assert int(_adam(opt_in[0][0]).count) == 0
+    n = _adam_updates(tiny_config().ppo, STEPS)
+    assert int(_saved_optimizer(old)["leaves"][0]) == n  # the count (Brax's first leaf)
+
+
+def test_a_restored_optimizer_state_replaces_the_fresh_one_only_where_it_fits():
+    """ppo._OptimizerHook on a hand-made replicated TrainingState: the first epoch input gets
+    the restored leaves (with the fresh ones' sharding), later ones pass through; a state of
+    other shapes is left fresh with a note; epoch outputs are read back at their step."""
+    import optax
+    from brax.training import types
+    from brax.training.agents.ppo import train as ppo_train
+
+    def flat(state):
+        f = jax.tree_util.tree_flatten_with_path(state)[0]
+        return {"paths": [jax.tree_util.keystr(k) for k, _ in f],
+                "leaves": [np.asarray(x) for _, x in f]}  # fmt: skip
+
+    ppo._brax_jax_compat()
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(1e-3))
+    params = {"w": jnp.ones((3,))}
+    fresh = opt.init(params)
+    ts = ppo_train.TrainingState(
+        optimizer_state=fresh, params=params, normalizer_params={},
+        env_steps=types.UInt64(hi=jnp.uint32(0), lo=jnp.uint32(64)),
+    )  # fmt: skip
+    ts = jax.device_put_replicated(ts, jax.local_devices()[:1])
+    saved = jax.tree.map(lambda x: x + 7, fresh)
+    printed: list[str] = []
+    hook = ppo._OptimizerHook(flat(saved), printed.append)
+    strip = hook.wrap(lambda tree: tree, ppo_train.TrainingState)
+    (got, env) = strip((ts, "env"))
+    assert env == "env" and int(_adam(got.optimizer_state).count[0]) == 7
+    np.testing.assert_array_equal(np.asarray(_adam(got.optimizer_state).mu["w"]), 7.0)
+    for a, b in zip(jax.tree.leaves(got.optimizer_state), jax.tree.leaves(ts.optimizer_state),
+                    strict=True):  # fmt: skip
+        assert a.sharding == b.sharding and a.dtype == b.dtype
+    assert strip((ts, "env"))[0] is ts and not printed  # the first epoch only
+    assert hook.latest(64) is None  # no epoch output yet
+    strip((got, "env", {}))
+    leaves, info = hook.latest(64)
+    assert int(leaves["000"]) == 7 and info["shapes"][1] == [3] and hook.latest(32) is None
+    other = ppo._OptimizerHook(flat(opt.init({"w": jnp.ones((4,))})), printed.append)
+    assert other.wrap(lambda tree: tree, ppo_train.TrainingState)((ts, "env"))[0] is ts
+    assert "Adam's moments and step count restart" in printed[-1]
+
+
+def test_resumed_calls_get_well_mixed_seeds_and_a_fresh_run_its_own():
+    assert ppo._run_seed(5, 0) == 5  # a fresh run: as before (bit-identical results)
+    seeds = {ppo._run_seed(0, d) for d in (1024, 2048, 2**32, 2**32 + 1024, 2**33)}
+    assert len(seeds) == 5 and all(0 <= s < 2**31 for s in seeds)
+    assert ppo._run_seed(0, 1024) == ppo._run_seed(0, 1024) != ppo._run_seed(1, 1024)
+
+
+def test_batch_size_must_split_over_the_local_devices(monkeypatch):
+    p = dataclasses.replace(tiny_config().ppo, batch_size=6, num_minibatches=4, num_envs=8)
+    monkeypatch.setattr(jax, "local_device_count", lambda *a: 4)
+    with pytest.raises(ValueError, match=r"ppo\.batch_size \(6\).*4 local devices"):
+        ppo._check_ppo(p)
+    ppo._check_ppo(dataclasses.replace(p, max_devices_per_host=2))  # 6 rows over 2 devices
+
+
+def test_resuming_with_other_training_clips_or_seed_is_refused(runs, tmp_path):
+    """ppo.seed (the domain randomisation) and the motion settings that pick the training
+    clips must match to resume; the cache folder, the retargeting batch, the eval clips and the
+    schedule may change."""
+    work = str(tmp_path / "w")
+    shutil.copytree(runs["run1_dir"], work)
+    cfg = tiny_config()
+    for field, value in (("ppo.seed", 1), ("motions.source", "/data/other"),
+                         ("motions.max_train_clips", 4), ("motions.num_clips", 10),
+                         ("motions.retarget_clip_steps", 10)):  # fmt: skip
+        section, name = field.split(".")
+        other = dataclasses.replace(
+            cfg, **{section: dataclasses.replace(getattr(cfg, section), **{name: value})}
+        )
+        with pytest.raises(CheckpointError, match=rf"{field}: checkpoint"):
+            ppo._checkpointer(other, work)
+    ok = dataclasses.replace(
+        cfg, motions=dataclasses.replace(cfg.motions, cache_dir=str(tmp_path / "cache"),
+                                         retarget_batch=3, max_eval_clips=7, eval_split="val"),
+        ppo=dataclasses.replace(cfg.ppo, num_timesteps=5 * STEPS),
+    )  # fmt: skip
+    ppo._checkpointer(ok, work).close()
+
+
+def test_train_without_config_continues_with_the_workdirs_own(runs, tmp_path):
+    """``hvla controller train --workdir W`` (no --config) on a run: its config.json, with
+    --set and the flags on top; a new workdir: the defaults."""
+    from hvla_jax import control_commands
+
+    work = str(tmp_path / "w")
+    shutil.copytree(runs["run1_dir"], work)
+    args = argparse.Namespace(workdir=work, config=None, set=["ppo.learning_rate=0.001"],
+                              data=None, cache_dir=None, timesteps=2 * STEPS, num_envs=None)  # fmt: skip
+    cfg = control_commands._config(args, saved=False)
+    want = tiny_config(num_timesteps=2 * STEPS, learning_rate=0.001)
+    assert cfg == want
+    args.workdir, args.set, args.timesteps = str(tmp_path / "new"), [], None
+    assert control_commands._config(args, saved=False) == ppo.ControllerConfig()
 
 
 def test_epoch_plan_keeps_epoch_length_and_stops_at_num_timesteps():

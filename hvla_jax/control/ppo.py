@@ -25,9 +25,13 @@
   restores the latest one through Brax's ``restore_params`` and trains the remaining steps, so
   a killed run continues from its last checkpoint. Brax 0.14.2's own ``save_checkpoint_path`` /
   ``restore_checkpoint_path`` are not used: they restart the step count at 0 on every run (the
-  step folders of two runs collide) and, like ``restore_params``, restore only
-  (normalizer, policy, value) — the Adam moments restart on resume; nothing in Brax 0.14.2's
-  PPO accepts an optimizer state.
+  step folders of two runs collide) and, like ``restore_params``, save and restore only
+  (normalizer, policy, value); nothing in Brax 0.14.2's PPO accepts an optimizer state. So
+  each checkpoint also holds Brax's optimizer state (Adam's step count and moments, read off
+  the TrainingState that Brax's ``_strip_weak_type`` sees after each epoch), and a resumed run
+  swaps it into the TrainingState that the first epoch trains from (:class:`_OptimizerHook`):
+  Adam continues as in one uninterrupted run. A checkpoint from before this resumes with a
+  fresh Adam (a printed note says so).
 * The observation layout (sizes and the env config that fixes them) is saved beside the policy
   (``workdir/observation_layout.json`` and in every checkpoint); :func:`load_policy` refuses a
   checkpoint whose layout differs from the env it is asked to drive (CheckpointError naming the
@@ -170,7 +174,12 @@ class ControllerConfig:
     motions: MotionConfig = MotionConfig()
 
 
-# What must agree to resume in a work directory (the rest, e.g. num_timesteps, may change).
+# What must agree to resume in a work directory (the rest, e.g. num_timesteps, may change):
+# the env, the networks, the seed (the domain randomisation is drawn from it) and every motion
+# setting that decides the training clips. The eval split (max_eval_clips, eval_split) may
+# change (Brax's evaluator only), as may where the clips are cached and the retargeting batch
+# (the same clips, in other chunks). Every field here was in config.json from the first
+# version on, so runs made before these were added resume as before.
 MUST_MATCH = (
     "env",
     "ppo.policy_hidden_layer_sizes",
@@ -178,6 +187,19 @@ MUST_MATCH = (
     "ppo.policy_obs_key",
     "ppo.value_obs_key",
     "ppo.normalize_observations",
+    "ppo.seed",
+    "motions.source",
+    "motions.num_clips",
+    "motions.seed",
+    "motions.fps",
+    "motions.split_key",
+    "motions.train_split",
+    "motions.max_frames",
+    "motions.min_frames",
+    "motions.max_train_clips",
+    "motions.retarget_first_frame_steps",
+    "motions.retarget_frame_steps",
+    "motions.retarget_clip_steps",
 )
 
 
@@ -641,22 +663,163 @@ def _checkpointer(cfg: ControllerConfig, workdir: str, *, read_only: bool = Fals
                         read_only=read_only)  # fmt: skip
 
 
+def _optimizer_info(ckpt, step: int) -> dict[str, Any] | None:
+    """What checkpoint ``step`` says of the optimizer state it holds (``extra["optimizer"]``:
+    the leaves' tree paths, shapes and dtypes), or None for a checkpoint without one (saved
+    before optimizer states were) or whose extra cannot be read (the full restore then names
+    the problem)."""
+    import orbax.checkpoint as ocp
+
+    try:
+        extra = ckpt.manager.restore(step, args=ocp.args.Composite(extra=ocp.args.JsonRestore()))
+        info = extra["extra"].get("optimizer")
+    except Exception:  # noqa: BLE001 - an unreadable extra is reported by the full restore
+        return None
+    return info if isinstance(info, dict) and "shapes" in info else None
+
+
+def _restore_step(ckpt, template, step: int):
+    """(params, optimizer state or None, extra) of checkpoint ``step``: the optimizer state as
+    ``{"paths", "leaves"}`` (the flattened leaves of Brax's, host arrays) where it was saved.
+    Orbax restores a whole tree or nothing, so the optimizer leaves are restored whenever they
+    are there (shaped as ``extra["optimizer"]`` says), even by a caller that needs the policy
+    only."""
+    tree = _params_tree(template)
+    info = _optimizer_info(ckpt, step)
+    if info is not None:
+        tree["optimizer"] = {
+            f"{i:03d}": jax.ShapeDtypeStruct(tuple(shape), jnp.dtype(dtype))
+            for i, (shape, dtype) in enumerate(zip(info["shapes"], info["dtypes"], strict=True))
+        }
+    out, extra = ckpt.restore(tree, step)
+    optimizer = None
+    if info is not None:
+        leaves = out.pop("optimizer")
+        optimizer = {
+            "paths": list(info["paths"]),
+            "leaves": [np.asarray(leaves[f"{i:03d}"]) for i in range(len(info["shapes"]))],
+        }
+    return _params_from_tree(out, template), optimizer, extra
+
+
 def restore_latest(workdir: str, cfg: ControllerConfig, layout: Mapping[str, Any], ckpt=None):
     """(params, step) of the latest checkpoint in ``workdir``, or (None, 0) when there is none.
     Raises CheckpointError when its observation layout differs from ``layout``."""
+    params, step, _ = _restore_latest_state(workdir, cfg, layout, ckpt)
+    return params, step
+
+
+def _restore_latest_state(workdir, cfg: ControllerConfig, layout: Mapping[str, Any], ckpt=None):
+    """:func:`restore_latest` and the checkpoint's optimizer state (None where it has none):
+    (params, step, optimizer)."""
     ckpt = ckpt or _checkpointer(cfg, workdir)
     step = ckpt.latest_step()
     if step is None:
-        return None, 0
+        return None, 0, None
     layout_path = os.path.join(workdir, LAYOUT_FILE)
     if os.path.exists(layout_path):
         check_layout(read_layout(workdir), layout, layout_path)
     template = init_params(cfg.ppo, layout)
-    tree, extra = ckpt.restore(_params_tree(template), step)
+    params, optimizer, extra = _restore_step(ckpt, template, step)
     check_layout(
         extra.get("layout", {}), layout, os.path.join(ckpt.workdir, "checkpoints", str(step))
     )
-    return _params_from_tree(tree, template), int(extra.get("env_steps", step))
+    return params, int(extra.get("env_steps", step)), optimizer
+
+
+def _leaf_spec(x) -> tuple[list[int], str]:
+    return [int(n) for n in np.shape(x)], str(np.dtype(x.dtype))
+
+
+def _unreplicate(x) -> np.ndarray:
+    """A host copy of one device's slice of a replicated (leading device axis) array."""
+    return np.asarray(jax.device_get(x.addressable_shards[0].data))[0]
+
+
+class _OptimizerHook:
+    """Hands Brax's PPO a restored optimizer state and reads back the one it trains to.
+
+    Brax 0.14.2 builds ``TrainingState.optimizer_state`` fresh (``optimizer.init``) in every
+    ``train`` call and offers no argument to restore one. Each epoch passes its input and output
+    ``(training_state, env_state[, metrics])`` through ``brax...ppo.train._strip_weak_type``;
+    this hook, installed in its place for one ``train`` call:
+
+    * on the first input, replaces the fresh optimizer state by ``restored`` (the flattened
+      leaves of a checkpoint's, as :func:`_restore_step` returns them), put on the devices with
+      the fresh state's own sharding (so the epoch compiles as before), provided the paths,
+      shapes and dtypes agree (else it prints that Adam restarts and leaves Brax's);
+    * keeps every epoch output's (env_steps, optimizer state), for the checkpoint written
+      after it (:meth:`latest`).
+    """
+
+    def __init__(self, restored: dict[str, Any] | None, print_fn: Callable[[str], None]):
+        self.pending = restored
+        self.print_fn = print_fn
+        self._last = None
+
+    def wrap(self, strip, training_state_cls):
+        def hook(tree):
+            if isinstance(tree, tuple) and tree and isinstance(tree[0], training_state_cls):
+                if len(tree) == 2 and self.pending is not None:
+                    tree = (self._swap(tree[0]), *tree[1:])
+                out = strip(tree)
+                if len(tree) == 3:
+                    self._last = (out[0].env_steps, out[0].optimizer_state)
+                return out
+            return strip(tree)
+
+        return hook
+
+    def _swap(self, ts):
+        restored, self.pending = self.pending, None
+        fresh, treedef = jax.tree_util.tree_flatten_with_path(ts.optimizer_state)
+        paths = [jax.tree_util.keystr(p) for p, _ in fresh]
+        specs = [([int(n) for n in x.shape[1:]], str(x.dtype)) for _, x in fresh]
+        saved = [_leaf_spec(x) for x in restored["leaves"]]
+        if paths != restored["paths"] or specs != saved:
+            self.print_fn(
+                "the checkpoint's optimizer state does not fit this run's optimizer "
+                f"({len(saved)} saved leaves, {len(specs)} here; ppo.max_grad_norm changed?): "
+                "Adam's moments and step count restart"
+            )
+            return ts
+        leaves = [
+            jax.device_put(np.broadcast_to(new.astype(cur.dtype), cur.shape), cur.sharding)
+            for (_, cur), new in zip(fresh, restored["leaves"], strict=True)
+        ]
+        return ts.replace(optimizer_state=jax.tree_util.tree_unflatten(treedef, leaves))
+
+    def latest(self, step: int):
+        """(leaves as {"000": ...}, {"paths", "shapes", "dtypes"}) of the optimizer state after
+        env step ``step`` of this call (Brax's count): the checkpoint's ``optimizer`` subtree and
+        its ``extra["optimizer"]``; None when no epoch output is at that step."""
+        if self._last is None:
+            return None
+        steps, state = self._last
+        if hasattr(steps, "lo"):  # Brax's UInt64(hi, lo)
+            done = int(_unreplicate(steps.hi)) * 2**32 + int(_unreplicate(steps.lo))
+        else:
+            done = int(_unreplicate(steps))
+        if done != int(step):
+            return None
+        flat = jax.tree_util.tree_flatten_with_path(state)[0]
+        leaves = [_unreplicate(x) for _, x in flat]
+        info = {
+            "paths": [jax.tree_util.keystr(p) for p, _ in flat],
+            "shapes": [_leaf_spec(x)[0] for x in leaves],
+            "dtypes": [_leaf_spec(x)[1] for x in leaves],
+        }
+        return {f"{i:03d}": x for i, x in enumerate(leaves)}, info
+
+
+def _run_seed(seed: int, done: int) -> int:
+    """The seed Brax is given for a call that starts at env step ``done``: ``seed`` itself for
+    a fresh run (as always), else a hash of (seed, done) in [0, 2**31) (PRNGKey keeps 32 bits,
+    so ``seed + done`` would replay keys past 2**32 env steps)."""
+    if done == 0:
+        return int(seed)
+    h = hashlib.sha256(f"hvla-ppo-resume/{int(seed)}/{int(done)}".encode()).digest()
+    return int.from_bytes(h[:4], "little") & 0x7FFFFFFF
 
 
 def _epoch_plan(p: PPOConfig, done: int) -> tuple[int, int, int]:
@@ -703,6 +866,14 @@ def _check_ppo(p: PPOConfig) -> None:
     devices = jax.local_device_count()
     if p.max_devices_per_host:
         devices = min(devices, p.max_devices_per_host)
+    if p.batch_size % devices:
+        # Brax's epoch runs on each local device with num_envs / devices envs and splits their
+        # batch_size * num_minibatches / devices rows into num_minibatches minibatches.
+        raise ValueError(
+            f"ppo.batch_size ({p.batch_size}) must split evenly over the {devices} local "
+            "devices used (each takes batch_size / devices of every minibatch; "
+            "ppo.max_devices_per_host limits them)"
+        )
     devices *= jax.process_count()
     if p.num_envs % devices:
         raise ValueError(
@@ -771,9 +942,12 @@ def train_controller(
     workdir = os.path.abspath(workdir)
     ckpt = _checkpointer(cfg, workdir)  # refuses another config (config.json)
     layout = observation_layout(cfg)
-    restored, done = restore_latest(workdir, cfg, layout, ckpt)
-    with open(os.path.join(workdir, LAYOUT_FILE), "w") as f:
+    restored, done, optimizer = _restore_latest_state(workdir, cfg, layout, ckpt)
+    layout_path = os.path.join(workdir, LAYOUT_FILE)
+    tmp = f"{layout_path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
         json.dump(layout, f, indent=2)
+    os.replace(tmp, layout_path)  # whole or not at all
 
     close = None
     if progress_fn is None:
@@ -793,6 +967,11 @@ def train_controller(
         return TrainResult(restored, done, done, {}, layout, [], 0.0)
     if restored is not None:
         print_fn(f"resuming from env step {done} ({workdir}/checkpoints/{done})")
+        if optimizer is None:
+            print_fn(
+                f"checkpoint {done} holds no optimizer state (saved before checkpoints had "
+                "one): Adam's moments and step count restart"
+            )
     elif p.policy_mean_init_scale is not None or p.init_noise_std is not None:
         restored = initial_params(p, layout, p.seed)  # Brax starts from what it restores
 
@@ -821,15 +1000,27 @@ def train_controller(
         history.append((done + int(step), host))
         progress_fn(done + int(step), host)
 
+    hook = _OptimizerHook(optimizer, print_fn)
+
     def on_params(step, make_policy, params):
         del make_policy
+        opt = hook.latest(int(step))
         step = done + int(step)
         if step > done:
-            ckpt.save(step, _params_tree(params), extra={"env_steps": step, "layout": layout})
+            tree, extra = _params_tree(params), {"env_steps": step, "layout": layout}
+            if opt is not None:
+                tree["optimizer"], extra["optimizer"] = opt
+            ckpt.save(step, tree, extra=extra)
             ckpt.wait()
         if policy_params_fn is not None:
             policy_params_fn(step, params)
 
+    strip = getattr(ppo_train, "_strip_weak_type", None)
+    if strip is not None:
+        ppo_train._strip_weak_type = hook.wrap(strip, ppo_train.TrainingState)
+    else:  # another Brax: no hook to carry the optimizer state through
+        print_fn("brax has no ppo.train._strip_weak_type: the optimizer state is not "
+                 "checkpointed, and Adam restarts on every resume")  # fmt: skip
     t0 = time.time()
     try:
         _, params, _ = ppo_train.train(
@@ -861,12 +1052,14 @@ def train_controller(
             randomization_fn=randomizer,
             max_devices_per_host=p.max_devices_per_host or None,
             # A resumed run draws new env/eval keys (the same seed would replay run 1's).
-            seed=p.seed + done,
+            seed=_run_seed(p.seed, done),
             restore_params=restored,
             progress_fn=progress,
             policy_params_fn=on_params,
         )
     finally:
+        if strip is not None:
+            ppo_train._strip_weak_type = strip
         ckpt.close()
         if close:
             close()
@@ -915,13 +1108,13 @@ def load_policy(
         step = ckpt.latest_step() if step is None else step
         if step is None:
             raise CheckpointError("no checkpoint to load", path=workdir)
-        tree, extra = ckpt.restore(_params_tree(template), step)
+        params, _, extra = _restore_step(ckpt, template, step)
     finally:
         ckpt.close()
     check_layout(
         extra.get("layout", {}), saved_layout, os.path.join(workdir, "checkpoints", str(step))
     )
-    return saved_cfg, _params_from_tree(tree, template), saved_layout, int(step)
+    return saved_cfg, params, saved_layout, int(step)
 
 
 def export_policy(workdir: str, out_dir: str, *, step: int | None = None) -> str:
