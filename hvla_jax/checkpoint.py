@@ -91,7 +91,10 @@ class Checkpointer:
         self.manager = ocp.CheckpointManager(
             os.path.join(self.workdir, "checkpoints"),
             options=ocp.CheckpointManagerOptions(
-                max_to_keep=max_to_keep, create=not read_only, read_only=read_only
+                max_to_keep=None if read_only else max_to_keep,
+                save_interval_steps=0 if read_only else 1,
+                create=not read_only,
+                read_only=read_only,
             ),
         )
 
