@@ -810,6 +810,26 @@ def test_exported_policy_acts_like_the_trained_one(runs, tmp_path):
         ppo.load_policy(out, step=STEPS)
 
 
+def test_evaluating_an_export_writes_nothing_in_its_folder(runs, tmp_path, monkeypatch):
+    """An exported (e.g. shipped, installed read-only) controller keeps its folder as it is:
+    the retargeted reference clips are cached in the user's cache directory instead."""
+    import glob
+
+    from hvla_jax import shipped
+
+    out = str(tmp_path / "policy")
+    shipped.export_model(runs["workdir"], out)
+    before = sorted(glob.glob(os.path.join(out, "**"), recursive=True))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    cache = tmp_path / "cache" / "hvla_jax" / "references"
+    cache.mkdir(parents=True)
+    for f in glob.glob(os.path.join(runs["workdir"], "references", "*.npz")):
+        shutil.copy(f, cache)  # the same motions: read from the user's cache, not retargeted
+    env, _, _ = evaluate.load_for_eval(out)
+    assert env.references.num_clips > 0
+    assert sorted(glob.glob(os.path.join(out, "**"), recursive=True)) == before
+
+
 def test_streaming_tracker_steps_as_frames_arrive_and_matches_the_whole_rollout(runs):
     """Frames fed in chunks: the controller runs only as far as its lookahead has frames,
     and the finished rollout is the CPU MuJoCo rollout of the whole reference."""

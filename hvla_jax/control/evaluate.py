@@ -29,6 +29,8 @@ one clip can count in both), ``tracked_fraction`` (frames tracked / frames).
 from __future__ import annotations
 
 import copy
+import dataclasses
+import os
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -39,6 +41,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from hvla_jax import checkpoint as ck
 from hvla_jax import metrics as mx
 from hvla_jax.control.tracking_env import TrackingEnv
 from hvla_jax.robot import g1
@@ -341,6 +344,12 @@ def markdown_table(results: Mapping[str, Mapping[str, float]]) -> str:
     return "\n".join(lines)
 
 
+def user_cache_dir(name: str) -> str:
+    """``$XDG_CACHE_HOME/hvla_jax/NAME`` (``~/.cache/hvla_jax/NAME`` by default)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "hvla_jax", name)
+
+
 def load_for_eval(workdir: str, cfg=None, *, max_clips: int = 0, references=None):
     """(env, policy, info) to evaluate the controller trained in ``workdir``.
 
@@ -357,8 +366,13 @@ def load_for_eval(workdir: str, cfg=None, *, max_clips: int = 0, references=None
     layout = ppo.observation_layout(cfg)
     train_cfg, params, saved_layout, step = ppo.load_policy(workdir, expected_layout=layout)
     if references is None:
+        motions = cfg.motions
+        if not motions.cache_dir and ck.read_export(workdir) is not None:
+            # an exported model (a shipped one, maybe in a read-only install) keeps its folder
+            # as it is: the retargeted clips are cached in the user's cache instead
+            motions = dataclasses.replace(motions, cache_dir=user_cache_dir("references"))
         references = ppo.load_references(
-            cfg.motions,
+            motions,
             workdir=workdir,
             dt=cfg.env.ctrl_dt,
             min_frames=int(max(cfg.env.lookahead)) + 2,

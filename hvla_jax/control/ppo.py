@@ -495,11 +495,15 @@ def load_references(
                 data[f"{name}_{k}"] = v
         data["fps"] = np.float64(m.fps)
         data["config"] = np.array(json.dumps(dataclasses.asdict(m)))
-        os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = path + ".tmp.npz"
-        np.savez(tmp, **data)
-        os.replace(tmp, path)
-        print_fn(f"reference motions cached in {path} ({time.time() - t:.0f} s)")
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            np.savez(tmp, **data)
+            os.replace(tmp, path)
+        except OSError as e:  # a cache is an optimisation: a folder we may not write is fine
+            print_fn(f"reference motions not cached ({path}: {e.strerror or e})")
+        else:
+            print_fn(f"reference motions cached in {path} ({time.time() - t:.0f} s)")
     out = {}
     for name in ("train", "eval"):
         q, n = data[f"{name}_qpos"], data[f"{name}_lengths"]
