@@ -187,9 +187,9 @@ def read_item(
     """Clips of one HumanML3D motion ``<root>/new_joints/<name>.npy`` at ``fps``.
 
     The captions come from ``<texts_dir>/<name>.txt`` (default: the ``texts`` folder beside
-    ``new_joints``). A texts folder that does not exist raises MotionDataError naming it (given
-    explicitly, or by default for a .npy inside a ``new_joints`` folder; a lone .npy elsewhere
-    reads as unlabeled). ``skeleton_map`` overrides the SMPL-22 order (it needs source_joints).
+    ``new_joints``). A texts folder given explicitly that does not exist raises MotionDataError
+    naming it; by default a missing one means unlabeled motion (a build, through
+    :func:`list_items`, refuses a root without one). ``skeleton_map`` overrides the SMPL-22 order (it needs source_joints).
     ``root`` is accepted for interface uniformity: source ids are HumanML3D names either way.
     ``dropped_captions``: a list to which each caption skipped for a too-short span is
     appended as {"path": the .txt file, "reason": ...} (for a build report).
@@ -204,10 +204,10 @@ def read_item(
         raise ValueError(f"skeleton map {smap.name!r} needs source_joints for .npy arrays")
     name = os.path.basename(path).removesuffix(".npy")
     if texts_dir is None:
+        # one motion read alone (``hvla show``, ``tokenizer encode --clip``) without a texts
+        # folder is motion without captions; a build checks the folder (:func:`list_items`)
         jdir = os.path.dirname(os.path.abspath(path))
         texts_dir = os.path.join(os.path.dirname(jdir), TEXTS_DIR)
-        if os.path.basename(jdir) == JOINTS_DIR:
-            check_texts_dir(texts_dir)
     else:
         check_texts_dir(texts_dir)
     txt_path = os.path.join(os.fspath(texts_dir), f"{name}.txt")

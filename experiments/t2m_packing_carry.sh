@@ -12,6 +12,14 @@ D=data/synth10k
 M=hvla_jax/assets/models
 OUT=experiments/results/lm_packing_carry
 mkdir -p $OUT
+# what it needs, each skipped or resumed when done: the 7,000-step model it starts from, the
+# carry arm, and the evaluator of the earlier tables
+[ -f $R/lm7000/config.json ] || { mkdir -p $R/lm7000 && git archive ac31a7f hvla_jax/assets/models/lm | tar -x -C $R/lm7000 --strip-components=4; }
+hvla lm train --config experiments/lm_cpu_packing_carry.py --tokens data/tokens10k \
+  --set lm_train.init=$R/lm7000 --workdir $R/lm_packing_carry --no-progress
+hvla eval train-evaluator --config experiments/evaluator_default.py --data $D --workdir $R/evaluator_cpu \
+  --set width=128 --set batch_size=64 --set steps=1000 --set learning_rate=1e-3 \
+  --set warmup_steps=50 --set eval_every=500 --no-progress
 for arm in shipped carry; do
   w=$M/lm
   [ $arm = carry ] && w=$R/lm_packing_carry

@@ -8,6 +8,7 @@ config is refused with the fields that differ, so a checkpoint is never silently
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 from typing import Any
@@ -33,6 +34,10 @@ def config_diff(
         sub = defaults.get(k) if isinstance(defaults, dict) else None
         if k not in a and k in b and isinstance(defaults, dict) and k in defaults:
             if b[k] == defaults[k]:
+                continue
+            if not isinstance(b[k], dict):  # say what the older run ran with: --set it
+                out.append(f"{name}: checkpoint {defaults[k]!r} (made before the field "
+                           f"existed), this run {b[k]!r}")  # fmt: skip
                 continue
         if k not in a or k not in b:
             out.append(f"{name} (only in {'the checkpoint' if k in a else 'this run'})")
@@ -88,15 +93,22 @@ class Checkpointer:
             self._check_config()
         elif not os.path.isdir(os.path.join(self.workdir, "checkpoints")):
             raise CheckpointError("holds no checkpoint (no checkpoints/ folder)", path=self.workdir)
-        self.manager = ocp.CheckpointManager(
-            os.path.join(self.workdir, "checkpoints"),
-            options=ocp.CheckpointManagerOptions(
-                max_to_keep=None if read_only else max_to_keep,
-                save_interval_steps=0 if read_only else 1,
-                create=not read_only,
-                read_only=read_only,
-            ),
-        )
+        absl = logging.getLogger("absl")
+        level = absl.level
+        if read_only:  # orbax warns that the folder is read only, which is what was asked
+            absl.setLevel(logging.ERROR)
+        try:
+            self.manager = ocp.CheckpointManager(
+                os.path.join(self.workdir, "checkpoints"),
+                options=ocp.CheckpointManagerOptions(
+                    max_to_keep=None if read_only else max_to_keep,
+                    save_interval_steps=0 if read_only else 1,
+                    create=not read_only,
+                    read_only=read_only,
+                ),
+            )
+        finally:
+            absl.setLevel(level)
 
     @property
     def config_path(self) -> str:

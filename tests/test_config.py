@@ -41,7 +41,9 @@ def test_a_field_added_since_a_checkpoint_is_no_difference_at_its_default():
     assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 0.0}},
                        defaults=defaults) == []  # fmt: skip
     assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 1.0}},
-                       defaults=defaults) == ["tokenizer.position_weight (only in this run)"]  # fmt: skip
+                       defaults=defaults) == [
+        "tokenizer.position_weight: checkpoint 0.0 (made before the field existed), this run 1.0"
+    ]  # fmt: skip
     assert config_diff(old, {"tokenizer": {"num_codes": 64, "position_weight": 0.0}},
                        defaults=defaults) == ["tokenizer.num_codes: checkpoint 32, this run 64"]  # fmt: skip
     # without defaults every missing field counts

@@ -96,15 +96,15 @@ def test_humanml3d_missing_texts_folder_is_an_error(tmp_path):
     path = make_hml(tmp_path, "a", smpl_motion(10), None)
     os.rmdir(tmp_path / "texts")
     texts = str(tmp_path / "texts")
-    with pytest.raises(MotionDataError, match="no texts/ folder") as e:
-        humanml3d.read_item(path)
-    assert texts in str(e.value)
+    # a build lists the root's motions: refused
     with pytest.raises(MotionDataError, match="no texts/ folder") as e:
         humanml3d.list_items(str(tmp_path))
     assert texts in str(e.value)
     with pytest.raises(MotionDataError, match="no texts/ folder"):
         humanml3d.read_item(path, texts_dir=tmp_path / "elsewhere")
-    # A lone .npy outside a new_joints folder has no texts folder to expect: unlabeled.
+    # one motion read alone (hvla show, tokenizer encode --clip): unlabeled, as a lone .npy
+    (clip,) = humanml3d.read_item(path)
+    assert clip.captions == ()
     lone = tmp_path / "lone.npy"
     np.save(lone, smpl_motion(10))
     (clip,) = humanml3d.read_item(lone)
