@@ -279,6 +279,8 @@ def _without_optimizer_state(src: str, dst: str) -> None:
         new.close()
 
 
+# full suite only (about 30 s of training): the resume with the saved Adam state is in CI
+@pytest.mark.slow
 def test_a_checkpoint_without_optimizer_state_resumes_with_a_fresh_adam(runs, clips, tmp_path):
     """Checkpoints written before optimizer states were still load and resume: Adam starts
     afresh, with a printed note; the resumed run's checkpoint then holds the state."""
