@@ -26,13 +26,6 @@ SPLIT_KEY = "split_random"
 _SALT = "file_split_random"
 
 
-def random_fractions() -> tuple[tuple[str, float], ...]:
-    """The synthetic data's (split, fraction) pairs: one definition for every source."""
-    from data_pipelines.synthetic.splits import RANDOM_FRACTIONS
-
-    return tuple(RANDOM_FRACTIONS)
-
-
 def file_key(source_id: str) -> str:
     """The file part of a source id: ``sub/take.bvh#2`` -> ``sub/take.bvh``."""
     return source_id.split("#", 1)[0]
@@ -40,15 +33,10 @@ def file_key(source_id: str) -> str:
 
 def hashed_split(key: str) -> str:
     """train / val / test for ``key`` (a file path relative to its root), deterministically."""
+    from data_pipelines.synthetic.splits import split_of
+
     h = hashlib.blake2b(f"{_SALT}:{file_key(key)}".encode(), digest_size=8).digest()
-    u = int.from_bytes(h, "little") / 2.0**64
-    fractions = random_fractions()
-    acc = 0.0
-    for name, frac in fractions:
-        acc += frac
-        if u < acc:
-            return name
-    return fractions[-1][0]
+    return split_of(int.from_bytes(h, "little") / 2.0**64)  # the synthetic data's 0.8/0.1/0.1
 
 
 def humanml3d_split_names(root: str | os.PathLike) -> dict[str, str] | None:

@@ -60,7 +60,6 @@ def test_humanml3d_split_files_listing_a_name_twice_is_an_error(tmp_path):
 def test_hashed_split_is_per_file_with_the_synthetic_proportions():
     from data_pipelines.synthetic.splits import RANDOM_FRACTIONS
 
-    assert file_splits.random_fractions() == RANDOM_FRACTIONS
     # Every segment of a file falls where the file does.
     for f in ("take.bvh", "sub/run_03.npz", "x/y/z.bvh"):
         got = {file_splits.hashed_split(f"{f}#{k}") for k in range(5)}

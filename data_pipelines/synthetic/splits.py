@@ -22,14 +22,18 @@ def unit_hash(seed: int, index: int, salt: str) -> float:
     return int.from_bytes(h, "little") / 2.0**64
 
 
-def split_random(seed: int, index: int) -> str:
-    u = unit_hash(seed, index, "split_random")
+def split_of(u: float, fractions=RANDOM_FRACTIONS) -> str:
+    """The split whose share of [0, 1) holds ``u``, shares in the order of ``fractions``."""
     acc = 0.0
-    for name, frac in RANDOM_FRACTIONS:
+    for name, frac in fractions:
         acc += frac
         if u < acc:
             return name
-    return RANDOM_FRACTIONS[-1][0]
+    return fractions[-1][0]
+
+
+def split_random(seed: int, index: int) -> str:
+    return split_of(unit_hash(seed, index, "split_random"))
 
 
 def split_phrasing(seed: int, index: int) -> str:
