@@ -183,6 +183,26 @@ def test_sampling_arguments_are_validated():
     np.testing.assert_array_equal(drawn, decode.sample_logits(logits, key, 1.0, 0))
 
 
+def test_grammar_mask_holds_at_any_temperature():
+    # the grammar masks with -1e9; divided by a temperature of 1e8 that was -10, within reach
+    # of the allowed tokens' logits (then about 0): masked tokens were drawn
+    vocab = for_text_tokenizer(OwnTokenizer.train(["a person waves"]), num_codes=8)
+    fn = grammar.make_logits_fn(vocab, "caption")
+    b = 512
+    state = decode.StepState(step=jnp.int32(2), positions=jnp.zeros(b, jnp.int32),
+                             last_token=jnp.full(b, 10, jnp.int32),
+                             tokens=jnp.zeros((b, 4), jnp.int32), done=jnp.zeros(b, bool))  # fmt: skip
+    masked = fn(jnp.zeros((b, vocab.size)), state)
+    allowed = np.asarray(masked[0] > grammar.NEG)
+    assert 0 < allowed.sum() < vocab.size / 2
+    for temperature in (1.0, 1e8, 1e30):
+        drawn = np.asarray(decode.sample_logits(masked, jax.random.key(3), temperature))
+        assert allowed[drawn].all(), temperature
+        for top_k, top_p in ((5, 1.0), (0, 0.5)):
+            drawn = decode.sample_logits(masked, jax.random.key(4), temperature, top_k, top_p)
+            assert allowed[np.asarray(drawn)].all(), (temperature, top_k, top_p)
+
+
 def test_decode_entry_points_validate_sampling():
     from hvla_jax.lm import model
     from tests.test_lm_model import TINY

@@ -131,6 +131,11 @@ class GenerateOutput:
     done: jax.Array
 
 
+MASKED_LOGIT = -1e8
+"""A logit at or below this is a masked token for :func:`sample_logits` (the grammar writes
+-1e9): it is never sampled, whatever the temperature."""
+
+
 def check_sampling(temperature: float, top_k: int, top_p: float) -> None:
     """Raise ValueError naming the sampling argument that is out of range: temperature a
     finite number >= 0 (0 = greedy), top_k an integer >= 0 (0 = all), 0 < top_p <= 1."""
@@ -156,7 +161,9 @@ def sample_logits(
     check_sampling(temperature, top_k, top_p)
     if temperature == 0.0:
         return jnp.argmax(logits, axis=-1).astype(jnp.int32)
-    logits = logits / temperature
+    # a masked logit (the grammar writes -1e9) stays out at any temperature: divided by a
+    # large one it would come back within reach of the allowed tokens
+    logits = jnp.where(logits <= MASKED_LOGIT, -jnp.inf, logits / temperature)
     if 0 < top_k < logits.shape[-1]:
         kth = jax.lax.top_k(logits, int(top_k))[0][..., -1:]
         logits = jnp.where(logits < kth, -jnp.inf, logits)
