@@ -11,13 +11,16 @@
   file under the same root always gets the same split, whatever else is in the folder --
   except when no readable file falls in train (a handful of files): then all of them are
   train, as before, and the build report says so.
+
+The TFDS file builders (:mod:`data_pipelines.tfds_builders`) split the same way, by
+:func:`hashed_item_splits` on the files they list: a file is in the same split in both formats.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 from hvla_jax.clip import Clip, make_meta
 from hvla_jax.errors import MotionDataError
@@ -113,3 +116,28 @@ def hashed_splits(clips: Iterable[Clip]) -> tuple[list[Clip], str | None]:
         )
         splits = ["train"] * len(clips)
     return [with_split(c, s) for c, s in zip(clips, splits, strict=True)], note
+
+
+def hashed_item_splits(
+    items: Iterable[str], key: Callable[[str], str]
+) -> tuple[dict[str, list[str]], str | None]:
+    """Items grouped by :func:`hashed_split` of ``key(item)`` (train, val, test, in that order;
+    empty splits left out), and a note when no item falls in train (then all are train).
+
+    This is :func:`hashed_splits` for a builder that must name its splits before it reads a
+    file; ``key`` gives the id a clip read from the item would have (its path relative to the
+    root, or a HumanML3D motion's name), so both give a file the same split.
+    """
+    from data_pipelines.synthetic.splits import RANDOM_FRACTIONS
+
+    items = list(items)
+    by_split: dict[str, list[str]] = {}
+    for item in items:
+        by_split.setdefault(hashed_split(key(item)), []).append(item)
+    if items and "train" not in by_split:
+        note = (
+            f"none of the {len(items)} files falls in the train split by its path hash; "
+            "all are kept as train (no held-out clips)"
+        )
+        return {"train": items}, note
+    return {s: by_split[s] for s, _ in RANDOM_FRACTIONS if s in by_split}, None

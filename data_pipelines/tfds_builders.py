@@ -24,9 +24,12 @@ Features per example: ``joints`` [T, 15, 3] float32 (metres, z up, our joint ord
 ``captions`` (a sequence of text; empty = unlabeled), ``source_id``, ``quality``, ``meta``
 (a JSON object).
 
-Splits: for the file builders, "train" holds everything, except for HumanML3D roots with
-split files (train.txt / val.txt / test.txt), which give those splits. (The folder format of
-``hvla data build`` also holds out AMASS/BVH files by a path hash; these builders do not.)
+Splits: HumanML3D roots with split files (train.txt / val.txt / test.txt) give those splits.
+Every other file source (AMASS, BVH, HumanML3D without split files) holds out val / test files
+by a hash of the file's path, as the folder format of ``hvla data build`` does
+(:mod:`data_pipelines.file_splits`: the same file lands in the same split in both; 0.8 / 0.1 /
+0.1; when no file falls in train, all are train and ``metadata["split_note"]`` says so). Each
+example's ``meta["split_random"]`` names its split.
 SyntheticMotion puts each clip in the split of its ``meta["split_random"]`` (train / val /
 test, as the folder dataset of the same clips does); a split without clips is left out.
 
@@ -51,7 +54,7 @@ import numpy as np
 import tensorflow_datasets as tfds
 from etils import epath
 
-from data_pipelines import humanml3d, sources
+from data_pipelines import file_splits, humanml3d, sources
 from hvla_jax import skeleton
 from hvla_jax.clip import Clip, make_meta
 from hvla_jax.errors import MotionDataError
@@ -67,7 +70,7 @@ else:
 
 log = logging.getLogger(__name__)
 
-VERSION = tfds.core.Version("1.0.0")
+VERSION = tfds.core.Version("1.1.0")  # the file builders'
 FILE_FORMAT = "array_record"
 
 
@@ -213,7 +216,10 @@ class _FileMotionBuilder(_LocalModuleBuilder, skip_registration=True):
     SOURCE: str = ""
     DESCRIPTION: str = ""
     VERSION = VERSION
-    RELEASE_NOTES = {"1.0.0": "Initial release."}
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release (every file in train, unless HumanML3D split files).",
+        "1.1.0": "val / test held out by a hash of each file's path, as the folder format.",
+    }
     BUILDER_CONFIGS = [make_motion_config()]
 
     def __init__(
@@ -257,12 +263,22 @@ class _FileMotionBuilder(_LocalModuleBuilder, skip_registration=True):
         return self._manual_dir_override
 
     def _split_items(self, root: str) -> dict[str, list[str]]:
-        return {"train": sources.get_source(self.SOURCE).list_items(root)}
+        items = sources.get_source(self.SOURCE).list_items(root)
+        return self._hashed(items, lambda item: sources.source_id_for(item, root))
+
+    def _hashed(self, items: list[str], key: Callable[[str], str]) -> dict[str, list[str]]:
+        splits, note = file_splits.hashed_item_splits(items, key)
+        self.info.metadata["split_random"] = "file path hash"
+        if note:
+            self.info.metadata["split_note"] = note
+            log.warning("%s: %s", self.name, note)
+        return splits
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
         root = self._root(dl_manager)
         self.info.metadata["source"] = self.SOURCE
         self.info.metadata["bad_files"] = []
+        self.info.metadata["split_random"] = "split files"
         return {
             split: self._generate_examples(items, root, split)
             for split, items in self._split_items(root).items()
@@ -292,13 +308,15 @@ class _FileMotionBuilder(_LocalModuleBuilder, skip_registration=True):
                 continue
             good += 1
             for clip in clips:
+                clip = file_splits.with_split(clip, split)
                 yield clip.source_id, clip_to_example(clip)
         if not items:
             raise MotionDataError(f"no {self.SOURCE} files found for split {split!r}", path=root)
-        if good == 0:
+        if good == 0:  # TFDS cannot write an empty split
             listing = "\n  ".join(str(e) for e in errors)
             raise MotionDataError(
-                f"none of the {len(items)} files of split {split!r} could be read:\n  {listing}",
+                f"none of the {len(items)} files of split {split!r} could be read (fix or "
+                f"remove them):\n  {listing}",
                 path=root,
             )
 
@@ -324,8 +342,10 @@ class HumanML3DJoints(_FileMotionBuilder):
 
     def _split_items(self, root: str) -> dict[str, list[str]]:
         splits = humanml3d.available_splits(root)
-        if not splits:
-            return {"train": humanml3d.list_items(root)}
+        if not splits:  # a motion's clips are named after it (crops: <name>#<start>-<end>)
+            return self._hashed(
+                humanml3d.list_items(root), lambda p: os.path.basename(p).removesuffix(".npy")
+            )
         return {s: humanml3d.list_items(root, split=s) for s in splits}
 
 

@@ -65,7 +65,7 @@ def test_amass_builder_skips_bad_files_but_records_each(tmp_path, caplog):
     (manual / "sub").mkdir(parents=True)
     good = motion(13, 52)
     np.savez(manual / "sub" / "good.npz", joints=good, mocap_framerate=120.0, texts=["jumps"])
-    np.savez(manual / "nofps.npz", joints=good)
+    np.savez(manual / "no_fps.npz", joints=good)  # every name here falls in train by its hash
     (manual / "broken.npz").write_bytes(b"PK\x03\x04 truncated")
     with caplog.at_level(logging.WARNING):
         builder = build(tb.AmassJoints(data_dir=tmp_path / "data"), manual)
@@ -73,8 +73,8 @@ def test_amass_builder_skips_bad_files_but_records_each(tmp_path, caplog):
     assert clip.source_id == "sub/good.npz" and clip.captions == ("jumps",)
     np.testing.assert_allclose(clip.joints, good[::6, skeleton.SMPLH.indices()], atol=1e-6)
     bad = builder.info.metadata["bad_files"]
-    assert sorted(os.path.basename(b["path"]) for b in bad) == ["broken.npz", "nofps.npz"]
-    assert "broken.npz" in caplog.text and "nofps.npz" in caplog.text
+    assert sorted(os.path.basename(b["path"]) for b in bad) == ["broken.npz", "no_fps.npz"]
+    assert "broken.npz" in caplog.text and "no_fps.npz" in caplog.text
     # The list is saved with the dataset: a fresh builder reads it back.
     again = tb.AmassJoints(data_dir=tmp_path / "data")
     assert len(again.info.metadata["bad_files"]) == 2
@@ -82,14 +82,74 @@ def test_amass_builder_skips_bad_files_but_records_each(tmp_path, caplog):
     assert len(meta["bad_files"]) == 2
 
 
+def test_file_builders_hold_out_files_by_path_hash_as_the_folder_build(tmp_path):
+    from data_pipelines import file_splits
+    from tests.test_bvh import RIG, random_motion, write_bvh
+
+    manual = tmp_path / "manual"
+    (manual / "s").mkdir(parents=True)
+    names = [f"s/take{i}.bvh" for i in range(16)]
+    for i, name in enumerate(names):
+        write_bvh(manual / name, RIG, random_motion(np.random.default_rng(i), 6, len(RIG)))
+    builder = build(tb.BvhMotion(data_dir=tmp_path / "data"), manual)
+    want = {s: sorted(n for n in names if file_splits.hashed_split(n) == s)
+            for s in ("train", "val", "test")}  # fmt: skip
+    assert all(want.values())  # all three splits occur among these 16 names
+    assert set(builder.info.splits) == {"train", "val", "test"}
+    for split, ids in want.items():
+        got = read_split(builder, split)
+        assert sorted(got) == ids
+        assert {c.meta_dict["split_random"] for c in got.values()} == {split}
+    assert builder.info.metadata["split_random"] == "file path hash"
+    assert "split_note" not in builder.info.metadata
+
+    # a folder without a file that hashes to train: all train, and the metadata says so
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    held = next(n for n in names if file_splits.hashed_split(n) == "test")
+    lone_name = next(
+        f"x{i}.bvh" for i in range(100) if file_splits.hashed_split(f"x{i}.bvh") != "train"
+    )
+    (lone / lone_name).write_bytes((manual / held).read_bytes())
+    builder = build(tb.BvhMotion(data_dir=tmp_path / "data2"), lone)
+    assert set(builder.info.splits) == {"train"}
+    assert "all are kept as train" in builder.info.metadata["split_note"]
+
+    # a held-out split whose every file is bad cannot be written: an error naming it
+    for name in want["test"]:
+        (manual / name).write_text("HIERARCHY broken")
+    with pytest.raises(
+        MotionDataError, match=rf"(?s)split 'test' could be read.*{want['test'][0]}"
+    ):
+        build(tb.BvhMotion(data_dir=tmp_path / "data3"), manual)
+
+
+def test_humanml3d_builder_without_split_files_hashes_names(tmp_path):
+    from data_pipelines import file_splits
+
+    manual = tmp_path / "manual"
+    (manual / "new_joints").mkdir(parents=True)
+    (manual / "texts").mkdir()
+    names = [f"{i:06d}" for i in range(12)]
+    for i, name in enumerate(names):
+        np.save(manual / "new_joints" / f"{name}.npy", motion(30, 22, i))
+        (manual / "texts" / f"{name}.txt").write_text("a man walks#a/DET#0.0#0.0\n")
+    builder = build(tb.HumanML3DJoints(data_dir=tmp_path / "data"), manual)
+    for split in builder.info.splits:
+        assert sorted(read_split(builder, split)) == sorted(
+            n for n in names if file_splits.hashed_split(n) == split
+        )
+    assert set(builder.info.splits) == {file_splits.hashed_split(n) for n in names}
+
+
 def test_builder_fails_when_no_file_is_good(tmp_path):
     manual = tmp_path / "manual"
     manual.mkdir()
     (manual / "a.npz").write_bytes(b"junk")
-    (manual / "b.npz").write_bytes(b"junk too")
+    (manual / "broken.npz").write_bytes(b"junk too")  # both names hash to train
     with pytest.raises(MotionDataError, match="none of the 2 files") as e:
         build(tb.AmassJoints(data_dir=tmp_path / "data"), manual)
-    assert "a.npz" in str(e.value) and "b.npz" in str(e.value)
+    assert "a.npz" in str(e.value) and "broken.npz" in str(e.value)
 
 
 def test_bvh_builder_with_reader_options_and_fps(tmp_path):
