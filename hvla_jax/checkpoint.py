@@ -43,9 +43,19 @@ def config_diff(
             out.append(f"{name} (only in {'the checkpoint' if k in a else 'this run'})")
         elif isinstance(a[k], dict) and isinstance(b[k], dict):
             out += config_diff(a[k], b[k], name + ".", sub)
-        elif a[k] != b[k]:
+        elif a[k] != b[k] and not _same_path(a[k], b[k]):
             out.append(f"{name}: checkpoint {a[k]!r}, this run {b[k]!r}")
     return out
+
+
+def _same_path(a: Any, b: Any) -> bool:
+    """Two strings that name one path as written (``./data/x/`` and ``data/x``, ``~/d`` and
+    the home folder's ``d``). Relative paths stay relative: the folder a run starts from is
+    not known here. Strings that are not paths are unchanged by this and compare as before."""
+    if not (isinstance(a, str) and isinstance(b, str) and a and b):
+        return False
+    norm = lambda p: os.path.normpath(os.path.expanduser(p))  # noqa: E731
+    return norm(a) == norm(b)
 
 
 _MISSING = object()

@@ -46,6 +46,15 @@ def test_a_field_added_since_a_checkpoint_is_no_difference_at_its_default():
     ]  # fmt: skip
     assert config_diff(old, {"tokenizer": {"num_codes": 64, "position_weight": 0.0}},
                        defaults=defaults) == ["tokenizer.num_codes: checkpoint 32, this run 64"]  # fmt: skip
+    # one path written two ways is the same path; another path, or a non-path string, differs
+    runs = {"motions": {"source": "./data/synth10k/"}, "lm_train": {"init": "scratch"}}
+    assert config_diff(runs, {"motions": {"source": "data/synth10k"},
+                              "lm_train": {"init": "scratch"}}) == []  # fmt: skip
+    assert config_diff(runs, {"motions": {"source": "data/synth20k"},
+                              "lm_train": {"init": "smollm2"}}) == [
+        "lm_train.init: checkpoint 'scratch', this run 'smollm2'",
+        "motions.source: checkpoint './data/synth10k/', this run 'data/synth20k'",
+    ]  # fmt: skip
     # without defaults every missing field counts
     assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 0.0}}) == [
         "tokenizer.position_weight (only in this run)"
