@@ -331,6 +331,10 @@ def test_a_restored_optimizer_state_replaces_the_fresh_one_only_where_it_fits():
     printed: list[str] = []
     hook = ppo._OptimizerHook(flat(saved), printed.append)
     strip = hook.wrap(lambda tree: tree, ppo_train.TrainingState)
+    # a Brax that never passes its epochs through the hook: said once, after the first epoch
+    unused = ppo._OptimizerHook(flat(saved), printed.append)
+    assert "never handed to Brax: Adam restarted" in unused.missed() and unused.missed() is None
+    assert "could not be read" in ppo._OptimizerHook(None, printed.append).missed()
     (got, env) = strip((ts, "env"))
     assert env == "env" and int(_adam(got.optimizer_state).count[0]) == 7
     np.testing.assert_array_equal(np.asarray(_adam(got.optimizer_state).mu["w"]), 7.0)
@@ -340,6 +344,7 @@ def test_a_restored_optimizer_state_replaces_the_fresh_one_only_where_it_fits():
     assert strip((ts, "env"))[0] is ts and not printed  # the first epoch only
     assert hook.latest(64) is None  # no epoch output yet
     strip((got, "env", {}))
+    assert hook.missed() is None  # swapped in, and read back
     leaves, info = hook.latest(64)
     assert int(leaves["000"]) == 7 and info["shapes"][1] == [3] and hook.latest(32) is None
     other = ppo._OptimizerHook(flat(opt.init({"w": jnp.ones((4,))})), printed.append)

@@ -774,6 +774,21 @@ class _OptimizerHook:
 
         return hook
 
+    def missed(self) -> str | None:
+        """After an epoch of Brax's loop: what this hook failed to do, once (the Brax installed
+        does not pass its epochs through ``_strip_weak_type`` as 0.14.2 does), else None."""
+        if getattr(self, "_warned", False):
+            return None
+        what = None
+        if self.pending is not None:
+            what = "the checkpoint's optimizer state was never handed to Brax: Adam restarted"
+        elif self._last is None:
+            what = "the optimizer state could not be read: checkpoints resume with a fresh Adam"
+        if what is None:
+            return None
+        self._warned = True
+        return f"{what} (this Brax's PPO does not pass its epochs through _strip_weak_type)"
+
     def _swap(self, ts):
         restored, self.pending = self.pending, None
         fresh, treedef = jax.tree_util.tree_flatten_with_path(ts.optimizer_state)
@@ -1011,6 +1026,8 @@ def train_controller(
         opt = hook.latest(int(step))
         step = done + int(step)
         if step > done:
+            if strip is not None and (note := hook.missed()):
+                print_fn(note)
             tree, extra = _params_tree(params), {"env_steps": step, "layout": layout}
             if opt is not None:
                 tree["optimizer"], extra["optimizer"] = opt
