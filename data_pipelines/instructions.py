@@ -326,6 +326,12 @@ class PackedBatches:
         # text; tracks add 3 ids a step to 5
         p = int(data.info["num_parts"])
         self.max_steps = max_steps or max(1, (self.seq_len - 96) // (2 * p + 3))
+        # and no longer than a <Time> token can say (600 frames, 30 s): a longer crop's duration
+        # has no token, and tokenizing it would stop training
+        fpt = int(data.frames_per_token)
+        min_fps = min((float(r["fps"]) for r in data.index), default=20.0)
+        longest = min(self.vocab.max_frames, int(self.vocab.max_deciseconds / 10 * min_fps))
+        self.max_steps = min(self.max_steps, max(1, longest // fpt))
         self.dropped = 0
 
     def example(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str]:
@@ -339,7 +345,11 @@ class PackedBatches:
             dropped = bool(self.caption_drop and rng.random() < self.caption_drop)
             if dropped:
                 clip = tasks.dataclasses.replace(clip, captions=())
-            remake = self.caption_crop in ("start", "fit") and start > 0
+            # "start": a crop that does not begin at step 0; "fit": any crop (from step 0 too:
+            # the whole clip may fit the context)
+            remake = (self.caption_crop == "start" and start > 0) or (
+                self.caption_crop == "fit" and clip.steps < full.steps
+            )
             before = rng.bit_generator.state if remake else None
             ex = tasks.sample_example(clip, rng, self.mixture)
             if remake and _reads_caption(ex):
@@ -367,7 +377,10 @@ class PackedBatches:
         raise ValueError(f"instruction batches: examples keep exceeding seq_len {self.seq_len}")
 
     def _fits(self, ex: tasks.Example) -> bool:
-        prompt, answer = tasks.tokenize_example(ex, self.vocab, self.text)
+        try:  # a whole clip's duration may have no <Time> token (over 600 frames or 30 s)
+            prompt, answer = tasks.tokenize_example(ex, self.vocab, self.text)
+        except ValueError:
+            return False
         return len(prompt) + len(answer) <= self.seq_len + 1
 
     def batch(self, step: int) -> dict[str, np.ndarray]:

@@ -170,10 +170,13 @@ def _add_lm_parser(sub) -> None:
     ev.add_argument("--workdir", required=True)
     ev.add_argument("--tokens", required=True)
     ev.add_argument("--split", default="test")
-    ev.add_argument("--split-key", default="split_random")
+    ev.add_argument("--split-key", default=None,
+                    help="the split key (default: the model's lm_train.split_key); clips the "
+                         "model trained on are refused")  # fmt: skip
     ev.add_argument("--batches", type=int, default=8)
     ev.add_argument("--batch-size", type=int, default=8)
-    ev.add_argument("--seq-len", type=int, default=512)
+    ev.add_argument("--seq-len", type=int, default=None,
+                    help="held-out rows' length (default: the model's lm_train.seq_len)")  # fmt: skip
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument(
         "--gains",

@@ -231,8 +231,10 @@ class LMTrainConfig:
       2026-12-20 did (RESULTS.md, "Captioned examples from the clip's start"). "fit" makes
       those examples from the whole clip when it fits ``seq_len`` (the context is sized for
       the longest subtask, so "start" still cuts a long clip's later caption clauses away),
-      from its first steps otherwise. Held-out batches follow the same rule
-      (:class:`data_pipelines.instructions.PackedBatches`).
+      from its first steps otherwise (before 2026-12-21, "fit" kept the crop whenever its
+      random start was step 0, without trying the whole clip). Held-out batches follow the
+      same rule (:class:`data_pipelines.instructions.PackedBatches`). Crops are never longer
+      than a ``<Time>`` token can say (150 steps of 4 frames at 20 fps).
     packing: "carry" (the default) opens a batch's next row with the example that did not fit
       the row before; "drop" discards it, as runs made before 2026-12-21 did, which
       under-samples long examples (:class:`data_pipelines.instructions.PackedBatches`).

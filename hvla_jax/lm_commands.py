@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 import numpy as np
 
@@ -99,11 +100,24 @@ def eval(args: argparse.Namespace) -> int:  # noqa: A001 - the subcommand's name
     names = gain_subtasks(args.gains)  # before any loading: a misspelt name costs nothing
     if names and args.gain_clips < 2:
         raise ValueError(f"--gain-clips {args.gain_clips}: a prompt swap needs at least 2 clips")
+    from hvla_jax.checkpoint import load_config_json
+
     lm = load_lm(args.workdir)
+    trained = load_config_json(args.workdir).get("lm_train", {})
+    trained_key = trained.get("split_key", "split_random")
+    # by default the held-out split of the key the model was trained with, at its context
+    args.split_key = args.split_key or trained_key
+    args.seq_len = args.seq_len or int(trained.get("seq_len", 512))
     data = TokenDataset(args.tokens)
     idx = data.indices(args.split, split_key=args.split_key)
     if not idx:
         raise ValueError(f"--tokens {args.tokens}: no clips in split {args.split_key}={args.split}")
+    # (which data the model trained on is not recorded: a warning, for data of the same layout)
+    seen = set(idx) & set(data.indices("train", split_key=trained_key))
+    if seen:
+        print(f"warning: --split {args.split} --split-key {args.split_key}: {len(seen)} of its "
+              f"{len(idx)} clips are in {trained_key}=train, the split this model trained on; "
+              "if it trained on these data, the figures are not held-out", file=sys.stderr)  # fmt: skip
     pb = PackedBatches(data, idx, vocab=lm.vocab, text=lm.text, seq_len=args.seq_len,
                        batch_size=args.batch_size, seed=args.seed,
                        caption_crop=args.caption_crop, packing=args.packing)  # fmt: skip

@@ -99,6 +99,9 @@ def test_lm_eval_reports_gains_and_rejects_unknown_subtasks(shipped_lm_and_clips
     g = rep["prompt_gain"]["time_to_motion/frames"]
     assert g["examples"] == 8 and np.isfinite(g["gain"]) and np.isfinite(rep["loss"])
     assert rep["caption_crop"] == "random"
+    # the split named is the one the model trained on: said (the model's key by default)
+    assert rep["split_key"] == "split_random"
+    assert "split_random=train, the split this model trained on" in capsys.readouterr().err
     # held-out batches cropped as a start-crop run trains: the same examples, other windows
     start = str(tmp_path / "start.json")
     assert main([*args, "--gains", "none", "--caption-crop", "start", "--out", start]) == 0

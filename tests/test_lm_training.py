@@ -74,11 +74,14 @@ def _eval_batches(token_data, lm):
     return [{k: jnp.asarray(v) for k, v in pb.batch(i).items()} for i in range(2)]
 
 
-def test_killed_run_resumes_to_the_same_state(trained, token_data, tmp_path):
+def test_killed_run_resumes_to_the_same_state(trained, token_data, tmp_path, capsys):
     workdir, state, _ = trained
     other = str(tmp_path / "resumed")
     runner.train(get_config(), token_data, other, progress=False, tensorboard=False, stop_at=17)
+    capsys.readouterr()
     resumed, _ = runner.train(get_config(), token_data, other, progress=False, tensorboard=False)
+    # it resumed (training is deterministic: a run from step 0 would end in the same state)
+    assert "resumed from step" in capsys.readouterr().out
     assert int(resumed.step) == int(state.step)
     for a, b in zip(jax.tree.leaves(resumed.params), jax.tree.leaves(state.params), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -94,6 +97,12 @@ def test_resume_refuses_another_config(trained, token_data):
     with pytest.raises(CheckpointError, match="start_weight"):
         runner.train(dataclasses.replace(cfg, lm_train=weighted), token_data, workdir,
                      progress=False, tensorboard=False)  # fmt: skip
+    # Adam's betas and the clip change the optimizer a resumed run continues
+    for field in ("b1", "b2", "grad_clip"):
+        other = dataclasses.replace(get_config().lm_train, **{field: 0.5})
+        with pytest.raises(CheckpointError, match=f"lm_train.{field}"):
+            runner.train(dataclasses.replace(cfg, lm_train=other), token_data, workdir,
+                         progress=False, tensorboard=False)  # fmt: skip
 
 
 def test_a_run_from_before_caption_crop_and_packing_resumes_as_it_was_made(
@@ -468,4 +477,5 @@ def test_t2m_markdown_puts_the_tokenizer_round_trip_beside_real_motion():
     assert lines[2].startswith("| real |")
     assert lines[3].startswith("| real, parts's tokenizer round trip | 0.500")
     assert lines[4].startswith("| parts | 1.000")
+    assert "FID, halves" in lines[0]
     assert not any(ln.startswith("| reconstructed") for ln in lines)

@@ -198,14 +198,14 @@ def test_mixture_validation():
     assert names == {"motion_to_time/frames", "motion_to_time/seconds"}
 
 
-def _write_token_dataset(path, text, n=12):
+def _write_token_dataset(path, text, n=12, steps_of=None):
     from data_pipelines.instructions import FORMAT_VERSION
 
     os.makedirs(path, exist_ok=True)
     rng = np.random.default_rng(0)
     rows, toks, trs, off = [], [], [], 0
     for i in range(n):
-        steps = int(rng.integers(3, 30))
+        steps = int(rng.integers(3, 30)) if steps_of is None else int(steps_of[i])
         clip = _clip(steps=steps, captions=(CAPTION,) if i % 2 else (), seed=i)
         toks.append(clip.tokens.astype(np.int16))
         trs.append(np.moveaxis(clip.tracks, 0, 1))
@@ -403,6 +403,43 @@ def test_caption_crop_fit_keeps_whole_clips_that_fit_the_context(tmp_path, text)
     # examples without a caption are cropped as before, draw for draw
     uncaptioned = (("motion_to_time", 1.0), ("state_to_motion", 1.0))
     assert answers(256, "fit", uncaptioned) == answers(256, "random", uncaptioned)
+
+
+def test_caption_crop_fit_takes_the_whole_clip_when_the_crop_starts_at_step_0(tmp_path, text):
+    # a clip of 23 steps against crops of 22: the random start is 0 in half of the draws, and
+    # those kept the crop instead of trying the whole clip
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text, n=2, steps_of=[23, 23])
+    data = TokenDataset(str(tmp_path / "tok"))
+    vocab = data.vocabulary()
+    (i,) = data.indices("train", captioned_only=True)
+    pb = PackedBatches(data, [i], vocab=vocab, text=data.text, seq_len=384, batch_size=1,
+                       mixture=(("caption_to_motion", 1.0),), caption_crop="fit")  # fmt: skip
+    assert pb.max_steps == 22
+    for k in range(24):
+        prompt, answer, _ = pb.example(np.random.default_rng([3, k]))
+        ids = list(np.concatenate([prompt, answer]))
+        lo, hi = ids.index(vocab.open("Motion")), ids.index(vocab.close("Motion"))
+        assert (hi - lo - 1) // 5 == 23, k
+
+
+def test_long_clips_crop_to_what_a_time_token_can_say(tmp_path, text):
+    # a <Time> token says at most 600 frames (150 steps of 4): a longer crop, or a long
+    # whole clip tried by "fit", stopped training with "time: ... is outside [0, 600]"
+    from data_pipelines.instructions import PackedBatches, TokenDataset
+
+    _write_token_dataset(tmp_path / "tok", text, n=2, steps_of=[200, 200])
+    data = TokenDataset(str(tmp_path / "tok"))
+    vocab = data.vocabulary()
+    (i,) = data.indices("train", captioned_only=True)
+    for crop, seq_len in (("fit", 1100), ("start", 2200), ("random", 2200)):
+        pb = PackedBatches(data, [i], vocab=vocab, text=data.text, seq_len=seq_len,
+                           batch_size=1, caption_crop=crop,
+                           mixture=(("caption_time_to_motion", 1.0),))  # fmt: skip
+        assert pb.max_steps <= 150
+        b = pb.batch(0)
+        assert b["loss_mask"].sum() > 0, crop
 
 
 def test_caption_blank_empties_some_captions_and_keeps_the_answers(tmp_path, text):
