@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 from hvla_jax.commands import check_sampling_args
 
@@ -80,6 +81,21 @@ def load_held_out(args: argparse.Namespace):
     return held, idx
 
 
+def _warn_if_evaluator_trained_on(args: argparse.Namespace, evaluator, idx) -> None:
+    """Warn when held-out clips are in the evaluator's training split of ``--data`` (which data
+    the evaluator trained on is not recorded, so this is a warning, not an error)."""
+    from data_pipelines.dataset import MotionDataset
+
+    ecfg = evaluator.cfg
+    split, key = getattr(ecfg, "split", "train"), getattr(ecfg, "split_key", "split_random")
+    seen = set(idx) & set(MotionDataset(args.data).indices(split, key))
+    if seen:
+        print(f"warning: {len(seen)} of the {len(idx)} clips of --split {args.split} "
+              f"--split-key {args.split_key} are in {key}={split}, the split the evaluator "
+              f"trained on; if it trained on {args.data}, its figures are not held-out",
+              file=sys.stderr)  # fmt: skip
+
+
 def t2m(args: argparse.Namespace) -> int:
 
     from hvla_jax.eval import t2m_tables
@@ -97,6 +113,11 @@ def t2m(args: argparse.Namespace) -> int:
                          "motions a caption")  # fmt: skip
     evaluator = load_evaluator(args.evaluator)
     held, idx = load_held_out(args)
+    if abs(float(held.fps) - float(evaluator.fps)) > 1e-6:
+        raise ValueError(f"--data {args.data}: clips at {held.fps} fps, but the evaluator "
+                         f"{args.evaluator} was trained at {evaluator.fps} fps; resample the "
+                         "data first")  # fmt: skip
+    _warn_if_evaluator_trained_on(args, evaluator, idx)
     models = load_models(args.model)
     results = t2m_tables.run_tables(
         models, evaluator, held, tiers=tiers, repeats=args.repeats, batch=args.batch,

@@ -86,6 +86,22 @@ def test_fid_noise_floor_is_small_but_positive_for_one_distribution():
     x = np.random.default_rng(4).normal(size=(400, 4))
     floor = t2m.fid_noise_floor(x, repeats=10)
     assert 0 < floor.mean < 0.2 and floor.n == 10
+    # the floor is of N/2 against N/2: a perfect generator's FID of N against N sits near
+    # half of it, so a FID of N against N is compared with the halves FID, not the floor
+    rng = np.random.default_rng(5)
+    perfect = [rng.normal(size=x.shape) for _ in range(10)]  # another draw of the same law
+    full = np.mean([t2m.fid(x, g) for g in perfect])
+    assert full < 0.7 * floor.mean
+    halves = t2m.fid_noise_floor(x, gen=perfect, repeats=10)
+    assert abs(halves.mean - floor.mean) < 3 * max(halves.ci95, floor.ci95)
+    # the same halves with and without gen: gen = the real rows gives the floor exactly
+    assert t2m.fid_noise_floor(x, gen=x, repeats=10).mean == floor.mean
+    shifted = t2m.fid_noise_floor(x, gen=x + 0.5, repeats=10)
+    assert shifted.mean > floor.mean + 4 * 0.25 * 0.9  # 4 dims x 0.5^2, less sampling slack
+    with pytest.raises(ValueError, match="gen: 3 arrays for 10 repeats"):
+        t2m.fid_noise_floor(x, gen=perfect[:3], repeats=10)
+    with pytest.raises(ValueError, match=r"gen: each array must have emb's shape \[400, 4\]"):
+        t2m.fid_noise_floor(x, gen=x[:10], repeats=10)
 
 
 # ---------------------------------------------------------------------------- repeats and CIs
@@ -279,6 +295,52 @@ def test_completion_mpjpe_reads_only_the_completed_parts(walk):
         t2m.completion_mpjpe([gen], [walk], "tail")
     with pytest.raises(ValueError, match="differ in length"):
         t2m.completion_mpjpe([gen[:40]], [walk], "legs")
+
+
+def test_the_tiers_score_a_completed_torso_with_its_trajectory(walk):
+    # the torso's tokens carry the root trajectory: scored root-relative, a torso that walks
+    # 1 m off course (and whose pelvis is 0 by construction) looked 1/3 better than it was
+    from hvla_jax.eval import t2m_tables
+
+    held = t2m_tables.HeldOut([walk, walk], ["a", "b"], 20.0)
+    drift = walk.copy()
+    drift[:, :, 0] += np.linspace(0.0, 1.0, len(walk))[:, None]  # the whole body drifts 1 m
+    spine = walk.copy()
+    torso = list(skeleton.PART_JOINTS[skeleton.PART_NAMES.index("torso")])
+    spine[:, [j for j in torso if j != skeleton.ROOT], 2] += 0.03  # spine and head 30 mm off
+    torso_err = t2m_tables.conditional_metric(
+        "A", [drift, spine], [{"part": "torso"}, {"part": "torso"}], held
+    )["completion_mpjpe_mm"]
+    want = (500.0 + 30.0 * (len(torso) - 1) / len(torso)) / 2  # the drift's mean, the spine's
+    assert torso_err == pytest.approx(want, rel=1e-6)
+    # a limb is still scored relative to the root: the drift alone costs it nothing
+    one = t2m_tables.HeldOut([walk], ["a"], 20.0)
+    arm = t2m_tables.conditional_metric("A", [drift], [{"part": "left arm"}], one)
+    assert arm["completion_mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_t2m_warns_when_held_out_clips_are_evaluator_training_clips(tmp_path, capsys):
+    import argparse
+    import types
+
+    from hvla_jax import eval_commands
+    from hvla_jax.cli import main
+
+    ds = str(tmp_path / "ds")
+    assert main(["data", "synth", "--num-clips", "24", "--seed", "1", "--out", ds,
+                 "--workers", "1"]) == 0  # fmt: skip
+    from data_pipelines.dataset import MotionDataset
+
+    data = MotionDataset(ds)
+    test, train = data.indices("test", "split_random"), data.indices("train", "split_random")
+    ev = types.SimpleNamespace(cfg=types.SimpleNamespace(split="train", split_key="split_random"))
+    args = argparse.Namespace(data=ds, split="test", split_key="split_random")
+    capsys.readouterr()
+    eval_commands._warn_if_evaluator_trained_on(args, ev, test)
+    assert capsys.readouterr().err == ""
+    args.split = "train"
+    eval_commands._warn_if_evaluator_trained_on(args, ev, train[:5])
+    assert "5 of the 5 clips of --split train" in capsys.readouterr().err
 
 
 def test_a_clip_shorter_than_two_frames_is_refused_by_name(walk):

@@ -235,16 +235,33 @@ def multimodality(emb, *, num_pairs: int = MULTIMODALITY_PAIRS, rng=0) -> float:
     return float(np.linalg.norm(e[rows, a] - e[rows, b], axis=-1).mean())
 
 
-def fid_noise_floor(emb, *, repeats: int = REPEATS, rng=0) -> Estimate:
+def fid_noise_floor(emb, *, gen=None, repeats: int = REPEATS, rng=0) -> Estimate:
     """FID between two random disjoint halves of one real set [N, D]: the value a perfect
-    generator of N/2 samples would score against N/2 real ones (finite-sample bias)."""
+    generator of N/2 samples would score against N/2 real ones (finite-sample bias).
+
+    FID's bias falls with the sample size, so this floor (N/2 against N/2) is about twice the
+    one that applies to an FID of N samples against N. Compare it with ``gen`` given: the same
+    halves, but the second one's rows taken from ``gen`` (one [N, D] array per repeat, or one
+    for all; row i generated for the caption of real row i): the FID of the generations for one
+    half's captions against the real motion of the other half, at the floor's sample size. The
+    same ``rng`` gives the same halves with and without ``gen`` (a paired comparison)."""
     e = _embeddings(emb, "emb", 4)
+    gens = None
+    if gen is not None:
+        gens = [gen] * repeats if np.ndim(gen) == 2 else list(gen)
+        if len(gens) != repeats:
+            raise ValueError(f"gen: {len(gens)} arrays for {repeats} repeats")
+        gens = [_embeddings(g, f"gen[{i}]", 4) for i, g in enumerate(gens)]
+        if any(g.shape != e.shape for g in gens):
+            raise ValueError(f"gen: each array must have emb's shape {list(e.shape)} (one "
+                             "generation per real row)")  # fmt: skip
     r = _rng(rng)
     vals = []
-    for _ in range(repeats):
+    for k in range(repeats):
         p = r.permutation(e.shape[0])
         h = e.shape[0] // 2
-        vals.append(fid(e[p[:h]], e[p[h : 2 * h]]))
+        other = e if gens is None else gens[k]
+        vals.append(fid(e[p[:h]], other[p[h : 2 * h]]))
     return confidence_interval(vals)
 
 

@@ -142,10 +142,14 @@ def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held
         # generated lengths come in whole tokens: even an exact answer to 37 frames is 36 or 40
         return {"duration_error_frames": float(err.frames.mean())}
     if tier.endswith("A"):
+        # limbs relative to the root; the torso, whose tokens carry the root trajectory (and
+        # whose joints include the pelvis, 0 by construction root-relative), in global
+        # coordinates: completing it means completing where the body goes
         errs = []
         for g, c, real in zip(gen, conds, held.joints, strict=True):
             n = min(len(g), len(real))
-            errs.append(t2m.completion_mpjpe([g[:n]], [real[:n]], c["part"], root_relative=True)[0])
+            rel = c["part"] != "torso"
+            errs.append(t2m.completion_mpjpe([g[:n]], [real[:n]], c["part"], root_relative=rel)[0])
         return {"completion_mpjpe_mm": float(np.mean(errs))}
     if "S" in tier:
         poses, frames, ok = [], [], []
@@ -189,6 +193,7 @@ def run_tables(
     results["real"]["D"]["fid_noise_floor"] = t2m.fid_noise_floor(
         real_emb, repeats=repeats
     ).as_dict()
+    results["real"]["D"]["fid_halves"] = results["real"]["D"]["fid_noise_floor"]
     results["reconstructed"] = {}
     seen_tokenizers = set()
     for name, (lm, tok) in models.items():
@@ -197,8 +202,12 @@ def run_tables(
         if tok_id not in seen_tokenizers:
             seen_tokenizers.add(tok_id)
             rec = [api.decode(tok, t) for t in clip_tokens]
-            est = t2m.evaluate_t2m(text_emb, evaluator.embed_motion(rec), real_emb, repeats=repeats)
-            results["reconstructed"][name] = {"D": _as_dict(est)}
+            rec_emb = evaluator.embed_motion(rec)
+            est = _as_dict(t2m.evaluate_t2m(text_emb, rec_emb, real_emb, repeats=repeats))
+            est["fid_halves"] = t2m.fid_noise_floor(
+                real_emb, gen=rec_emb, repeats=repeats
+            ).as_dict()
+            results["reconstructed"][name] = {"D": est}
         results[name] = {}
         for tier in tiers:
             if tier.endswith("A") and lm.vocab.num_parts != skeleton.NUM_PARTS:
@@ -218,6 +227,8 @@ def run_tables(
                 progress(f"{name} {tier}: repeat {r + 1}/{repeats}")
             est = t2m.evaluate_t2m(text_emb, gens, real_emb, repeats=repeats, mm_emb=mm or None)
             row = _as_dict(est)
+            # at the noise floor's sample size (N/2 against N/2, the floor's own halves)
+            row["fid_halves"] = t2m.fid_noise_floor(real_emb, gen=gens, repeats=repeats).as_dict()
             if cond_metrics and cond_metrics[0]:
                 row.update(_as_dict(t2m.summarize(cond_metrics)))
             results[name][tier] = row
@@ -252,8 +263,8 @@ def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
         v = row[key]
         return f"{v['mean']:.3f} ± {v['ci95']:.3f}"
 
-    lines = ["| model | FID ↓ | Diversity → | R-precision top-1 ↑ | top-2 | top-3 | MM-Dist ↓ | MultiModality ↑ |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    lines = ["| model | FID ↓ | FID, halves ↓ | Diversity → | R-precision top-1 ↑ | top-2 | top-3 | MM-Dist ↓ | MultiModality ↑ |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
     named = [(n, rows) for n, rows in results.items() if n != "reconstructed"]
     rec = [(f"real, {n}'s tokenizer round trip", rows)
            for n, rows in results.get("reconstructed", {}).items()]  # fmt: skip
@@ -261,13 +272,17 @@ def to_markdown(results: dict, *, tiers: Sequence[str]) -> str:
         if "D" not in rows:
             continue
         r = rows["D"]
-        lines.append(f"| {name} | {cell(r, 'fid')} | {cell(r, 'diversity')} | {cell(r, 'r_precision_top1')} | "
+        lines.append(f"| {name} | {cell(r, 'fid')} | {cell(r, 'fid_halves')} | {cell(r, 'diversity')} | {cell(r, 'r_precision_top1')} | "
                      f"{cell(r, 'r_precision_top2')} | {cell(r, 'r_precision_top3')} | {cell(r, 'mm_dist')} | "
                      f"{cell(r, 'multimodality')} |")  # fmt: skip
     if "fid_noise_floor" in results.get("real", {}).get("D", {}):
         nf = results["real"]["D"]["fid_noise_floor"]
         lines.append(f"\nReal data's FID noise floor (one half of the held-out set against the other): "
-                     f"{nf['mean']:.4f} ± {nf['ci95']:.4f}.")  # fmt: skip
+                     f"{nf['mean']:.4f} ± {nf['ci95']:.4f}. It is the real row's \"FID, halves\": "
+                     "compare it with the other rows' \"FID, halves\" (the generations for one "
+                     "half's captions against the real motion of the other half, the same "
+                     "sample size), not with \"FID\" (all against all, about half the "
+                     "floor's finite-sample bias).")  # fmt: skip
     extra = [t for t in tiers if t != "D"]
     if extra:
         lines += ["", "| model | tier | FID ↓ | R-precision top-3 ↑ | condition error |",
