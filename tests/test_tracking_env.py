@@ -152,6 +152,40 @@ def test_policy_observes_its_pelvis_velocity_only_when_asked(rollout, env):
     assert np.abs(held).max() > 0  # it moves
 
 
+def test_critic_sees_clean_proprioception_beside_the_noisy_copy(rollout, env):
+    sizes = {on: te.observation_sizes(ppo.env_config(ppo.EnvConfig(critic_clean_proprio=on)))
+             for on in (True, False)}  # fmt: skip
+    assert sizes[True]["privileged_state"] == sizes[False]["privileged_state"] + 2 * g1.NU + 6
+    assert sizes[True]["state"] == sizes[False]["state"]
+    state = rollout[-1]
+    priv = np.asarray(state.obs["privileged_state"])
+    assert priv.shape[-1] == te.observation_sizes(env._config)["privileged_state"]
+    clean_pos = priv[:, -(2 * g1.NU + 6) : -(g1.NU + 6)]
+    clean_vel = priv[:, -(g1.NU + 6) : -6]
+    qpos, qvel = np.asarray(state.data.qpos), np.asarray(state.data.qvel)
+    np.testing.assert_allclose(clean_pos, qpos[:, 7:] - np.asarray(env._default_pose), atol=1e-6)
+    np.testing.assert_allclose(clean_vel, qvel[:, 6:], atol=1e-5)
+    np.testing.assert_allclose(priv[:, -3:], qvel[:, 3:6], atol=1e-5)  # gyro
+    noisy_vel = np.asarray(state.obs["state"])[:, g1.NU : 2 * g1.NU]
+    scale = env._config.noise_config.scales.joint_vel
+    assert 0 < np.abs(noisy_vel - clean_vel).max() <= scale + 1e-5
+
+
+def test_pushes_come_within_episodes_shorter_than_one_interval(env, wrapped_step):
+    # the push counter started at 0 on every reset, so a push needed one whole interval (5-10
+    # s then) of one episode: episodes of these clips (2-4 s) were never pushed
+    lo, hi = env._config.push_config.interval_range
+    assert (lo, hi) == (1.0, 3.0)
+    info = wrapped_step[0].info
+    n = np.asarray(info["push_interval_steps"])
+    assert ((n >= round(lo / env.dt)) & (n <= round(hi / env.dt))).all()
+    first = jax.jit(jax.vmap(lambda k: env.reset(k).info))(jax.random.split(jax.random.key(2), 64))
+    n, k = np.asarray(first["push_interval_steps"]), np.asarray(first["push_step"])
+    assert ((0 <= k) & (k < n)).all()
+    wait = n - k  # the step of the first push: push_step + wait is a multiple of n
+    assert wait.min() <= 10 and (wait < 98).mean() > 0.5  # within the 98-step clip, mostly
+
+
 def test_reference_state_initialisation(rollout, reference_set):
     """reset puts the robot on its sampled clip's frame (joint noise aside)."""
     s = rollout[0]

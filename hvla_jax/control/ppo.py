@@ -91,6 +91,11 @@ class EnvConfig:
     lookahead: tuple = (1, 2, 5, 10)
     noise_level: float = 1.0  # observation noise (0: none)
     push: bool = True
+    # seconds between pushes, drawn per episode (runs made before this field: 5-10 s, which
+    # episodes of these clips' length never reached)
+    push_interval: tuple = (1.0, 3.0)
+    # noiseless proprioception in the critic's privileged_state (runs made before: none)
+    critic_clean_proprio: bool = True
     domain_randomization: bool = True
     min_pelvis_height: float = 0.3
     max_keypoint_error: float = 0.3
@@ -217,13 +222,15 @@ def as_config(cfg_or_dict: ControllerConfig | Mapping[str, Any]) -> ControllerCo
 
 
 # What a run made before these env fields existed was trained with.
-LEGACY_ENV = {"action_scale_mode": "uniform", "linvel_obs": False}
+LEGACY_ENV = {"action_scale_mode": "uniform", "linvel_obs": False, "push_interval": [5.0, 10.0],
+              "critic_clean_proprio": False}  # fmt: skip
 
 
 def read_config(workdir: str) -> ControllerConfig:
     """The ControllerConfig a work (or exported) directory was trained with (its config.json).
     A config written before ``env.action_mode`` existed was around the standing pose; one
-    written before ``env.action_scale_mode`` / ``env.linvel_obs`` had :data:`LEGACY_ENV`."""
+    written before ``env.action_scale_mode``, ``env.linvel_obs``, ``env.push_interval`` or
+    ``env.critic_clean_proprio`` existed had :data:`LEGACY_ENV`."""
     from hvla_jax.checkpoint import load_config_json
 
     d = load_config_json(workdir)
@@ -251,6 +258,12 @@ def env_config(cfg: EnvConfig, **overrides: Any) -> config_dict.ConfigDict:
     c.lookahead = tuple(int(k) for k in cfg.lookahead)
     c.noise_config.level = float(cfg.noise_level)
     c.push_config.enable = bool(cfg.push)
+    lo, hi = (float(x) for x in cfg.push_interval)
+    if not 0 < lo <= hi:
+        raise ValueError(f"env.push_interval {tuple(cfg.push_interval)}: expected (min, max) "
+                         "seconds with 0 < min <= max")  # fmt: skip
+    c.push_config.interval_range = [lo, hi]
+    c.privileged_clean_proprio = bool(cfg.critic_clean_proprio)
     c.termination.min_pelvis_height = float(cfg.min_pelvis_height)
     c.termination.max_keypoint_error = float(cfg.max_keypoint_error)
     for k, v in overrides.items():

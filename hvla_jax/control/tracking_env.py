@@ -31,7 +31,9 @@ with PD position targets, DeepMimic style.
     and root orientation (6: two columns of the rotation matrix) in the robot's heading frame
     (origin at the robot's pelvis, x along its facing), and the reference joint angles (29).
   privileged_state: state, pelvis linear velocity in the pelvis frame (3), pelvis height (1),
-    the current keypoint errors in the heading frame (45).
+    the current keypoint errors in the heading frame (45), and with
+    ``config.privileged_clean_proprio`` the noiseless joint angles - default (29), joint
+    velocities (29), gravity (3) and pelvis angular velocity (3).
 
   The reference terms of ``state`` are relative to the robot's world pelvis position (height
   included), as in DeepMimic/PHC-style trackers: the policy needs a global root estimate
@@ -45,7 +47,10 @@ with PD position targets, DeepMimic style.
 * Termination: pelvis below ``termination.min_pelvis_height`` (a fall), mean keypoint error
   above ``termination.max_keypoint_error`` (lost track), NaN, or the end of the clip (no more
   reference; no penalty). The end of a clip is a ``done``, not a truncation, as in DeepMimic/PHC.
-* Pushes: every ``push_config.interval_range`` seconds a random horizontal velocity kick.
+* Pushes: every ``push_config.interval_range`` seconds (drawn per episode; 1-3 s, as
+  BeyondMimic's tracking pushes: an episode lasts no longer than its clip) a random horizontal
+  velocity kick. The first one falls at a random point of the first interval, so that episodes
+  shorter than one interval are pushed too.
 * Domain randomisation: :func:`domain_randomize` ``(model, rng) -> (model, in_axes)``, foot-floor
   friction and link masses (pass it, with the batch of keys bound, to
   ``mujoco_playground.wrapper.wrap_for_brax_training`` or Brax PPO's ``randomization_fn``).
@@ -100,6 +105,9 @@ def default_config() -> config_dict.ConfigDict:
         action_scale_mode="uniform",
         # the pelvis linear velocity in the policy's observation
         linvel_obs=True,
+        # the critic's privileged_state also holds noiseless joint angles and velocities,
+        # gravity and gyro (as Playground's G1 tasks give their critic)
+        privileged_clean_proprio=True,
         # Control steps ahead of the current one whose reference frames the policy sees.
         lookahead=(1, 2, 5, 10),
         impl="jax",
@@ -136,7 +144,7 @@ def default_config() -> config_dict.ConfigDict:
         ),
         termination=config_dict.create(min_pelvis_height=0.3, max_keypoint_error=0.3),
         push_config=config_dict.create(
-            enable=True, interval_range=[5.0, 10.0], magnitude_range=[0.1, 1.0]
+            enable=True, interval_range=[1.0, 3.0], magnitude_range=[0.1, 1.0]
         ),
     )
 
@@ -312,11 +320,13 @@ class TrackingEnv(mjx_env.MjxEnv):
         # everything from qpos/qvel, and forward's contact/constraint pipeline would double the
         # compile time of reset (~25 s on a 2-core CPU) for values nothing reads.
         data = mjx.kinematics(self.mjx_model, data)
+        k_push, k_phase = jax.random.split(k_push)
         push_interval = jax.random.uniform(
             k_push,
             minval=cfg.push_config.interval_range[0],
             maxval=cfg.push_config.interval_range[1],
         )
+        push_steps = jnp.maximum(jnp.round(push_interval / self.dt).astype(jnp.int32), 1)
         info = {
             "rng": rng,
             "clip": clip,
@@ -325,8 +335,9 @@ class TrackingEnv(mjx_env.MjxEnv):
             "last_act": jnp.zeros(g1.NU),
             "motor_targets": qpos[g1.ROOT_QPOS :],
             "push": jnp.zeros(2),
-            "push_step": jnp.zeros((), jnp.int32),
-            "push_interval_steps": jnp.round(push_interval / self.dt).astype(jnp.int32),
+            # the first push comes after 1..push_steps steps (uniformly), then every push_steps
+            "push_step": jax.random.randint(k_phase, (), 0, push_steps),
+            "push_interval_steps": push_steps,
         }
         metrics = {f"reward/{k}": jnp.zeros(()) for k in REWARD_TERMS}
         metrics.update(
@@ -493,7 +504,10 @@ class TrackingEnv(mjx_env.MjxEnv):
         state = jnp.concatenate(proprio + [future.reshape(-1)])
         now = self._ref.keypoints[clip, self._frame(info)]
         kp_err = _to_heading(self._robot_keypoints(data) - now, c, s).reshape(-1)
-        privileged = jnp.concatenate([state, linvel, root[2:3], kp_err])
+        privileged = [state, linvel, root[2:3], kp_err]
+        if self._config.privileged_clean_proprio:
+            privileged += [joint_pos, joint_vel, gravity, gyro]
+        privileged = jnp.concatenate(privileged)
         return {"state": state, "privileged_state": privileged}
 
 
@@ -518,4 +532,7 @@ def observation_sizes(config: config_dict.ConfigDict | None = None) -> dict[str,
     k = len(config.lookahead)
     linvel = 3 if config.linvel_obs else 0
     state = 2 * g1.NU + 3 + 3 + linvel + g1.NU + k * (3 * skeleton.NUM_JOINTS + 3 + 6 + g1.NU)
-    return {"state": state, "privileged_state": state + 3 + 1 + 3 * skeleton.NUM_JOINTS}
+    privileged = state + 3 + 1 + 3 * skeleton.NUM_JOINTS
+    if config.privileged_clean_proprio:
+        privileged += 2 * g1.NU + 3 + 3
+    return {"state": state, "privileged_state": privileged}
