@@ -17,6 +17,11 @@ Stages, each timed:
 5. the report in ``--out``: ``index.html`` (the image, the generated motion, the physics
    rollout beside its reference, the metrics, a tracking-error plot) and ``report.json``.
 
+The report shows only files this run wrote (``report.json``'s ``files``); this run's output
+names (:data:`OUTPUTS`) left in ``--out`` by an earlier run are removed first, with a note on
+the console. ``timings_s`` in the report holds the keys of :data:`TIMINGS`, each described
+there (and in the page's timings table); a key is there only when its stage ran.
+
 With a scene, the task's success criterion is applied to the generated motion and to the
 robot's simulated keypoints (mapped back to human scale by the retargeting's trajectory scale,
 since the scene is laid out for the human-scale motion the model speaks).
@@ -35,6 +40,34 @@ from typing import Any
 import numpy as np
 
 from hvla_jax.commands import check_sampling_args
+
+# What this command may write to --out: the media (written only when their stage runs), then
+# the data and the page (always).
+MEDIA = ("image.png", "motion.gif", "rollout.mp4", "tracking_error.png")
+OUTPUTS = (*MEDIA, "motion.npz", "report.json", "index.html")
+
+# report["timings_s"]: what each key covers. The request clock starts as the stages start
+# (after the arguments are checked), at the start of condition_s.
+TIMINGS = {
+    "condition_s": "the condition: the scene rendered or the image read, and saved (~0 without)",
+    "load_s": "reading the model and the motion tokenizer from disk",
+    "image_tokens_s": "a vision model's image encoding to visual tokens, compile included",
+    "generate_s": "without --stream: load_s + image_tokens_s + generating the motion tokens "
+    "and decoding them to joints",
+    "retarget_s": "without --stream: retargeting the whole clip to the G1",
+    "physics_s": "without --stream: loading the controller and the physics rollout",
+    "controller_load_s": "--stream: loading the controller and building the streaming tracker",
+    "stream_start_s": "--stream: the request clock when the stream started (after loading: "
+    "condition_s + load_s + image_tokens_s + controller_load_s and a little bookkeeping)",
+    "first_motion_frame_s": "--stream: request clock at the first motion frame (includes "
+    "stream_start_s; the stream's own share is first_motion_frame_s - stream_start_s)",
+    "first_physics_step_s": "--stream: request clock at the end of the first control step "
+    "(includes stream_start_s)",
+    "stream_total_s": "--stream: the stream alone, from its start to the rollout's end "
+    "(generation, decoding, retargeting and physics; loading excluded)",
+    "stream_real_time_factor": "--stream: motion seconds / stream_total_s (loading excluded)",
+    "render_s": "the media: motion.gif, and with physics rollout.mp4 and tracking_error.png",
+}
 
 
 def add_run_parser(sub) -> None:
@@ -150,10 +183,16 @@ def is_vision_dir(workdir: str) -> bool:
     return model_kind(workdir) == "vision"
 
 
-def _load(args, image):
-    """(model, tokenizer, model kind, decoding context, token steps or None)."""
+def _load(args, image, times: dict | None = None):
+    """(model, tokenizer, model kind, decoding context, token steps or None). ``times`` gets
+    ``load_s`` (model and tokenizer read) and, for a vision model, ``image_tokens_s`` (the
+    image encoded, waited for)."""
+    import jax
+
     from hvla_jax.lm import conditions as C
 
+    times = {} if times is None else times
+    t = time.perf_counter()
     vision = is_vision_dir(args.model)
     if image is not None and not vision:
         raise ValueError(
@@ -168,6 +207,7 @@ def _load(args, image):
         from hvla_jax.lm_commands import _load_pair
 
         lm, tok = _load_pair(argparse.Namespace(workdir=args.model, tokenizer=args.tokenizer))
+    times["load_s"] = time.perf_counter() - t
     steps = None
     if args.time:
         seconds, frames = C.parse_duration(args.time)
@@ -175,12 +215,14 @@ def _load(args, image):
         steps = max(1, -(-n // tok.frames_per_token))
     context = None
     if vision:
+        t = time.perf_counter()
         img = image
         if img is None:
             from hvla_jax.vision.runner import blank_images
 
             img = blank_images(1, lm.vcfg.image_size)[0]
-        context = lm.visual_tokens(img[None])
+        context = jax.block_until_ready(lm.visual_tokens(img[None]))
+        times["image_tokens_s"] = time.perf_counter() - t
     return lm, tok, ("vision" if vision else "text"), context, steps
 
 
@@ -190,12 +232,13 @@ def _sampling(args, steps) -> dict:
                 guidance=args.guidance, guidance_steps=args.guidance_steps)  # fmt: skip
 
 
-def _generate(args, image, rng):
-    """(motion tokens [T', P], joints [T, 15, 3], tokenizer, model kind)."""
+def _generate(args, image, rng, times: dict | None = None):
+    """(motion tokens [T', P], joints [T, 15, 3], tokenizer, model kind); ``times`` as
+    :func:`_load`'s."""
     from hvla_jax.lm import generation
     from hvla_jax.tokenizer import api
 
-    lm, tok, kind, context, steps = _load(args, image)
+    lm, tok, kind, context, steps = _load(args, image, times)
     (answer,) = generation.generate_answers(
         lm, [generation.caption_prompt(args.text)], rng, kind="motion", context=context,
         **_sampling(args, steps),
@@ -204,11 +247,17 @@ def _generate(args, image, rng):
     return tokens, api.decode(tok, tokens), tok, kind
 
 
-def _stream(args, image, rng, times: dict):
+def _stream(args, image, rng, times: dict, start: float | None = None):
     """Generation, retargeting and physics as one stream: token chunks -> frames the decoder
     will not change -> per-frame retargeting -> the controller, which steps as soon as the
     frames it looks ahead at exist. Returns (tokens, joints, tokenizer, kind, retarget
-    summary, trajectory scale, rollout, references, tracking metrics)."""
+    summary, trajectory scale, rollout, references, tracking metrics).
+
+    ``times`` gets the ``--stream`` keys of :data:`TIMINGS`: ``load_s``, ``image_tokens_s``,
+    ``controller_load_s``, then ``first_motion_frame_s`` and ``first_physics_step_s`` on the
+    request clock that started at ``start`` (a ``time.perf_counter()``; default: this call),
+    so they include the loading; ``stream_total_s`` and ``stream_real_time_factor`` cover the
+    stream alone."""
     from hvla_jax.control import evaluate as ev
     from hvla_jax.control import ppo
     from hvla_jax.control import references as R
@@ -216,14 +265,17 @@ def _stream(args, image, rng, times: dict):
     from hvla_jax.lm import generation
     from hvla_jax.robot import retarget
 
-    lm, tok, kind, context, steps = _load(args, image)
+    start = time.perf_counter() if start is None else start
+    lm, tok, kind, context, steps = _load(args, image, times)
     opts = _sampling(args, steps)
     fps = float(tok.fps)
+    t = time.perf_counter()
     cfg = ppo.read_config(args.controller)
     max_frames = opts["max_steps"] * tok.frames_per_token
     standing = R.standing_reference(dt=cfg.env.ctrl_dt)
     env, policy, info = ev.load_for_eval(args.controller, references=standing)
     tracker = StreamingTracker(env, policy, max_frames=max_frames, fps=fps, seed=args.seed)
+    times["controller_load_s"] = time.perf_counter() - t
     token_chunks = []
 
     def tokens_as_they_come():
@@ -233,9 +285,12 @@ def _stream(args, image, rng, times: dict):
             token_chunks.append(c)
             yield c
 
+    # track_stream's times run from its call; the request's from ``start``
+    begun = time.perf_counter() - start
     out = track_stream(generation.stream_joints(tok, tokens_as_they_come()), tracker)
     t = out["times"]
-    times.update(first_motion_frame_s=t["first_frame_s"], first_physics_step_s=t["first_step_s"],
+    times.update(stream_start_s=begun, first_motion_frame_s=begun + t["first_frame_s"],
+                 first_physics_step_s=begun + t["first_step_s"],
                  stream_total_s=t["total_s"])  # fmt: skip
     joints, qpos, err, rollout = out["joints"], out["qpos"], out["error_mm"], out["rollout"]
     refs = tracker.references
@@ -279,9 +334,13 @@ def run(args: argparse.Namespace) -> int:
     if args.stream and args.sim != "mujoco":
         raise ValueError(f"--stream: the streaming tracker runs CPU MuJoCo, not --sim {args.sim}")
     os.makedirs(args.out, exist_ok=True)
+    stale = clear_outputs(args.out)
+    if stale:
+        print(f"--out {args.out}: removed {', '.join(stale)} left by an earlier run")
+    written: list[str] = []  # the files of --out this run wrote, in order
     times: dict[str, float] = {}
     report: dict[str, Any] = {"instruction": args.text, "seed": args.seed}
-    t = time.perf_counter()
+    start = t = time.perf_counter()  # the request clock (TIMINGS)
 
     scene, image = None, None
     if args.scene is not None:
@@ -300,19 +359,21 @@ def run(args: argparse.Namespace) -> int:
         image = load_image(args.image, _image_size(args.model))
     if image is not None:
         _save_png(os.path.join(args.out, "image.png"), image)
+        written.append("image.png")
     times["condition_s"] = time.perf_counter() - t
 
     streamed = None
     if args.stream and args.controller:
-        streamed = _stream(args, image, jax.random.PRNGKey(args.seed), times)
+        streamed = _stream(args, image, jax.random.PRNGKey(args.seed), times, start)
         tokens, joints, tok, kind = streamed[:4]
     else:
         t = time.perf_counter()
-        tokens, joints, tok, kind = _generate(args, image, jax.random.PRNGKey(args.seed))
+        tokens, joints, tok, kind = _generate(args, image, jax.random.PRNGKey(args.seed), times)
         times["generate_s"] = time.perf_counter() - t
     fps = float(tok.fps)
     np.savez(os.path.join(args.out, "motion.npz"), joints=joints, tokens=tokens, fps=fps,
              text=args.text)  # fmt: skip
+    written.append("motion.npz")
     report["motion"] = {"model": kind, "token_steps": int(len(tokens)),
                         "frames": int(len(joints)), "seconds": len(joints) / fps}  # fmt: skip
 
@@ -353,22 +414,40 @@ def run(args: argparse.Namespace) -> int:
         t = time.perf_counter()
         viz.render_clip([joints], os.path.join(args.out, "motion.gif"), fps=fps,
                         titles=[args.text])  # fmt: skip
+        written.append("motion.gif")
         if rollout is not None:
             from hvla_jax.control.rollout import save_rollout_video
 
             save_rollout_video(os.path.join(args.out, "rollout.mp4"), rollout, refs, 0)
+            written.append("rollout.mp4")
             _error_plot(os.path.join(args.out, "tracking_error.png"), rollout, refs)
+            written.append("tracking_error.png")
         times["render_s"] = time.perf_counter() - t
     report["timings_s"] = times
+    report["timings_notes"] = {k: TIMINGS[k] for k in times}
     dev = jax.devices()[0]
     report["device"] = f"{dev.platform}: {dev.device_kind}"
+    report["files"] = [*written, "report.json", "index.html"]
     with open(os.path.join(args.out, "report.json"), "w") as f:
         json.dump(report, f, indent=2)
     with open(os.path.join(args.out, "index.html"), "w") as f:
-        f.write(render_html(report, args.out))
+        f.write(render_html(report, written))
     print(_summary(report))
     print(f"wrote {os.path.join(args.out, 'index.html')} and report.json")
     return 0
+
+
+def clear_outputs(out_dir: str) -> list[str]:
+    """Remove the files of :data:`OUTPUTS` in ``out_dir`` (an earlier run's: a run writes its
+    media only when their stages run, so leftovers would not match this run's report);
+    returns the names removed. Other files are left alone."""
+    removed = []
+    for name in OUTPUTS:
+        path = os.path.join(out_dir, name)
+        if os.path.isfile(path) or os.path.islink(path):
+            os.remove(path)
+            removed.append(name)
+    return removed
 
 
 def to_human_scale(keypoints: np.ndarray, scale: float, human_joints: np.ndarray) -> np.ndarray:
@@ -443,7 +522,7 @@ def _error_plot(path: str, rollout, refs) -> None:
     t = np.arange(n) * refs.dt
     fig, ax = plt.subplots(figsize=(6, 2.6))
     ax.plot(t, err)
-    failed = np.flatnonzero((rollout["fall"][0] | rollout["lost"][0])[:n])
+    failed = np.flatnonzero((rollout["fall"][0] | rollout["lost"][0] | rollout["nan"][0])[:n])
     if len(failed):
         ax.axvline(t[failed[0]], color="r", ls="--", label="terminated")
         ax.legend()
@@ -475,19 +554,36 @@ def _summary(report: dict) -> str:
     return "\n".join(lines)
 
 
-def render_html(report: dict, out_dir: str) -> str:
-    """A self-contained page (media by relative path) for a run's report."""
+def render_html(report: dict, written) -> str:
+    """A self-contained page (media by relative path) for a run's report. ``written``: the
+    names of the files the run wrote to its folder; only the :data:`MEDIA` among them are
+    shown (a file of an earlier run in the same folder is not this run's)."""
+    if isinstance(written, (str, os.PathLike)):
+        raise TypeError(
+            f"written: expected the names of the files this run wrote (a list), got the "
+            f"path {os.fspath(written)!r}"
+        )
+    written = set(written)
+    unknown = written - set(OUTPUTS)
+    if unknown:
+        raise ValueError(
+            f"written: {', '.join(sorted(unknown))} not among the run's outputs "
+            f"({', '.join(OUTPUTS)})"
+        )
 
     def media(name, tag):
-        if not os.path.exists(os.path.join(out_dir, name)):
+        if name not in written:
             return ""
         if tag == "video":
             return f'<figure><video src="{name}" controls loop autoplay muted width="480"></video><figcaption>{name}</figcaption></figure>'
         return f'<figure><img src="{name}" style="max-width:480px;image-rendering:pixelated" width="240"><figcaption>{name}</figcaption></figure>'
 
-    def table(d):
+    def table(d, notes=None):
+        def note(k):
+            return f"<td>{html.escape(notes.get(k, ''))}</td>" if notes is not None else ""
+
         rows = "".join(
-            f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(_fmt(v))}</td></tr>"
+            f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(_fmt(v))}</td>{note(k)}</tr>"
             for k, v in d.items()
             if not isinstance(v, (dict, list))
         )
@@ -500,7 +596,8 @@ def render_html(report: dict, out_dir: str) -> str:
                        ("task_success_physics", "Task success: physics"),
                        ("timings_s", "Timings (s)")):  # fmt: skip
         if key in report:
-            sections.append(f"<h2>{title}</h2>{table(report[key])}")
+            notes = TIMINGS if key == "timings_s" else None
+            sections.append(f"<h2>{title}</h2>{table(report[key], notes)}")
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>hvla run</title>
 <style>body{{font-family:sans-serif;margin:2em}}td{{padding:2px 12px}}figure{{display:inline-block}}</style>
 </head><body><h1>{html.escape(report["instruction"])}</h1><p>{html.escape(report["device"])}</p>

@@ -1,5 +1,6 @@
 """The decoder's look-ahead (how many frames at the end of a prefix decode later tokens still
-change) and streamed decoding with it: the streamed frames are the full decode's."""
+change) and streamed decoding with it: the streamed frames are the full decode's; and the
+streamed tracking's clock (the first control step's time)."""
 
 from __future__ import annotations
 
@@ -104,3 +105,59 @@ def test_margin_override_and_its_check(shipped):
     assert len(out[0]) == 4 * shipped.frames_per_token  # the override, whole steps
     with pytest.raises(ValueError, match="margin_steps"):
         list(stream_joints(shipped, [tokens], margin_steps=-1))
+
+
+def test_track_stream_times_the_first_control_step_not_its_chunk(monkeypatch):
+    """``first_step_s`` is when control step 1 ended, not when the first chunk's steps (6 of
+    them here) did. The physics and the retargeting are stubbed: only the clock is tested."""
+    import time
+    import types
+
+    from hvla_jax.control import streaming
+    from hvla_jax.robot import g1
+    from hvla_jax.robot import retarget as rt
+
+    step_ends, chunk_at, step_s = [], [], 0.05
+
+    class Stepper:
+        def __init__(self, env, policy):
+            pass
+
+        def reset(self, qpos, qvel, clip, key):
+            return qpos
+
+        def step(self, ref, key, kp):
+            time.sleep(step_s)
+            step_ends.append(time.perf_counter())
+            return np.zeros(g1.NQ), False, False, False
+
+    def rebuild(self):  # one control frame per motion frame (50 fps), no FK
+        self._ctrl_len = len(self.frames)
+        self.ref = types.SimpleNamespace(qpos=np.zeros((1, self.capacity, g1.NQ)),
+                                         qvel=np.zeros((1, self.capacity, g1.NQ - 1)),
+                                         keypoints=np.zeros((1, self.capacity, 15, 3)))  # fmt: skip
+
+    standing = np.zeros((1, g1.NQ))
+    standing[0, 3] = 1.0
+    monkeypatch.setattr(streaming, "MujocoStepper", Stepper)
+    monkeypatch.setattr(streaming.StreamingTracker, "_rebuild", rebuild)
+    monkeypatch.setattr(streaming.kin, "keypoints", lambda tree, q: np.zeros((len(q), 15, 3)))
+    monkeypatch.setattr(rt, "stream_start", lambda p, fps, c: types.SimpleNamespace(scale=1.0))
+    retargeted = lambda s, p, fps, c: (s, np.repeat(standing, len(p), 0), np.zeros(len(p)))
+    monkeypatch.setattr(rt, "stream_retarget", retargeted)
+    env = types.SimpleNamespace(dt=0.02, _config=types.SimpleNamespace(lookahead=(1, 2)),
+                                _tree=None)  # fmt: skip
+    tracker = streaming.StreamingTracker(env, None, max_frames=16, fps=50.0)
+
+    def chunks():
+        for _ in range(2):
+            chunk_at.append(time.perf_counter())
+            yield np.zeros((8, 15, 3), np.float32)
+
+    t = streaming.track_stream(chunks(), tracker)["times"]
+    assert sum(e < chunk_at[1] for e in step_ends) == 6  # 8 frames - lookahead 2
+    assert len(step_ends) == 15
+    # both measured from track_stream's start: their difference is the first step's wait
+    want = step_ends[0] - chunk_at[0]
+    assert t["first_step_s"] - t["first_frame_s"] == pytest.approx(want, abs=0.02)
+    assert t["total_s"] >= 15 * step_s

@@ -69,6 +69,7 @@ class StreamingTracker:
         self.qs, self.fall, self.lost, self.nan = [], [], [], []
         self.times: dict[str, float] = {}
         self._t0 = time.perf_counter()
+        self.first_step_at: float | None = None  # time.perf_counter() as control step 1 ended
 
     def extend(self, qpos_chunk: np.ndarray) -> int:
         """Add retargeted frames [n, 36] (at ``fps``); run the control steps they allow.
@@ -153,7 +154,8 @@ class StreamingTracker:
             )
             self.t += 1
             if self.t == 1:
-                self.times["first_step_s"] = time.perf_counter() - self._t0
+                self.first_step_at = time.perf_counter()
+                self.times["first_step_s"] = self.first_step_at - self._t0
             self.qs.append(q), self.fall.append(fall), self.lost.append(lost), self.nan.append(nan)
 
 
@@ -167,9 +169,12 @@ def track_stream(frame_chunks, tracker: StreamingTracker, config=None) -> dict:
     """Retarget each chunk of human frames [n, 15, 3] as it arrives
     (:func:`hvla_jax.robot.retarget.stream_retarget`) and hand it to ``tracker``.
 
-    Returns {joints [T, 15, 3], qpos [T, 36], error_mm [T], scale, rollout, times}: times from
-    the first ``next(frame_chunks)`` call, ``first_frame_s`` (the first human frames),
-    ``first_step_s`` (the first control step), ``total_s`` (the rollout finished).
+    Returns {joints [T, 15, 3], qpos [T, 36], error_mm [T], scale, rollout, times}: times in
+    seconds from this call (so from the first ``next(frame_chunks)``, which starts a lazy
+    generator's work; anything done before the call, such as loading models, is not counted):
+    ``first_frame_s`` as the first human frames arrived, ``first_step_s`` as the first control
+    step ended (:attr:`StreamingTracker.first_step_at`; not after the other steps its chunk
+    allows), ``total_s`` as the rollout finished.
     """
     from hvla_jax.robot import retarget as rt
 
@@ -191,11 +196,12 @@ def track_stream(frame_chunks, tracker: StreamingTracker, config=None) -> dict:
         pending = pending[:0]
         qpos.append(q), errors.append(err)
         if tracker.extend(q) > 0:
-            times.setdefault("first_step_s", time.perf_counter() - t0)
+            times.setdefault("first_step_s", tracker.first_step_at - t0)
     if state is None:
         raise ValueError("the stream brought fewer than 2 motion frames")
     rollout = tracker.finish()
-    times.setdefault("first_step_s", time.perf_counter() - t0)
+    if tracker.first_step_at is not None:  # (finish runs the steps the last frames allow)
+        times.setdefault("first_step_s", tracker.first_step_at - t0)
     times["total_s"] = time.perf_counter() - t0
     return {
         "joints": np.concatenate(joints), "qpos": np.concatenate(qpos),
