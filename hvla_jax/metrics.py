@@ -362,7 +362,10 @@ def diversity(features, num_pairs: int = 300, rng=None, *, disjoint: bool = True
     if features.ndim != 2 or features.shape[0] < 2:
         raise ValueError(f"diversity needs features [N >= 2, D], got {features.shape}")
     n = features.shape[0]
-    key = jax.random.key(rng or 0) if rng is None or isinstance(rng, int) else rng
+    import numbers
+
+    is_seed = rng is None or (isinstance(rng, numbers.Integral) and not isinstance(rng, bool))
+    key = jax.random.key(int(rng or 0)) if is_seed else rng
     if disjoint:
         s = max(1, min(num_pairs, n // 2))
         perm = jax.random.permutation(key, n)
@@ -375,11 +378,13 @@ def diversity(features, num_pairs: int = 300, rng=None, *, disjoint: bool = True
     return jnp.linalg.norm(features[first] - features[second], axis=-1).mean()
 
 
-def calculate_activation_statistics(features) -> tuple[np.ndarray, np.ndarray]:
+def calculate_activation_statistics(
+    features, name: str = "features"
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean [D] and covariance [D, D] (unbiased, float64) of features [N, D], N >= 2."""
     f = np.asarray(features, dtype=np.float64)
     if f.ndim != 2 or f.shape[0] < 2:
-        raise ValueError(f"expected features [N >= 2, D], got {f.shape}")
+        raise ValueError(f"{name}: expected features [N >= 2, D], got {f.shape}")
     return f.mean(axis=0), np.cov(f, rowvar=False).reshape(f.shape[1], f.shape[1])
 
 
@@ -445,8 +450,8 @@ def fid(features_a, features_b, *, method: str = "eigh") -> float:
     Fits a Gaussian to each (:func:`calculate_activation_statistics`) and returns their
     :func:`frechet_distance` (float64, host).
     """
-    mu_a, s_a = calculate_activation_statistics(features_a)
-    mu_b, s_b = calculate_activation_statistics(features_b)
+    mu_a, s_a = calculate_activation_statistics(features_a, "features_a")
+    mu_b, s_b = calculate_activation_statistics(features_b, "features_b")
     if mu_a.shape != mu_b.shape:
         raise ValueError(f"feature dims differ: {mu_a.shape[0]} vs {mu_b.shape[0]}")
     return frechet_distance(mu_a, s_a, mu_b, s_b, method=method)

@@ -166,6 +166,17 @@ def test_bad_embedding_input_names_the_argument():
         t2m.multimodality(np.zeros((3, 1, 4)))
     with pytest.raises(ValueError, match=r"draws\[1\]"):
         t2m.summarize([{"a": 1.0}, {"b": 2.0}])
+    # one JAX array is one set for every repeat, as a NumPy one (it was read as 64 sets)
+    import jax.numpy as jnp
+
+    real = np.random.default_rng(1).normal(size=(64, 8))
+    shared = t2m.evaluate_t2m(real, jnp.asarray(real), real, repeats=4)
+    assert shared["fid"].n == 4 and shared["fid"].mean == pytest.approx(0.0, abs=1e-8)
+    from hvla_jax import metrics
+
+    with pytest.raises(ValueError, match="features_b: expected features"):
+        metrics.fid(real, real[:1])
+    assert float(metrics.diversity(real, 10, np.int64(3))) == float(metrics.diversity(real, 10, 3))
 
 
 # ---------------------------------------------------------------------------- conditional tasks

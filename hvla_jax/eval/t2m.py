@@ -290,12 +290,12 @@ def evaluate_t2m(
     mm_emb: optional, one [C, G, D] array per repeat (or one for all) for MultiModality.
     """
     text = _embeddings(text_emb, "text_emb")
-    if isinstance(gen_emb, np.ndarray) and gen_emb.ndim == 2:
+    if np.ndim(gen_emb) == 2:  # one set for every repeat (NumPy or JAX)
         gen_emb = [gen_emb] * repeats
     if len(gen_emb) != repeats:
         raise ValueError(f"gen_emb: {len(gen_emb)} arrays for {repeats} repeats")
     if mm_emb is not None:
-        if isinstance(mm_emb, np.ndarray) and mm_emb.ndim == 3:
+        if np.ndim(mm_emb) == 3:
             mm_emb = [mm_emb] * repeats
         if len(mm_emb) != repeats:
             raise ValueError(f"mm_emb: {len(mm_emb)} arrays for {repeats} repeats")
