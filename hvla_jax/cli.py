@@ -1,6 +1,7 @@
 """The ``hvla`` command.
 
-    hvla quickstart --out DIR            the main job on the embedded default data
+    hvla run "kick the ball" --scene 3   the main job: words (and an image) to a G1 rollout
+    hvla quickstart --out DIR            a first look at the data: synthetic clips, stats, renders
     hvla data synth --num-clips N --seed S --out DIR
     hvla data build --source {humanml3d,amass,bvh,synthetic} --path P --out DIR
     hvla data check PATH                 validate a file or folder; non-zero exit on a bad one
@@ -207,7 +208,7 @@ def _add_eval_parser(sub) -> None:
     tr.add_argument("--config", help="experiment file (experiments/evaluator_*.py)")
     tr.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     tr.add_argument("--no-progress", action="store_true")
-    t = esub.add_parser("t2m", help="FID / Diversity / R-precision / MM-Dist tables, with 95% CIs")
+    t = esub.add_parser("t2m", help="FID / Diversity / R-precision / MM-Dist tables, with 95%% CIs")
     t.add_argument("--evaluator", required=True, help="the evaluator's work directory")
     t.add_argument("--data", required=True, help="dataset folder holding the held-out clips")
     t.add_argument("--model", action="append", default=[], metavar="NAME=LM_DIR:TOKENIZER_DIR",
@@ -255,7 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    quick = sub.add_parser("quickstart", help="the main job on the embedded default data")
+    quick = sub.add_parser("quickstart", help="a first look at the embedded default data: a "
+                           "synthetic dataset, its statistics, rendered clips")  # fmt: skip
     quick.add_argument("--out", default="out/quickstart")
     quick.add_argument("--render", type=int, default=4, help="how many clips to render")
     _add_config_args(quick)

@@ -98,3 +98,28 @@ def test_quickstart_runs_on_the_embedded_data(tmp_path):
     assert main(["quickstart", "--out", str(out), "--num-clips", "30", "--render", "2"]) == 0
     assert (out / "summary.png").exists()
     assert len(list((out / "clips").glob("*.gif"))) == 2
+
+
+def test_every_subcommand_prints_its_help():
+    # argparse formats help text with %: a bare "95%" in one help made `hvla eval --help` crash
+    import argparse
+
+    import pytest
+
+    from hvla_jax.cli import build_parser
+
+    def walk(parser, path):
+        yield path, parser
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from walk(sub, [*path, name])
+
+    seen = 0
+    for path, parser in walk(build_parser(), []):
+        parser.format_help()  # raises on a bad format character
+        with pytest.raises(SystemExit) as e:
+            main([*path, "--help"])
+        assert e.value.code == 0, path
+        seen += 1
+    assert seen > 20
