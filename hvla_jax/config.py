@@ -421,8 +421,9 @@ class VisionTrainConfig:
       targets with it), before the answers' steps begin: an encoder that already sees where
       the objects are, at a fraction of a language-model step's cost. The cross-attention
       layers get no gradient then (only AdamW's decoupled weight decay, ~1e-5 of their size
-      per step at the default rates). Each phase has its own warm-up + cosine (the answer
-      steps run as they would without pretraining). 0: no pretraining.
+      per step at the default rates). Each phase has its own warm-up + cosine, and AdamW's
+      moments and step count restart at the first answer step, so the answer steps run as
+      they would without pretraining. 0: no pretraining.
     answer_learning_rate: the answer steps' peak learning rate (0: ``learning_rate``); with
       position_pretrain_steps, ``learning_rate`` stays the pretraining's. A lower one keeps
       the adapted model nearer the language model it starts from (with gate_init 0, exactly

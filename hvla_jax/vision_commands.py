@@ -117,37 +117,92 @@ def load_pair(workdir: str, tokenizer: str):
 
 
 def load_image(path: str, size: int):
-    """An RGB image file (.png / .jpg via Pillow or matplotlib, or a uint8 [H, W, 3] .npy) as
-    uint8 [size, size, 3]; resized (nearest) when it is square but of another size."""
+    """An RGB image file as uint8 [size, size, 3]: a .png / .jpg of 8 bits a channel (via
+    Pillow, or matplotlib without it), or a .npy array [H, W, 3] of integers 0..255 or floats
+    in [0, 1]; an alpha channel only when every pixel is opaque. ValueError naming the file for
+    what it cannot read faithfully (16-bit or float image files, values out of those ranges,
+    transparency, a shape that is not a square RGB image). A square image of another size is
+    resized (nearest neighbour), with a warning on stderr."""
+    import sys
+
     import numpy as np
 
     if not os.path.isfile(path):
         raise ValueError(f"--image {path}: no such file")
     if path.endswith(".npy"):
-        img = np.load(path)
-    else:
         try:
-            from PIL import Image
-
-            img = np.asarray(Image.open(path).convert("RGB"))
-        except ImportError:
-            import matplotlib.image as mpimg
-
-            img = mpimg.imread(path)
-        except OSError as e:
-            raise ValueError(f"--image {path}: not a readable image ({e})") from None
+            img = np.load(path)
+        except (ValueError, OSError) as e:
+            raise ValueError(f"--image {path}: not a readable .npy array ({e})") from None
+    else:
+        img = _read_image_file(path)
     img = np.asarray(img)
-    if img.dtype != np.uint8:
-        img = np.clip(np.asarray(img, np.float32) * (255.0 if img.max() <= 1.0 else 1.0), 0, 255)
-        img = img.astype(np.uint8)
-    if img.ndim == 3 and img.shape[-1] == 4:
-        img = img[..., :3]
-    if img.ndim != 3 or img.shape[-1] != 3 or img.shape[0] != img.shape[1]:
+    if img.ndim != 3 or img.shape[-1] not in (3, 4) or img.shape[0] != img.shape[1]:
         raise ValueError(f"--image {path}: expected a square RGB image, got {list(img.shape)}")
+    img = _as_uint8(img, path)
+    if img.shape[-1] == 4:
+        see_through = int((img[..., 3] < 255).sum())
+        if see_through:
+            raise ValueError(
+                f"--image {path}: {see_through} of {img[..., 3].size} pixels are transparent "
+                "(alpha below 255); expected an opaque RGB image (flatten it onto a background "
+                "first)"
+            )
+        img = img[..., :3]
     if img.shape[0] != size:
+        print(
+            f"warning: --image {path}: {img.shape[0]} x {img.shape[1]} px, resized (nearest "
+            f"neighbour) to the model's {size} x {size} (vision.image_size)",
+            file=sys.stderr,
+        )
         idx = (np.arange(size) * img.shape[0] / size).astype(int)
         img = img[idx][:, idx]
     return img
+
+
+def _read_image_file(path: str):
+    """An image file's pixels: uint8 [H, W, 3], or [H, W, 4] where it has transparency."""
+    import numpy as np
+
+    try:
+        from PIL import Image
+    except ImportError:
+        import matplotlib.image as mpimg
+
+        return mpimg.imread(path)  # PNG: floats in [0, 1]; JPEG: uint8
+    try:
+        with Image.open(path) as im:
+            im.load()
+            mode = im.mode
+            if mode in ("I", "F") or mode.startswith("I;"):
+                raise ValueError(
+                    f"--image {path}: a {'float' if mode == 'F' else '16/32-bit integer'} "
+                    f"image (mode {mode}); expected 8 bits a channel (save it as an 8-bit RGB "
+                    "PNG or JPEG)"
+                )
+            alpha = "A" in mode or "a" in mode or "transparency" in im.info
+            return np.asarray(im.convert("RGBA" if alpha else "RGB"))
+    except OSError as e:
+        raise ValueError(f"--image {path}: not a readable image ({e})") from None
+
+
+def _as_uint8(img, path: str):
+    """Integers 0..255 or floats in [0, 1] as uint8; ValueError naming ``path`` otherwise."""
+    import numpy as np
+
+    want = "expected integers 0..255 (8 bits a channel) or floats in [0, 1]"
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype.kind not in "uif":
+        raise ValueError(f"--image {path}: dtype {img.dtype}; {want}")
+    lo, hi = (img.min(), img.max()) if img.size else (0, 0)
+    if img.dtype.kind == "f":
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo and hi <= 1.0):
+            raise ValueError(f"--image {path}: {img.dtype} values {lo:g}..{hi:g}; {want}")
+        return np.rint(np.asarray(img, np.float64) * 255.0).astype(np.uint8)
+    if lo < 0 or hi > 255:
+        raise ValueError(f"--image {path}: {img.dtype} values {lo}..{hi}; {want}")
+    return img.astype(np.uint8)
 
 
 def _physics_tracker(controller: str, fps: float):

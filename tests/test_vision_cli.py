@@ -5,6 +5,7 @@ model -> rendered scenes -> adapter training (killed and resumed) -> held-out su
 import dataclasses
 import json
 import os
+import re
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -269,3 +270,99 @@ def test_exported_models_load_like_their_work_directories(pipeline, cli_run, tmp
         from hvla_jax.checkpoint import restore_export
 
         restore_export(e["lm"], {}, "tokenizer")
+
+
+def test_position_pretraining_run_resumes_across_the_boundary(pipeline):
+    """vision_train.position_pretrain_steps P: AdamW restarts at the first answer step (its
+    count is the answer steps', not the run's), and a run killed at P, or after it, resumes
+    to the uninterrupted run's state, optimiser included."""
+    from hvla_jax.vision import runner
+    from hvla_jax.vision import training as vt
+
+    root, tok, lm, vis = pipeline
+    cfg = _cfg(lm, steps=12, position_pretrain_steps=6, position_pretrain_batch_size=4,
+               checkpoint_every=3, eval_every=100, log_every=3, blank_image_p=0.3)  # fmt: skip
+    cfg = dataclasses.replace(cfg, vision=dataclasses.replace(cfg.vision, position_head=True))
+    opts = dict(progress=False, tensorboard=False)
+    full, _ = runner.train(cfg, vis, tok, str(root / "p_full"), **opts)
+    assert int(full.step) == 12 and int(vt.adam_count(full.opt_state)) == 12 - 6
+    killed = str(root / "p_killed")
+    runner.train(cfg, vis, tok, killed, stop_at=6, **opts)  # saved at 6: the boundary
+    runner.train(cfg, vis, tok, killed, stop_at=9, **opts)  # resumed across it, saved at 9
+    resumed, _ = runner.train(cfg, vis, tok, killed, **opts)
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_load_image_refuses_what_it_cannot_read_faithfully(tmp_path, capsys):
+    """``--image``: 8-bit images, integer arrays 0..255 and float arrays in [0, 1] load; 16-bit
+    files, integers above 255, floats outside [0, 1] and transparency are refused, naming the
+    file; another size is resized with a warning."""
+    from PIL import Image
+
+    from hvla_jax.vision_commands import load_image
+
+    ref = (np.arange(16 * 16 * 3).reshape(16, 16, 3) % 200 + 20).astype(np.uint8)
+    f = lambda name: str(tmp_path / name)  # noqa: E731
+    Image.fromarray(ref).save(f("rgb.png"))
+    np.testing.assert_array_equal(load_image(f("rgb.png"), 16), ref)
+    np.save(f("int.npy"), ref.astype(np.int64))
+    np.testing.assert_array_equal(load_image(f("int.npy"), 16), ref)
+    np.save(f("unit.npy"), ref / 255.0)
+    np.testing.assert_array_equal(load_image(f("unit.npy"), 16), ref)
+    rgba = np.concatenate([ref, np.full((16, 16, 1), 255, np.uint8)], -1)
+    Image.fromarray(rgba, "RGBA").save(f("opaque.png"))
+    np.testing.assert_array_equal(load_image(f("opaque.png"), 16), ref)
+    assert "warning" not in capsys.readouterr().err
+
+    Image.fromarray(np.full((16, 16), 40000, np.uint16)).save(f("g16.png"))
+    np.save(f("u16.npy"), ref.astype(np.uint16) * 257)
+    np.save(f("f255.npy"), ref.astype(np.float32))
+    np.save(f("nan.npy"), np.full((16, 16, 3), np.nan, np.float32))
+    np.save(f("bool.npy"), ref > 100)
+    rgba[:4, :, 3] = 0
+    Image.fromarray(rgba, "RGBA").save(f("clear.png"))
+    np.save(f("clear.npy"), rgba)
+    for name, why in [("g16.png", r"a 16/32-bit integer image \(mode I;16\); expected 8 bits"),
+                      ("u16.npy", r"uint16 values 5140\.\.56283; expected integers 0\.\.255"),
+                      ("f255.npy", r"float32 values 20\.\.219; .*floats in \[0, 1\]"),
+                      ("nan.npy", r"float32 values nan\.\.nan"), ("bool.npy", "dtype bool"),
+                      ("clear.png", "64 of 256 pixels are transparent"),
+                      ("clear.npy", "64 of 256 pixels are transparent")]:  # fmt: skip
+        with pytest.raises(ValueError, match=f"--image {re.escape(f(name))}: {why}"):
+            load_image(f(name), 16)
+    np.save(f("small.npy"), ref[:8, :8])
+    assert load_image(f("small.npy"), 16).shape == (16, 16, 3)
+    err = capsys.readouterr().err
+    assert f"warning: --image {f('small.npy')}: 8 x 8 px, resized" in err and "16 x 16" in err
+
+
+def test_resume_with_another_grad_clip_is_refused(tmp_path):
+    """vision_train.grad_clip changes every update: a resume must keep it."""
+    from hvla_jax import config as cfg_lib
+    from hvla_jax.checkpoint import Checkpointer
+    from hvla_jax.errors import CheckpointError
+    from hvla_jax.vision import runner
+
+    cfg = cfg_lib.Config()
+    first = cfg_lib.to_dict(cfg)
+    Checkpointer(str(tmp_path), first, must_match=runner.MUST_MATCH).close()
+    other = dataclasses.replace(
+        cfg, vision_train=dataclasses.replace(cfg.vision_train, grad_clip=0.5)
+    )
+    with pytest.raises(CheckpointError, match="vision_train.grad_clip: checkpoint 1.0, this run"):
+        Checkpointer(str(tmp_path), cfg_lib.to_dict(other), must_match=runner.MUST_MATCH)
+    Checkpointer(str(tmp_path), first, must_match=runner.MUST_MATCH).close()  # the same: fine
+
+
+def test_loading_a_language_model_export_as_a_vision_adapter_says_so(tmp_path):
+    from hvla_jax import config as cfg_lib
+    from hvla_jax.errors import CheckpointError
+    from hvla_jax.vision import runner
+
+    with open(tmp_path / "config.json", "w") as fh:
+        json.dump(cfg_lib.to_dict(cfg_lib.Config()), fh)
+    with open(tmp_path / "export.json", "w") as fh:
+        json.dump({"version": 1, "kind": "lm", "source": "runs/lm", "step": 3}, fh)
+    with pytest.raises(CheckpointError, match="is an exported language model .* not a vision"):
+        runner.load_vision_lm(str(tmp_path))

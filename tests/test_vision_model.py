@@ -523,3 +523,176 @@ def test_pretraining_gets_its_own_schedule():
     np.testing.assert_allclose(float(no_pre(50)), float(slow_plain(50)), rtol=1e-6)
     with pytest.raises(ValueError, match="vision_train.answer_learning_rate"):
         vt.make_schedule(VisionTrainConfig(steps=10, answer_learning_rate=-1.0))
+
+
+def _with_schedule_count(opt_state, count):
+    """opt_state with the learning-rate schedule's step count set to ``count``."""
+    return _set_count(opt_state, optax.ScaleByScheduleState, count)
+
+
+def _set_count(opt_state, kind, count):
+    def put(s):
+        return s._replace(count=jnp.asarray(count, s.count.dtype)) if isinstance(s, kind) else s
+
+    return jax.tree.map(put, opt_state, is_leaf=lambda s: isinstance(s, kind))
+
+
+def test_answer_phase_adam_starts_fresh_after_pretraining():
+    """vision_train.position_pretrain_steps P: the pretraining gives the cross-attention no
+    gradient, so a shared AdamW would reach the first answer step with zero moments but a
+    bias correction of P steps (updates several times too large). AdamW restarts at step P,
+    the schedule's count going on: the answer steps update as a run without pretraining."""
+    p, answers = 6, 5
+    both = VisionTrainConfig(steps=p + answers, position_pretrain_steps=p, learning_rate=1e-2,
+                             warmup_ratio=0.2)  # fmt: skip
+    plain = VisionTrainConfig(steps=answers, learning_rate=1e-2, warmup_ratio=0.2)
+    assert both.weight_decay > 0  # the default decay, as a run has it
+    # the optimiser alone: pretraining gradients on the encoder only, then the same answer
+    # gradients into a restarted AdamW and into a fresh one without pretraining
+    toy = {"lm": {"w": jnp.ones(3)},
+           "vision": {"xattn": {"k": {"kernel": jnp.ones(4)}},
+                      "encoder": {"patch": {"kernel": jnp.ones(4)}}}}  # fmt: skip
+    tx, tx0 = vt.make_optimizer(both), vt.make_optimizer(plain)
+    opt, opt0 = tx.init(toy), tx0.init(toy)
+    pre = jax.tree.map(jnp.zeros_like, toy)
+    pre["vision"]["encoder"]["patch"]["kernel"] = jnp.full(4, 0.01)
+    for _ in range(p):
+        _, opt = tx.update(pre, opt, toy)
+    opt = vt.restart_adam(opt, jnp.asarray(True))
+    grads = jax.tree.map(lambda x: jnp.full_like(x, 0.01), toy)
+    for _ in range(answers):
+        u, opt = tx.update(grads, opt, toy)
+        u0, opt0 = tx0.update(grads, opt0, toy)
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), u, u0)
+    kept = vt.restart_adam(opt, jnp.asarray(False))  # not at the boundary: unchanged
+    jax.tree.map(np.testing.assert_array_equal, kept, opt)
+
+    # the answer step restarts it at step P: after pretraining, bit for bit a fresh AdamW
+    # at the schedule's step P, however many answer steps follow
+    vc = dataclasses.replace(VC, position_head=True)
+    params = {"lm": lm_model.init_params(CFG, jax.random.PRNGKey(0)),
+              "vision": vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1))}  # fmt: skip
+    state = vt.init_state(params, tx, 0)
+    imgs = _images(8, seed=2)
+    xy = np.random.default_rng(0).normal(size=(8, 2)) + [2.0, 0.0]
+    target = jnp.asarray(vm.position_target(xy))
+    pretrain = vt.make_position_step(vc, tx)
+    for _ in range(p):
+        state, _ = pretrain(state, {"images": imgs, "target_position": target})
+    assert int(vt.adam_count(state.opt_state)) == p
+    copy = jax.tree.map(jnp.array, state.params)  # the state is donated
+    ref = vt.init_state(copy, tx, 0)
+    ref = ref.replace(opt_state=_with_schedule_count(ref.opt_state, p), step=jnp.int32(p))
+    step = vt.make_train_step(CFG, vc, tx, answer_start=p)
+    batch = dict(_batch([0, 1] * 4), images=imgs, target_position=target)
+    for _ in range(answers):
+        state, _ = step(state, batch)
+        ref, _ = step(ref, batch)
+    jax.tree.map(np.testing.assert_array_equal, jax.device_get(state), jax.device_get(ref))
+    assert int(state.step) == p + answers
+    assert int(vt.adam_count(state.opt_state)) == answers
+    # a checkpoint made before the restart existed (AdamW's count is the step) is told apart
+    assert not vt.adam_predates_restart(state.opt_state, p + answers, p)
+    stale = _set_count(state.opt_state, optax.ScaleByAdamState, p + answers)
+    assert vt.adam_predates_restart(stale, p + answers, p)
+    assert not vt.adam_predates_restart(stale, p + answers, 0)  # no pretraining: no restart
+    assert not vt.adam_predates_restart(stale, p, p)  # at the boundary: the restart is ahead
+
+
+def test_weight_decay_spares_gates_norms_biases_and_learned_offsets():
+    """At the default weight decay only the adapter's kernels decay: not the tanh gates, the
+    norms, the biases, the encoder's positions, the soft arg-max's per-patch offsets
+    (position/soft_argmax/place) or the position tokens' per-kind embeddings (where/kind)."""
+    vc = dataclasses.replace(VC, position_head=True, position_objects=True, position_tokens=1,
+                             position_pool="attention")  # fmt: skip
+    vision = jax.tree.map(jnp.ones_like, vm.init_vision_params(CFG, vc, jax.random.PRNGKey(1)))
+    params = {"lm": {"embedding": jnp.ones((4, 2))}, "vision": vision}
+    tcfg = VisionTrainConfig(steps=10, learning_rate=1e-2)
+    assert tcfg.weight_decay == VisionTrainConfig().weight_decay > 0
+    tx = vt.make_optimizer(tcfg)
+    opt = tx.init(params)
+    zeros = jax.tree.map(jnp.zeros_like, params)  # no gradient: what moves is the decay
+    for _ in range(2):  # the first step's rate is 0 (warm-up)
+        updates, opt = tx.update(zeros, opt, params)
+        params = optax.apply_updates(params, updates)
+    spared = ("attn_gate", "mlp_gate", "bias", "pos", "place", "kind")
+    seen = set()
+    for path, leaf in jax.tree_util.tree_leaves_with_path(params["vision"]):
+        names = [str(getattr(k, "key", k)) for k in path]
+        name = "/".join(names)
+        keeps = names[-1] in spared or any("norm" in n for n in names)
+        assert keeps or names[-1] == "kernel", name
+        decayed = bool(np.any(np.asarray(leaf) < 1.0))
+        assert decayed == (not keeps), name
+        seen.add(name)
+    mask = vt.decay_mask(params)
+    assert not mask["vision"]["position"]["soft_argmax"]["place"]
+    assert not mask["vision"]["where"]["kind"]
+    assert {"position/soft_argmax/place", "where/kind", "xattn/attn_gate", "xattn/mlp_gate",
+            "encoder/pos", "where/norm/scale", "xattn/q/kernel"} <= seen  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(params["lm"]["embedding"]), 1.0)  # frozen
+
+
+def test_blank_image_rows_teach_no_position():
+    """vision_train.blank_image_p: a blank row shows no scene, so its position tokens are
+    never teacher-forced from the scene's position and the position loss leaves it out."""
+    from hvla_jax.vision import runner as vr
+
+    rows = {"tokens": np.arange(40).reshape(20, 2), "images": np.full((20, 2, 2, 3), 7, np.uint8),
+            "target_position": np.ones((20, 3), np.float32)}  # fmt: skip
+    b = vr.make_batch(rows, 3, 64, 0, 0.5, teacher_p=1.0)
+    blank = (b["images"] == 128).all(axis=(1, 2, 3))
+    assert 10 < blank.sum() < 54
+    np.testing.assert_array_equal(b["position_teacher"], ~blank)
+    np.testing.assert_array_equal(b["position_mask"], (~blank).astype(np.float32))
+    assert "position_mask" not in vr.make_batch(rows, 3, 64, 0, 0.0, teacher_p=1.0)
+    rng = np.random.default_rng(1)
+    mask = np.array([1, 0, 1, 1, 0, 1, 0, 1], np.float32)
+    keep = mask > 0
+    k = vm.NUM_OBJECT_KINDS
+    for objects in (False, True):
+        vc = dataclasses.replace(VC, position_head=True, position_objects=objects)
+        if objects:
+            pred = rng.normal(size=(8, k, 4)).astype(np.float32)
+            batch = {"object_positions": rng.normal(size=(8, k, 3)).astype(np.float32),
+                     "object_present": (rng.random((8, k)) < 0.5).astype(np.float32)}  # fmt: skip
+        else:
+            pred = rng.normal(size=(8, 3)).astype(np.float32)
+            batch = {"target_position": rng.normal(size=(8, 3)).astype(np.float32)}
+        masked = dict(batch, position_mask=mask)
+        got = float(vm.position_loss(vc, jnp.asarray(pred), masked))
+        want = float(vm.position_loss(vc, jnp.asarray(pred[keep]),
+                                      {key: v[keep] for key, v in batch.items()}))  # fmt: skip
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+        grad = jax.grad(lambda x, m=masked, v=vc: vm.position_loss(v, x, m))(jnp.asarray(pred))
+        np.testing.assert_array_equal(np.asarray(grad)[~keep], 0.0)  # blank rows: no gradient
+        none = dict(batch, position_mask=np.zeros(8, np.float32))
+        assert float(vm.position_loss(vc, jnp.asarray(pred), none)) == 0.0
+
+
+def test_preprocess_reads_every_integer_dtype_as_0_to_255():
+    """Integer images of any dtype are 0..255 (like uint8), float images in [0, 1]; values
+    outside those ranges (when the array is concrete) and other dtypes are refused."""
+    u8 = np.array([[[[0, 128, 255]]]], np.uint8)
+    want = np.asarray(vm.preprocess(jnp.asarray(u8)))
+    np.testing.assert_allclose(want, u8 / 255.0 * 2.0 - 1.0, atol=1e-6)
+    for dt in (np.uint16, np.int16, np.int32):
+        np.testing.assert_array_equal(np.asarray(vm.preprocess(jnp.asarray(u8.astype(dt)))), want)
+        traced = jax.jit(vm.preprocess)(u8.astype(dt))  # not checked, scaled all the same
+        np.testing.assert_allclose(np.asarray(traced), want, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(vm.preprocess(jnp.asarray(u8 / 255.0, jnp.float32))),
+                               want, atol=1e-6)  # fmt: skip
+    with pytest.raises(ValueError, match=r"images: expected integers 0\.\.255 .*300"):
+        vm.preprocess(jnp.asarray([[0, 300]], jnp.int32))
+    with pytest.raises(ValueError, match=r"images: expected integers 0\.\.255 .*-1"):
+        vm.preprocess(np.array([[-1, 3]], np.int16))
+    with pytest.raises(ValueError, match=r"images: expected floats in \[0, 1\].*255"):
+        vm.preprocess(jnp.asarray(u8, jnp.float32))  # floats on the 0..255 scale
+    with pytest.raises(ValueError, match="images: expected .* got dtype bool"):
+        vm.preprocess(jnp.zeros((1, 2), bool))
+    params = _params()
+    img = _images(2, seed=6)
+    np.testing.assert_array_equal(
+        np.asarray(vm.encode_images(params, VC, img.astype(jnp.int32))),
+        np.asarray(vm.encode_images(params, VC, img)),
+    )

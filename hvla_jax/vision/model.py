@@ -46,11 +46,30 @@ _INIT = nn.initializers.normal(stddev=0.02)
 
 
 def preprocess(images: jax.Array) -> jax.Array:
-    """uint8 RGB [B, H, W, 3] (or floats in [0, 1]) -> float32 in [-1, 1]."""
+    """RGB [B, H, W, 3] of integers 0..255 (uint8, or any integer dtype) or floats in [0, 1]
+    -> float32 in [-1, 1]. ValueError naming ``images`` for another dtype, and (where the
+    array is concrete, not traced under jit) for values outside those ranges."""
+    dt = jnp.dtype(images.dtype)
+    integer = jnp.issubdtype(dt, jnp.integer)
+    if not integer and not jnp.issubdtype(dt, jnp.floating):
+        raise ValueError(
+            f"images: expected integers 0..255 (uint8) or floats in [0, 1], got dtype {dt}"
+        )
+    if dt != jnp.uint8 and not isinstance(images, jax.core.Tracer):
+        _check_range(np.asarray(images), 255 if integer else 1)
     x = images.astype(jnp.float32)
-    if images.dtype == jnp.uint8:
+    if integer:
         x = x / 255.0
     return x * 2.0 - 1.0
+
+
+def _check_range(values: np.ndarray, top: int) -> None:
+    if values.size == 0:
+        return
+    lo, hi = values.min(), values.max()
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo >= 0 and hi <= top):
+        want = "integers 0..255" if top == 255 else "floats in [0, 1]"
+        raise ValueError(f"images: expected {want} ({values.dtype}), got values {lo}..{hi}")
 
 
 class EncoderBlock(nn.Module):
@@ -349,13 +368,27 @@ def teacher_prediction(vcfg: VisionConfig, true) -> jax.Array:
 def position_loss(vcfg: VisionConfig, pred: jax.Array, batch: dict) -> jax.Array:
     """The position head's loss: the mean squared error of the target's prediction; with
     ``position_objects``, the presence cross-entropy plus the squared error of the present
-    kinds' positions (summed over the 3 components, averaged over present objects / 3)."""
+    kinds' positions (summed over the 3 components, averaged over present objects / 3).
+
+    batch may hold ``position_mask`` [B] (1: the row counts, 0: it does not, e.g. a blank
+    image's row); the loss is then over the rows that count alone (0 when none does)."""
+    mask = batch.get("position_mask")
     if not vcfg.position_objects:
-        return jnp.mean(jnp.square(pred - batch["target_position"]))
+        if mask is None:
+            return jnp.mean(jnp.square(pred - batch["target_position"]))
+        se = jnp.mean(jnp.square(pred - batch["target_position"]), -1)
+        return jnp.sum(se * mask) / jnp.maximum(jnp.sum(mask), 1.0)
     present = batch["object_present"]
     bce = optax.sigmoid_binary_cross_entropy(pred[..., 3], present)
     se = jnp.sum(jnp.square(pred[..., :3] - batch["object_positions"]), -1)
-    return jnp.mean(bce) + jnp.sum(se * present) / (3.0 * jnp.maximum(jnp.sum(present), 1.0))
+    if mask is None:
+        return jnp.mean(bce) + jnp.sum(se * present) / (3.0 * jnp.maximum(jnp.sum(present), 1.0))
+    m = jnp.asarray(mask, jnp.float32)[:, None]
+    rows = jnp.maximum(jnp.sum(m), 1.0) * bce.shape[-1]
+    present = present * m
+    return jnp.sum(bce * m) / rows + jnp.sum(se * present) / (
+        3.0 * jnp.maximum(jnp.sum(present), 1.0)
+    )
 
 
 def position_metrics(vcfg: VisionConfig, pred: np.ndarray, rows: dict) -> dict[str, float]:

@@ -60,6 +60,7 @@ MUST_MATCH = (
     "vision_train.learning_rate",
     "vision_train.warmup_ratio",
     "vision_train.weight_decay",
+    "vision_train.grad_clip",
     "vision_train.blank_image_p",
     "vision_train.position_teacher_p",
     "vision_train.position_pretrain_steps",
@@ -177,20 +178,25 @@ def make_batch(
     teacher_p: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Training batch ``step``: a function of (seed, step) only, so a resumed run sees the same
-    batches. A ``blank_p`` fraction of rows get a blank image; with ``teacher_p`` > 0 a
-    ``position_teacher`` [B] bool marks the rows whose position tokens are teacher-forced."""
+    batches. A ``blank_p`` fraction of rows get a blank image, and with ``blank_p`` > 0 a
+    ``position_mask`` [B] float32 (0 on those rows) keeps them out of the position head's loss
+    (a grey frame shows no position); with ``teacher_p`` > 0 a ``position_teacher`` [B] bool
+    marks the rows whose position tokens are teacher-forced (never a blank row: "no image"
+    must not bring the scene's position in through the tokens)."""
     n = len(data["tokens"])
     rng = np.random.default_rng([seed, step, 0x715])
     idx = rng.choice(n, batch_size, replace=n < batch_size)
     b = _take(data, idx)
+    blank = np.zeros(batch_size, bool)
     if blank_p > 0:
         blank = rng.random(batch_size) < blank_p
         b["images"] = np.where(
             blank[:, None, None, None], blank_images(1, b["images"].shape[1]), b["images"]
         )
+        b["position_mask"] = (~blank).astype(np.float32)
     if teacher_p > 0:
         teach = np.random.default_rng([seed, step, 0x7EA]).random(batch_size)
-        b["position_teacher"] = teach < teacher_p
+        b["position_teacher"] = (teach < teacher_p) & ~blank
     return b
 
 
@@ -427,13 +433,19 @@ def train(
         params = {"lm": lm.params, "vision": vision_model.init_vision_params(lm.cfg, vcfg, rng)}
         return vt.init_state(params, tx, tcfg.seed)
 
+    pretrain = tcfg.position_pretrain_steps
     if ckpt.latest_step() is not None:
         state, _ = ckpt.restore(jax.eval_shape(fresh))
         print(f"resumed from step {int(state.step)} in {workdir}")
+        if vt.adam_predates_restart(state.opt_state, int(state.step), pretrain):
+            print(
+                f"note: {workdir}: this checkpoint predates AdamW's restart at the first answer "
+                f"step ({pretrain}); its answer steps go on with the optimiser state shared "
+                "with the position pretraining (a new --workdir trains them afresh)"
+            )
     else:
         state = fresh()
-    step_fn = vt.make_train_step(lm.cfg, vcfg, tx)
-    pretrain = tcfg.position_pretrain_steps
+    step_fn = vt.make_train_step(lm.cfg, vcfg, tx, answer_start=pretrain)
     position_fn = vt.make_position_step(vcfg, tx) if pretrain else None
     logdir = os.path.join(workdir, "tensorboard") if tensorboard else None
     progress_fn, close_log = make_progress_fn(
@@ -506,9 +518,16 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
         raise CheckpointError(
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
+    meta = read_export(workdir)
+    if meta is not None and meta["kind"] != "vision":
+        what = {"lm": "language model"}.get(meta["kind"], meta["kind"])
+        raise CheckpointError(
+            f"is an exported {what} (export.json 'kind': {meta['kind']!r}), not a vision "
+            "adapter ('kind': 'vision')",
+            path=workdir,
+        )
     base = _lm_files(workdir)
     rng = jax.random.PRNGKey(0)
-    meta = read_export(workdir)
     if meta is not None:
         if not meta.get("lm"):
             raise CheckpointError(

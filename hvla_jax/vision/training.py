@@ -5,6 +5,12 @@ cross-attention layers) gets global-norm clipping and AdamW with warm-up + cosin
 subtree gets ``optax.set_to_zero()`` (no optimiser state, a zero update), and the forward pass
 wraps it in ``stop_gradient`` as well, so the copied layers stay bit-identical however long
 the adapter trains. The loss is the language model's answer-token cross-entropy.
+
+With ``position_pretrain_steps`` P the two phases share the optimiser state (one checkpoint
+layout), and AdamW's moments and step count restart at the first answer step (step P: see
+:func:`restart_adam`), the schedule's count kept, so the answer steps' Adam runs as it would
+without pretraining (moments that the pretraining's zero gradients left at zero, with a bias
+correction as if they were not, would make the first answer updates several times too large).
 """
 
 from __future__ import annotations
@@ -13,13 +19,21 @@ import functools
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import optax
 
 from hvla_jax.config import LMConfig, VisionConfig, VisionTrainConfig
 from hvla_jax.lm.training import LMTrainState, answer_loss, init_state
 from hvla_jax.vision import model as vision_model
 
-__all__ = ["LMTrainState", "init_state", "make_optimizer", "loss_fn", "make_train_step"]
+__all__ = [
+    "LMTrainState",
+    "init_state",
+    "make_optimizer",
+    "loss_fn",
+    "make_train_step",
+    "restart_adam",
+]
 
 
 def _warmup_cosine(tcfg: VisionTrainConfig, steps: int, peak: float) -> optax.Schedule:
@@ -52,12 +66,15 @@ def make_schedule(tcfg: VisionTrainConfig) -> optax.Schedule:
     )  # fmt: skip
 
 
-_NO_DECAY_LEAVES = ("attn_gate", "mlp_gate", "bias", "pos")
+# gates, biases, the encoder's learned positions, the soft arg-max's per-patch offsets
+# (position/soft_argmax/place) and the position tokens' per-kind embeddings (where/kind)
+_NO_DECAY_LEAVES = ("attn_gate", "mlp_gate", "bias", "pos", "place", "kind")
 
 
 def decay_mask(params) -> Any:
     """Weight decay on the adapter's projection kernels only: not on norms, biases, the
-    learned positions or the tanh gates (decay would pull the gates shut)."""
+    learned positions (the encoder's, the position head's per-patch offsets), the per-kind
+    embeddings of the position tokens or the tanh gates (decay would pull the gates shut)."""
 
     def decays(path, _):
         names = [str(getattr(k, "key", k)) for k in path]
@@ -77,13 +94,49 @@ def make_optimizer(tcfg: VisionTrainConfig) -> optax.GradientTransformation:
     )
 
 
+def _is_adam(s) -> bool:
+    return isinstance(s, optax.ScaleByAdamState)
+
+
+def restart_adam(opt_state, when) -> Any:
+    """``opt_state`` (:func:`make_optimizer`'s) with AdamW's first and second moments and its
+    step count zeroed where ``when`` (a bool scalar, may be traced) holds, as a fresh AdamW's;
+    the learning-rate schedule's count is kept, so the schedule goes on where it was."""
+
+    def fresh(s):
+        if not _is_adam(s):
+            return s
+        return jax.tree.map(lambda x: jnp.where(when, jnp.zeros_like(x), x), s)
+
+    return jax.tree.map(fresh, opt_state, is_leaf=_is_adam)
+
+
+def adam_count(opt_state) -> jax.Array:
+    """AdamW's step count in ``opt_state`` (:func:`make_optimizer`'s): how many updates its
+    moments' bias correction assumes."""
+    found = [s.count for s in jax.tree.leaves(opt_state, is_leaf=_is_adam) if _is_adam(s)]
+    if len(found) != 1:
+        raise ValueError(f"opt_state: expected one AdamW state, found {len(found)}")
+    return found[0]
+
+
+def adam_predates_restart(opt_state, step: int, answer_start: int) -> bool:
+    """True for a state of ``step``, past the first answer step ``answer_start`` > 0, whose
+    AdamW never restarted there (its count is the step: a checkpoint made before
+    :func:`restart_adam` existed); its answer steps go on with the shared moments."""
+    if answer_start <= 0 or step <= answer_start:
+        return False
+    return int(adam_count(opt_state)) == step
+
+
 def loss_fn(params, cfg: LMConfig, vcfg: VisionConfig, batch: dict, remat: bool = False):
     """batch: tokens, targets, loss_mask, segment_ids, positions [B, L] int32 and images
     [B, H, W, 3] uint8 (and, for ``vcfg.position_head``, ``target_position`` [B, 3] float32:
     :func:`~hvla_jax.vision.model.position_target`, or with ``position_objects``
     ``object_positions`` [B, K, 3] and ``object_present`` [B, K]; ``position_teacher`` [B]
-    bool: those rows' position tokens from the recorded positions). Returns (loss, metrics): the answer loss,
-    plus the position head's mean squared error (``position_mse``) when it has one."""
+    bool: those rows' position tokens from the recorded positions; ``position_mask`` [B]: the
+    rows the position loss covers, 0 for blank images). Returns (loss, metrics): the answer
+    loss, plus the position head's mean squared error (``position_mse``) when it has one."""
     teacher = None
     if "position_teacher" in batch:  # [B] bool: position tokens from the recorded position
         true = batch["target_position"]
@@ -132,15 +185,19 @@ def position_step(state: LMTrainState, batch: dict, *, vcfg, tx):
 
 def make_position_step(vcfg: VisionConfig, tx):
     """The jitted position-pretraining step (same state and optimiser as the main step's,
-    so a run resumes across the two phases); donates the state."""
+    so a run resumes across the two phases; the answer phase restarts AdamW: see
+    :func:`make_train_step`); donates the state."""
     return jax.jit(functools.partial(position_step, vcfg=vcfg, tx=tx), donate_argnums=0)
 
 
-def train_step(state: LMTrainState, batch: dict, *, cfg, vcfg, tx, remat=False):
+def train_step(state: LMTrainState, batch: dict, *, cfg, vcfg, tx, remat=False, answer_start=0):
     (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(
         state.params, cfg, vcfg, batch, remat
     )
-    updates, opt_state = tx.update(grads, state.opt_state, state.params)
+    opt_state = state.opt_state
+    if answer_start > 0:  # the first answer step after position pretraining: a fresh AdamW
+        opt_state = restart_adam(opt_state, state.step == answer_start)
+    updates, opt_state = tx.update(grads, opt_state, state.params)
     # the frozen subtree is passed through as it is (its update is zero by construction)
     params = dict(
         state.params, vision=optax.apply_updates(state.params["vision"], updates["vision"])
@@ -149,11 +206,16 @@ def train_step(state: LMTrainState, batch: dict, *, cfg, vcfg, tx, remat=False):
     return state.replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
 
 
-def make_train_step(cfg: LMConfig, vcfg: VisionConfig, tx, remat: bool = False):
-    """The jitted step; donates the state."""
-    return jax.jit(
-        functools.partial(train_step, cfg=cfg, vcfg=vcfg, tx=tx, remat=remat), donate_argnums=0
+def make_train_step(
+    cfg: LMConfig, vcfg: VisionConfig, tx, remat: bool = False, answer_start: int = 0
+):
+    """The jitted step; donates the state. answer_start: ``position_pretrain_steps``; the
+    step of that number restarts AdamW (:func:`restart_adam`) before its update, so a run
+    resumed from any checkpoint, before the boundary or after it, is the uninterrupted one."""
+    step = functools.partial(
+        train_step, cfg=cfg, vcfg=vcfg, tx=tx, remat=remat, answer_start=answer_start
     )
+    return jax.jit(step, donate_argnums=0)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "vcfg"))
