@@ -59,6 +59,7 @@ such as ``mixamorig:`` ignored) unless a ``skeleton_map`` is given.
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import math
 import os
 import re
@@ -439,6 +440,22 @@ def _map_indices(bvh: Bvh, smap: skeleton.SkeletonMap | None) -> tuple[list[int]
     return out, smap.name
 
 
+def source_fps(frame_time: float) -> float:
+    """1 / frame_time, snapped to the nearest integer rate when that rate's frame time is
+    within 0.01 fps of it or within the precision the Frame Time was printed with: exporters
+    print 1/120 s as 0.008333 or 0.0083 and 1/30 s as 0.0333 or 0.033, which taken literally
+    are 120.48 or 30.3 fps and would stretch the resampled motion in time by up to 1%."""
+    fps = 1.0 / frame_time
+    nearest = round(fps)
+    if nearest < 1:
+        return fps
+    # half a unit in the last decimal place of the shortest text that reads back as frame_time
+    half_ulp = 0.5 * 10.0 ** decimal.Decimal(repr(frame_time)).as_tuple().exponent
+    if abs(fps - nearest) < 0.01 or abs(1.0 / nearest - frame_time) <= half_ulp * (1 + 1e-9):
+        return float(nearest)
+    return fps
+
+
 def read_bvh(
     path: str | os.PathLike,
     *,
@@ -451,16 +468,16 @@ def read_bvh(
 ) -> Clip:
     """One BVH file as a clip [T, 15, 3] at ``fps`` (metres, z up); see the module docstring.
 
-    The source frame rate is 1 / Frame Time, rounded to the nearest integer when within 0.01
-    of it (exporters print e.g. 0.008333 for 1/120 s). Raises MotionDataError naming the file.
+    The source frame rate is 1 / Frame Time, snapped to the nearest integer rate when the
+    Frame Time is that rate's up to the precision it was printed with (:func:`source_fps`:
+    exporters print e.g. 0.008333 or 0.0083 for 1/120 s). Raises MotionDataError naming the
+    file.
     """
     path = os.fspath(path)
     target = sources.check_options(fps=fps, quality=quality, up_axis=up_axis)
     smap = sources.resolve_map(skeleton_map)
     bvh = parse_bvh(path)
-    src_fps = 1.0 / bvh.frame_time
-    if abs(src_fps - round(src_fps)) < 0.01:
-        src_fps = float(round(src_fps))
+    src_fps = source_fps(bvh.frame_time)
     validate_fps(src_fps, path=path)
     indices, map_name = _map_indices(bvh, smap)
     metres, unit, size = _resolve_scale(bvh, scale)

@@ -71,7 +71,10 @@ def available_splits(root: str | os.PathLike) -> list[str]:
 def read_split(root: str | os.PathLike, split: str) -> list[str]:
     """Names listed by a split: "train" | "val" | "test" (``<root>/<split>.txt``) or a file path."""
     root = find_root(root)
-    path = split if os.path.isfile(split) else os.path.join(root, f"{split}.txt")
+    # a split name is always <root>/<split>.txt, whatever file of that name the working
+    # directory may hold; anything else is a path to a split file
+    in_root = split in SPLITS or not os.path.isfile(split)
+    path = os.path.join(root, f"{split}.txt") if in_root else split
     try:
         with open(path, encoding="utf-8") as f:
             names = [line.strip() for line in f]

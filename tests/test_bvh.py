@@ -387,3 +387,18 @@ def test_tolerated_exporter_variants(tmp_path, good_text):
     clip = bvh.read_bvh(str(p))
     ref = bvh.read_bvh(str(tmp_path / "good.bvh"))
     np.testing.assert_array_equal(clip.joints, ref.joints)
+
+
+@pytest.mark.parametrize(
+    "frame_time, fps",
+    [("0.0083", 120.0), ("0.0333", 30.0), ("0.033", 30.0), ("0.0167", 60.0),
+     ("0.008333", 120.0), ("0.0333667", None)],  # the last: NTSC 29.97 fps stays as it is
+)  # fmt: skip
+def test_frame_time_printed_short_reads_as_the_integer_rate(tmp_path, good_text, frame_time, fps):
+    lines = good_text.splitlines()
+    lines[_motion_start(lines) + 2] = f"Frame Time: {frame_time}"
+    p = tmp_path / "short.bvh"
+    p.write_text("\n".join(lines))
+    clip = bvh.read_bvh(str(p), fps=120.0)  # 3 frames: keep them all at any source rate
+    expected = fps if fps is not None else 1.0 / float(frame_time)
+    assert clip.meta_dict["source_fps"] == pytest.approx(expected, abs=1e-9)

@@ -409,3 +409,18 @@ def test_bad_reader_options_are_value_errors(tmp_path):
         amass.read_item(path, quality="great")
     with pytest.raises(ValueError, match="target fps"):
         amass.read_item(path, fps=0)
+
+
+def test_humanml3d_split_names_are_read_from_the_root_not_the_working_directory(
+    tmp_path, monkeypatch
+):
+    root = tmp_path / "hml"
+    for name in ("a", "b"):
+        make_hml(root, name, smpl_motion(30), None)
+    (root / "train.txt").write_text("a\n")
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    (elsewhere / "train").write_text("b\n")  # a file named like the split, beside the user
+    monkeypatch.chdir(elsewhere)
+    assert humanml3d.read_split(str(root), "train") == ["a"]
+    assert humanml3d.read_split(str(root), str(elsewhere / "train")) == ["b"]  # a path still is

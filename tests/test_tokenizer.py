@@ -529,3 +529,41 @@ def test_eval_refuses_clips_the_tokenizer_trained_on_and_split_key_trains_on_ano
     runner.train(param, str(path), str(tmp_path / "param"), progress=False, tensorboard=False)
     assert evaluate(tmp_path / "param", "split_param") == 0
     assert evaluate(tmp_path / "param", "split_random") != 0  # now split_random's test overlaps
+
+
+def _untrained_parts_tokenizer():
+    """Enough of a tokenizer for the input checks, which run before any network."""
+    return api.MotionTokenizer(
+        params={}, codebook=jnp.zeros((5, 32, 2)), mean=jnp.zeros(93), std=jnp.ones(93), cfg=TINY
+    )
+
+
+def test_non_finite_joints_are_refused_not_encoded_as_code_zero():
+    tok = _untrained_parts_tokenizer()
+    joints = _waving_walk(0)
+    joints[10, S.LEFT_HAND, 1] = np.nan
+    with pytest.raises(MotionDataError, match="non-finite") as e:
+        api.encode(tok, joints, path="walk.npz")
+    assert e.value.path == "walk.npz" and e.value.field == "joints"
+    with pytest.raises(MotionDataError, match="non-finite"):
+        api.encode_many(tok, [_waving_walk(1), joints])
+    with pytest.raises(MotionDataError, match="non-finite"):
+        api.encode_normalized_features(tok, np.full((1, 8, 93), np.inf, np.float32))
+
+
+@pytest.mark.parametrize("part", [-1, 5])
+def test_out_of_range_part_index_is_refused(part):
+    tok = _untrained_parts_tokenizer()
+    tokens = np.zeros((4, 5), np.int32)
+    with pytest.raises(ValueError, match="part index .* out of range"):
+        api.mask_part(tok, tokens, part)
+    with pytest.raises(ValueError, match="part index .* out of range"):
+        api.replace_part(tok, tokens, tokens + 1, part)
+    assert (api.mask_part(tok, tokens, 4)[:, 4] == api.MASK).all()  # in range still works
+
+
+@pytest.mark.parametrize("num_frames", [0, 17])
+def test_decode_refuses_num_frames_the_tokens_do_not_cover(num_frames):
+    tok = _untrained_parts_tokenizer()
+    with pytest.raises(MotionDataError, match="num_frames .* decode to 16 frames"):
+        api.decode(tok, np.zeros((4, 5), np.int32), num_frames=num_frames)

@@ -69,6 +69,19 @@ def _check_features(x):
         raise MotionDataError(
             f"expected [B, T, {F.FEATURE_DIM}] features, got {list(x.shape)}", field="features"
         )
+    _check_finite(x, None, "features")
+
+
+def _check_finite(x, path: str | None, field: str) -> None:
+    """MotionDataError for NaN/Inf: the nearest-code search would map them to code 0 silently."""
+    bad = ~np.isfinite(x)
+    if bad.any():
+        where = np.argwhere(bad)[0]
+        raise MotionDataError(
+            f"{int(bad.sum())} non-finite values (NaN or Inf), the first at index {where.tolist()}",
+            path,
+            field,
+        )
 
 
 def pad_to_tokens(x, frames_per_token: int):
@@ -98,6 +111,7 @@ def encode(tok: MotionTokenizer, joints, *, path: str | None = None) -> np.ndarr
             path,
             "joints",
         )
+    _check_finite(joints, path, "joints")
     x = normalize(tok, F.extract_features(joints, tok.fps))
     return np.array(encode_features(tok, jnp.asarray(pad_to_tokens(x[None], fpt))))[0]  # writable
 
@@ -146,6 +160,13 @@ def decode(tok: MotionTokenizer, tokens, *, num_frames: int | None = None) -> np
     """Tokens [T', P] -> joints [T' * frames_per_token, 15, 3] (or the first ``num_frames``),
     in the canonical frame (root at the origin facing +x at frame 0)."""
     tokens = _check_tokens(tokens, tok)
+    available = tokens.shape[0] * tok.frames_per_token
+    if num_frames is not None and not 1 <= num_frames <= available:
+        raise MotionDataError(
+            f"num_frames {num_frames}: {tokens.shape[0]} token steps decode to {available} "
+            f"frames; expected 1 to {available}",
+            field="num_frames",
+        )
     joints = np.asarray(_tokens_to_joints(tok, jnp.asarray(tokens[None]), fps=tok.fps))[0]
     return joints[:num_frames] if num_frames is not None else joints
 
@@ -161,7 +182,15 @@ def _part(tok: MotionTokenizer, part: str | int) -> int:
             f"part editing needs the compositional tokenizer (layout 'parts'); this one is "
             f"{tok.cfg.layout!r}"
         )
-    return skeleton.part_index(part) if isinstance(part, str) else int(part)
+    if isinstance(part, str):
+        return skeleton.part_index(part)
+    index = int(part)
+    if not 0 <= index < skeleton.NUM_PARTS:  # -1 would silently edit the last part
+        raise ValueError(
+            f"part index {part!r} out of range; expected 0 to {skeleton.NUM_PARTS - 1} or one "
+            f"of {', '.join(skeleton.PART_NAMES)}"
+        )
+    return index
 
 
 def replace_part(tok: MotionTokenizer, tokens, donor, part: str | int) -> np.ndarray:
@@ -204,6 +233,7 @@ def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.nda
                 f"clip {i}: expected [T >= {max(fpt, 2)}, 15, 3] joints, got {list(j.shape)}",
                 field="joints",
             )
+        _check_finite(j, None, f"clips[{i}]")
         feats.append(np.asarray(normalize(tok, F.extract_features(j, tok.fps)), np.float32))
     groups: dict[int, list[int]] = {}
     for i, f in enumerate(feats):
