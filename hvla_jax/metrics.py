@@ -68,7 +68,8 @@ def _masked_mean(err: jax.Array, mask: jax.Array | None, reduce: bool) -> jax.Ar
     axes = None if reduce else (-2, -1)
     if mask is None:
         return err.mean(axis=axes)
-    total = (err * mask).sum(axis=axes)
+    # where, not a product: a NaN/Inf in a masked entry (padding) would survive ``* 0``
+    total = jnp.where(mask > 0, err, 0.0).sum(axis=axes)
     count = mask.sum(axis=axes)
     return jnp.where(count > 0, total / jnp.maximum(count, 1.0), 0.0)
 
@@ -267,6 +268,8 @@ def foot_skating(
         m = jnp.asarray(mask).astype(jnp.float32)
         if m.shape != joints.shape[:-2]:
             raise ValueError(f"mask must be per frame {list(joints.shape[:-2])}, got {m.shape}")
+        # padding's values (NaN included) never reach a sum: every use below is masked
+        foot = jnp.where(m[..., None, None] > 0, foot, 0.0)
     if floor is None:  # per sequence: the lowest foot height over its valid frames, [..., 1, 1]
         z = foot[..., 2] if m is None else jnp.where(m[..., None] > 0, foot[..., 2], jnp.inf)
         floor = z.min(axis=(-2, -1), keepdims=True)
@@ -332,6 +335,7 @@ def ground_penetration(
         valid = jnp.asarray(mask).astype(jnp.float32)
         if valid.shape != depth.shape:
             raise ValueError(f"mask must be per frame {list(depth.shape)}, got {valid.shape}")
+        depth = jnp.where(valid > 0, depth, 0.0)  # a NaN in padding would survive ``* 0``
     axes = None if reduce else -1
     count = valid.sum(axis=axes)
     denom = jnp.maximum(count, 1.0)

@@ -394,6 +394,61 @@ def test_diversity_two_clusters():
 
 
 # --------------------------------------------------------------------------------------------
+# NaN padding
+
+
+def test_nan_in_masked_padding_does_not_reach_any_metric():
+    """Masked entries are left out of every mean: a NaN (or Inf) there, as a diverged
+    simulation leaves in the frames after its termination, must not turn a result into NaN
+    (``NaN * 0`` is NaN, so masking by a product is not enough)."""
+    rng = np.random.default_rng(5)
+    target = random_motion(t=8, batch=(2,), seed=5)
+    pred = target + rng.normal(0, 0.02, target.shape).astype(np.float32)
+    mask = np.ones((2, 8), bool)
+    mask[1, 5:] = False
+    bad = pred.copy()
+    bad[1, 5:] = np.nan
+    bad[1, 6, 3] = np.inf
+    for fn in (metrics.mpjpe, metrics.pa_mpjpe):
+        a, b = fn(pred, target, mask=mask), fn(bad, target, mask=mask)
+        assert np.isfinite(float(b)), fn.__name__
+        assert float(b) == pytest.approx(float(a), rel=1e-5), fn.__name__
+    for fn in (metrics.velocity_error, metrics.acceleration_error):
+        a, b = fn(pred, target, 20.0, mask=mask), fn(bad, target, 20.0, mask=mask)
+        assert float(b) == pytest.approx(float(a), rel=1e-5), fn.__name__
+    # per-joint masks too
+    jmask = np.broadcast_to(mask[..., None], mask.shape + (J,))
+    assert float(metrics.mpjpe(bad, target, mask=jmask)) == pytest.approx(
+        float(metrics.mpjpe(pred, target, mask=mask)), rel=1e-5
+    )
+    for fn in (
+        lambda j: metrics.foot_skating(j, 20.0, mask=mask, reduce=False),
+        lambda j: metrics.ground_penetration(j, 0.0, mask=mask, reduce=False),
+    ):
+        for a, b in zip(fn(pred), fn(bad), strict=True):
+            assert np.isfinite(np.asarray(b)).all()
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+
+
+def test_rollouts_name_clip_indices_out_of_range_before_running():
+    """MJX clamps an index past the end (it would track the last clip under clip 5's number);
+    both rollouts and the replay refuse such ``clips`` before compiling or stepping anything."""
+    from types import SimpleNamespace
+
+    from hvla_jax.control import evaluate
+
+    env = SimpleNamespace(references=SimpleNamespace(num_clips=3))
+    for fn in (evaluate.rollout_mjx, evaluate.rollout_mujoco):
+        for clips in ([5], [0, 3], [-1], [1.0], [], [[0]]):
+            with pytest.raises(ValueError, match=r"clips: expected .* clip indices in 0\.\.2"):
+                fn(env, None, clips)
+    with pytest.raises(ValueError, match="clips: expected"):
+        evaluate.reference_metrics(env, [3])
+    np.testing.assert_array_equal(evaluate._clip_indices(env.references, None), [0, 1, 2])
+    np.testing.assert_array_equal(evaluate._clip_indices(env.references, (2, 0)), [2, 0])
+
+
+# --------------------------------------------------------------------------------------------
 # jit and NumPy input
 
 

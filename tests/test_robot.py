@@ -143,6 +143,23 @@ def test_fk_gradient_matches_mujoco_jacobian():
             np.testing.assert_allclose(ours[k, :, :3], jacp[:, :3], atol=1e-5)
 
 
+def test_fk_names_a_wrong_qpos_width_and_bad_keypoints():
+    tree = kin.g1_tree()
+    # a [.., 29] joint-angle array (no root) failed with an IndexError naming nothing
+    with pytest.raises(ValueError, match=r"qpos: expected \[\.\.\., 36\]"):
+        kin.keypoints(tree, np.zeros((4, g1.NUM_JOINTS)))
+    with pytest.raises(ValueError, match=r"qpos: expected \[\.\.\., 36\]"):
+        kin.forward_kinematics(tree, np.zeros(35))
+    model = g1.load_model()
+    with pytest.raises(ValueError, match=r"keypoint_offset: expected \[2, 3\]"):
+        kin.tree_from_model(model, [1, 2], np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="keypoint_body: expected body ids"):
+        kin.tree_from_model(model, [1, model.nbody], np.zeros((2, 3)))
+    # bodies alone: their origins (this gave a NaN offset of shape [] before)
+    t = kin.tree_from_model(model, [1, 2])
+    np.testing.assert_array_equal(t.keypoint_offset, np.zeros((2, 3)))
+
+
 # --------------------------------------------------------------------------------------------
 # Retargeting
 
@@ -197,6 +214,16 @@ def test_retarget_is_smooth_and_walks_forward(walk_result):
     # Planted feet are detected for a walk, and the planted ankle barely slides.
     assert 0.2 < r.contact.mean() < 0.95
     assert rt.summarize(r)["planted_slide_mm_s_mean"] < 100.0
+
+
+def test_padding_has_no_contacts_or_errors(walk_result, synthetic_walk):
+    # the solver repeats the last frame's contacts over the padding; the result masks them,
+    # as its error_mm (a padded clip planted at its end used to report planted padding)
+    _, lengths = synthetic_walk
+    pad = ~np.asarray(walk_result.mask, bool)
+    assert pad.any() and np.asarray(walk_result.contact)[~pad].any()
+    assert not np.asarray(walk_result.contact)[pad].any()
+    assert not np.asarray(walk_result.error_mm)[pad].any()
 
 
 def test_nan_padding_does_not_reach_the_result(walk_result, synthetic_walk):
@@ -305,6 +332,23 @@ def test_retarget_rejects_bad_input():
         rt.retarget_batch(np.zeros((2, 10, 15, 3)), [10, 11])
     with pytest.raises(ValueError, match="RetargetConfig.clip_lr"):
         dataclasses.replace(rt.RetargetConfig(), clip_lr=-1.0)
+
+
+def test_retarget_names_bad_lengths_steps_and_clips():
+    # these failed deep inside NumPy or jax.lax.fori_loop, naming neither argument
+    walk = np.zeros((1, 10, 15, 3), np.float32)
+    for lengths in ([9.5], ["9"], [np.nan]):
+        with pytest.raises(ValueError, match="lengths: expected 1 whole frame counts"):
+            rt.retarget_batch(walk, lengths)
+    with pytest.raises(ValueError, match=r"joints: expected \[B, T, 15, 3\] with B >= 1"):
+        rt.retarget_batch(np.zeros((0, 10, 15, 3)), np.zeros(0, int))
+    for name in ("first_frame_steps", "frame_steps", "clip_steps"):
+        with pytest.raises(ValueError, match=f"RetargetConfig.{name}: expected an int"):
+            dataclasses.replace(rt.RetargetConfig(), **{name: 2.5})
+    with pytest.raises(ValueError, match="clips: expected at least one clip"):
+        rt.pad_clips([])
+    with pytest.raises(ValueError, match=r"clips\[1\]: expected joints"):
+        rt.pad_clips([walk[0], np.zeros((4, 22, 3))])
 
 
 def test_limit_violation_count():

@@ -63,6 +63,27 @@ METRIC_KEYS = (
 )
 
 
+def _clip_indices(ref, clips) -> np.ndarray:
+    """``clips`` (default: every clip of ``ref``) as int indices, or ValueError naming them.
+
+    Checked up front: MJX would clamp an index past the end silently (tracking the last clip
+    under another clip's number) and only the host-side lookups after the rollout would fail."""
+    n = ref.num_clips
+    if clips is None:
+        return np.arange(n)
+    c = np.asarray(clips)
+    if (
+        c.ndim != 1
+        or not c.size
+        or not np.issubdtype(c.dtype, np.integer)
+        or ((c < 0) | (c >= n)).any()
+    ):
+        raise ValueError(
+            f"clips: expected a non-empty list of clip indices in 0..{n - 1}, got {c.tolist()}"
+        )
+    return c.astype(np.int64)
+
+
 def rollout_mjx(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 0) -> dict:
     """Track ``clips`` (default all of ``env.references``) from frame 0 in MJX.
 
@@ -70,7 +91,7 @@ def rollout_mjx(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 0) 
     fall / lost / nan [N, L] (termination flags raised at that frame), lengths [N], clips [N].
     """
     ref = env.references
-    clips = np.arange(ref.num_clips) if clips is None else np.asarray(clips)
+    clips = _clip_indices(ref, clips)
     L = ref.max_length
     tree = env._tree
 
@@ -210,7 +231,7 @@ def rollout_mujoco(env: TrackingEnv, policy: Policy, clips=None, *, seed: int = 
     """The same as :func:`rollout_mjx` with CPU MuJoCo physics (``mujoco.mj_step``), one clip
     after another (:class:`MujocoStepper`)."""
     ref = env.references
-    clips = np.arange(ref.num_clips) if clips is None else np.asarray(clips)
+    clips = _clip_indices(ref, clips)
     ref_q = np.asarray(ref.qpos)
     ref_v = np.asarray(ref.qvel)
     ref_kp = np.asarray(ref.keypoints)
@@ -322,7 +343,7 @@ def reference_metrics(env: TrackingEnv, clips=None) -> dict[str, Any]:
     keypoints are the FK of its qpos (as :func:`hvla_jax.control.references.make_reference_set`
     makes them), more when they disagree."""
     ref = env.references
-    clips = np.arange(ref.num_clips) if clips is None else np.asarray(clips)
+    clips = _clip_indices(ref, clips)
     L = ref.max_length
     kp = np.asarray(kin.keypoints(env._tree, jnp.asarray(ref.qpos)[jnp.asarray(clips)]))
     z = np.zeros((len(clips), L), bool)

@@ -105,6 +105,19 @@ def tree_from_model(
             raise ValueError(f"body {model.body(b).name!r} is not below the free-joint root")
     if keypoint_body is None:
         keypoint_body, keypoint_offset = g1.keypoint_bodies(model)
+    keypoint_body = np.asarray(keypoint_body).reshape(-1)
+    if keypoint_offset is None:  # the bodies' origins
+        keypoint_offset = np.zeros((len(keypoint_body), 3), np.float32)
+    keypoint_offset = np.asarray(keypoint_offset, np.float32)
+    if keypoint_offset.shape != (len(keypoint_body), 3):
+        raise ValueError(
+            f"keypoint_offset: expected [{len(keypoint_body)}, 3] (one per keypoint_body), "
+            f"got {list(keypoint_offset.shape)}"
+        )
+    if ((keypoint_body < 1) | (keypoint_body >= nbody)).any():
+        raise ValueError(
+            f"keypoint_body: expected body ids in 1..{nbody - 1}, got {keypoint_body.tolist()}"
+        )
     return KinematicTree(
         body_pos=np.asarray(model.body_pos, np.float64),
         body_quat=np.asarray(model.body_quat, np.float64),
@@ -288,6 +301,13 @@ def _points_flat(tree: KinematicTree, body: tuple, offset: tuple, qpos: jax.Arra
     return _stack_points(_world_points(tree, pos, rot, body, offset), qpos.shape[0], qpos.dtype)
 
 
+def _check_nq(tree: KinematicTree, qpos: jax.Array) -> None:
+    if qpos.ndim < 1 or qpos.shape[-1] != len(tree.qpos0):
+        raise ValueError(
+            f"qpos: expected [..., {len(tree.qpos0)}] (the tree's nq), got {list(qpos.shape)}"
+        )
+
+
 def _columns(qpos: jax.Array) -> list[jax.Array]:
     """[N, nq] -> nq vectors [N], split in one op: indexing columns one by one transposes (in
     reverse mode) into one zero-padded [nq, N] array per use, which dominated the gradient."""
@@ -313,6 +333,7 @@ def forward_kinematics(tree: KinematicTree, qpos: jax.Array) -> tuple[jax.Array,
     ``data.xpos`` / ``data.xmat`` (body 0, the world, is the identity at the origin).
     """
     qpos = jnp.asarray(qpos, jnp.float32)
+    _check_nq(tree, qpos)
     lead = qpos.shape[:-1]
     xpos, xmat = _fk_flat(tree, qpos.reshape((-1, qpos.shape[-1])))
     return xpos.reshape(lead + xpos.shape[1:]), xmat.reshape(lead + xmat.shape[1:])
@@ -342,6 +363,7 @@ def body_points(tree: KinematicTree, qpos: jax.Array, body, offset) -> jax.Array
     qpos: [..., nq]; body: [K] ids and offset: [K, 3] (host constants). Returns [..., K, 3].
     """
     qpos = jnp.asarray(qpos, jnp.float32)
+    _check_nq(tree, qpos)
     lead = qpos.shape[:-1]
     body = tuple(int(b) for b in np.asarray(body).reshape(-1))
     offset = tuple(

@@ -95,6 +95,10 @@ class RetargetConfig:
             v = getattr(self, f.name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"RetargetConfig.{f.name}: expected a finite value >= 0, got {v}")
+        for name in ("first_frame_steps", "frame_steps", "clip_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ValueError(f"RetargetConfig.{name}: expected an int, got {v!r}")
         if self.first_frame_steps < 1 or self.frame_steps < 1:
             raise ValueError("RetargetConfig: first_frame_steps and frame_steps must be >= 1")
         if not 0 < self.soft_limit_factor <= 1:
@@ -428,7 +432,7 @@ def _solve_clip(joints, mask, fps: float, config: RetargetConfig) -> RetargetRes
         qpos=qpos,
         keypoints=kp,
         targets=targets,
-        contact=contact,
+        contact=contact & mask[:, None],  # the solver saw the last frame's on the padding
         mask=mask,
         scale=scale,
         error_mm=err,
@@ -454,19 +458,25 @@ def retarget_batch(
     """
     joints = np.asarray(joints, dtype=np.float32)
     lengths = np.asarray(lengths)
-    if joints.ndim != 4 or joints.shape[2:] != (skeleton.NUM_JOINTS, 3):
+    if joints.ndim != 4 or joints.shape[2:] != (skeleton.NUM_JOINTS, 3) or not joints.shape[0]:
         raise ValueError(
-            f"joints: expected [B, T, {skeleton.NUM_JOINTS}, 3], got {list(joints.shape)}"
+            f"joints: expected [B, T, {skeleton.NUM_JOINTS}, 3] with B >= 1, "
+            f"got {list(joints.shape)}"
         )
     if (
         lengths.shape != joints.shape[:1]
+        or not np.issubdtype(lengths.dtype, np.number)
+        or np.issubdtype(lengths.dtype, np.complexfloating)
+        or not np.isfinite(lengths).all()
+        or (lengths != np.round(lengths)).any()
         or (lengths < 2).any()
         or (lengths > joints.shape[1]).any()
     ):
         raise ValueError(
-            f"lengths: expected {joints.shape[0]} frame counts in [2, {joints.shape[1]}], "
+            f"lengths: expected {joints.shape[0]} whole frame counts in [2, {joints.shape[1]}], "
             f"got {lengths.tolist()}"
         )
+    lengths = lengths.astype(np.int64)
     mask = np.arange(joints.shape[1])[None] < lengths[:, None]
     for b in range(joints.shape[0]):
         validate_joints(joints[b, : lengths[b]], fps, path=f"clip {b}")
@@ -564,6 +574,14 @@ def pad_clips(
     Padding repeats each clip's last frame. length: L (default the longest clip).
     """
     arrays = [np.asarray(c.joints if isinstance(c, Clip) else c, np.float32) for c in clips]
+    if not arrays:
+        raise ValueError("clips: expected at least one clip, got none")
+    for i, a in enumerate(arrays):
+        if a.ndim != 3 or a.shape[1:] != (skeleton.NUM_JOINTS, 3) or not len(a):
+            raise ValueError(
+                f"clips[{i}]: expected joints [T >= 1, {skeleton.NUM_JOINTS}, 3], "
+                f"got {list(a.shape)}"
+            )
     lengths = np.array([a.shape[0] for a in arrays])
     L = int(lengths.max()) if length is None else int(length)
     if (lengths > L).any():
