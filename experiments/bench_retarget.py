@@ -50,9 +50,16 @@ def _batches(clips, batch_size: int, bucket: int):
             yield joints, lengths, valid
 
 
+def _say(msg: str) -> None:
+    # each phase's time as it ends, so a run stopped at a cap still shows where its time went
+    print(f"[bench_retarget] {msg}", flush=True)
+
+
 def run(num_clips: int, batch_size: int, bucket: int, seed: int, config: rt.RetargetConfig):
+    t0 = time.perf_counter()
     clips = list(generate_clips(num_clips, seed=seed, fps=20.0))
     batches = list(_batches(clips, batch_size, bucket))
+    _say(f"{len(clips)} clips in {len(batches)} batches, made in {time.perf_counter() - t0:.1f} s")
     compile_s, seen = 0.0, set()
     for joints, lengths, _ in batches:  # compile (and run once) every shape, untimed
         if joints.shape not in seen:
@@ -60,12 +67,16 @@ def run(num_clips: int, batch_size: int, bucket: int, seed: int, config: rt.Reta
             t0 = time.perf_counter()
             jax.block_until_ready(rt.retarget_batch(joints, lengths, 20.0, config))
             compile_s += time.perf_counter() - t0
+            _say(
+                f"shape {list(joints.shape)}: compiled and run once in {time.perf_counter() - t0:.1f} s"
+            )
     results, seconds = [], 0.0
-    for joints, lengths, valid in batches:
+    for i, (joints, lengths, valid) in enumerate(batches):
         t0 = time.perf_counter()
         out = jax.block_until_ready(rt.retarget_batch(joints, lengths, 20.0, config))
         seconds += time.perf_counter() - t0
         results.extend(rt.unbatch(out)[:valid])
+        _say(f"batch {i + 1}/{len(batches)} {list(joints.shape)}: {time.perf_counter() - t0:.2f} s")
     errors = np.concatenate([r.error_mm for r in results])
     per_clip = [rt.summarize(r) for r in results]
     frames = int(sum(s["frames"] for s in per_clip))

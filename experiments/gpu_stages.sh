@@ -99,9 +99,10 @@ if [[ $stages == *bench* ]]; then
 fi
 if [[ $stages == *retarget* ]]; then
   stamp "retargeting throughput"
-  # lengths padded to multiples of 100 frames: two compiled shapes (100 and 200 frames)
+  # every clip (2-10 s at 20 fps) padded to 200 frames: one compiled shape (two shapes of
+  # 256 clips ran past caps of 110 s and 170 s on 2026-12-24, printing nothing)
   timeout "${RETARGET_CAP:-150}" python3 experiments/bench_retarget.py --num-clips 256 --batch-size 128 \
-    --bucket 100 --out "$out/retarget_gpu.json"
+    --bucket 200 --out "$out/retarget_gpu.json"
 fi
 if [[ $stages == *train* ]]; then
   # DEADLINE (seconds since the script started) caps the train stage, e.g. DEADLINE=540.
