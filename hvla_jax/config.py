@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from typing import Any
 
@@ -117,6 +118,25 @@ class TokenizerConfig:
                 raise ValueError(f"tokenizer.{name}: expected a positive integer")
         if self.down_t < 0:
             raise ValueError("tokenizer.down_t: expected >= 0")
+        if self.dilation_growth < 1:
+            raise ValueError(
+                f"tokenizer.dilation_growth: expected >= 1, got {self.dilation_growth}"
+            )
+        if self.whole_body_codes < 0:
+            raise ValueError(
+                f"tokenizer.whole_body_codes: expected >= 0 (0: num_codes * 5), "
+                f"got {self.whole_body_codes}"
+            )
+        if self.stream_impl not in ("vmap", "einsum"):
+            raise ValueError(
+                f"tokenizer.stream_impl: expected 'vmap' or 'einsum', got {self.stream_impl!r}"
+            )
+        if not 0.0 < self.ema_decay < 1.0:  # 1 never moves a code, 0 keeps no average
+            raise ValueError(f"tokenizer.ema_decay: expected in (0, 1), got {self.ema_decay}")
+        for name in ("dead_threshold", "commitment", "velocity_weight", "position_weight"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"tokenizer.{name}: expected a finite value >= 0, got {v}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -59,3 +59,28 @@ def test_a_field_added_since_a_checkpoint_is_no_difference_at_its_default():
     assert config_diff(old, {"tokenizer": {"num_codes": 32, "position_weight": 0.0}}) == [
         "tokenizer.position_weight (only in this run)"
     ]
+
+
+def test_tokenizer_config_refuses_out_of_range_fields():
+    """Every TokenizerConfig field that would silently train a broken codebook is refused,
+    named: an EMA decay of 1 never moves a code, a negative dead threshold restarts none."""
+    import dataclasses
+
+    import pytest
+
+    from hvla_jax.config import TokenizerConfig
+
+    TokenizerConfig().validate()
+    for field, value, why in [
+        ("ema_decay", 1.0, r"tokenizer.ema_decay: expected in \(0, 1\)"),
+        ("ema_decay", 0.0, r"tokenizer.ema_decay: expected in \(0, 1\)"),
+        ("dead_threshold", -0.1, "tokenizer.dead_threshold: expected a finite value >= 0"),
+        ("commitment", float("nan"), "tokenizer.commitment: expected a finite value >= 0"),
+        ("velocity_weight", -1.0, "tokenizer.velocity_weight"),
+        ("position_weight", float("inf"), "tokenizer.position_weight"),
+        ("dilation_growth", 0, "tokenizer.dilation_growth: expected >= 1"),
+        ("whole_body_codes", -5, "tokenizer.whole_body_codes: expected >= 0"),
+        ("stream_impl", "scan", "tokenizer.stream_impl: expected 'vmap' or 'einsum'"),
+    ]:
+        with pytest.raises(ValueError, match=why):
+            dataclasses.replace(TokenizerConfig(), **{field: value}).validate()
