@@ -567,3 +567,25 @@ def test_decode_refuses_num_frames_the_tokens_do_not_cover(num_frames):
     tok = _untrained_parts_tokenizer()
     with pytest.raises(MotionDataError, match="num_frames .* decode to 16 frames"):
         api.decode(tok, np.zeros((4, 5), np.int32), num_frames=num_frames)
+
+
+def test_joints_at_another_rate_are_resampled_to_the_tokenizer_s(trained):
+    """encode(..., fps=) and Clip objects (their own fps) are resampled to tok.fps first:
+    the velocity features assume it, so 40 fps joints taken as 20 fps would encode motion
+    twice as fast. The same motion at 40 fps then gives the 20 fps clip's tokens."""
+    from hvla_jax.clip import make_clip, resample
+
+    tok = runner.load_tokenizer(trained[0])
+    at20 = _waving_walk(2)[:81]
+    # the same motion sampled twice as densely (exact at the 20 fps frames)
+    at40 = np.asarray(resample(at20, 20.0, 40.0), np.float32)
+    want = api.encode(tok, at20)
+    np.testing.assert_array_equal(api.encode(tok, at40, fps=40.0), want)
+    np.testing.assert_array_equal(api.encode(tok, make_clip(at40, 40.0)), want)
+    many = api.encode_many(tok, [make_clip(at40, 40.0), at20])  # bucket padding as at20's
+    np.testing.assert_array_equal(many[0], many[1])
+    assert api.encode(tok, at40).shape[0] == 2 * want.shape[0]  # read as 20 fps: twice as long
+    with pytest.raises(MotionDataError, match="fps 30 given for a clip at 40 fps"):
+        api.encode(tok, make_clip(at40, 40.0), fps=30.0)
+    with pytest.raises(MotionDataError, match="absurd frame rate"):
+        api.encode(tok, at40, fps=0.0)

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hvla_jax import clip as clip_lib
 from hvla_jax import features as F
 from hvla_jax import skeleton
 from hvla_jax.config import TokenizerConfig
@@ -98,9 +99,31 @@ def normalize(tok: MotionTokenizer, feats):
     return (feats - np.asarray(tok.mean)) / np.asarray(tok.std)
 
 
-def encode(tok: MotionTokenizer, joints, *, path: str | None = None) -> np.ndarray:
-    """A clip's joints [T, 15, 3] at ``tok.fps`` -> tokens [ceil(T / frames_per_token), P]."""
+def _at_tokenizer_rate(tok: MotionTokenizer, joints, fps: float | None, path: str | None):
+    """joints [T, 15, 3] (or a :class:`~hvla_jax.clip.Clip`, whose own fps is used) resampled
+    from ``fps`` (default: the tokenizer's) to the tokenizer's rate: its velocity features
+    assume ``tok.fps``, so joints at another rate would encode as faster or slower motion."""
+    if fps is not None:
+        fps = clip_lib.validate_fps(fps, path=path)
+    if isinstance(joints, clip_lib.Clip):
+        if fps is not None and abs(fps - joints.fps) > 1e-6:
+            raise MotionDataError(
+                f"fps {fps:g} given for a clip at {joints.fps:g} fps", path, "fps"
+            )
+        fps, joints = joints.fps, joints.joints
     joints = np.asarray(joints, np.float32)
+    if fps is None or abs(fps - tok.fps) <= 1e-6:
+        return joints
+    return np.asarray(clip_lib.resample(joints, float(fps), float(tok.fps)), np.float32)
+
+
+def encode(
+    tok: MotionTokenizer, joints, *, fps: float | None = None, path: str | None = None
+) -> np.ndarray:
+    """A clip's joints [T, 15, 3] -> tokens [ceil(T' / frames_per_token), P]. joints are at
+    ``fps`` (default ``tok.fps``) or a :class:`~hvla_jax.clip.Clip` at its own rate; either is
+    resampled (linearly) to ``tok.fps`` first, T' frames."""
+    joints = _at_tokenizer_rate(tok, joints, fps, path)
     fpt = tok.frames_per_token
     if joints.ndim != 3 or joints.shape[1:] != (skeleton.NUM_JOINTS, 3):
         raise MotionDataError(f"expected [T, 15, 3], got {list(joints.shape)}", path, "joints")
@@ -216,8 +239,9 @@ def mask_part(tok: MotionTokenizer, tokens, part: str | int) -> np.ndarray:
 
 
 def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.ndarray]:
-    """Encode many clips (joints [T_i, 15, 3] at ``tok.fps``, canonical frame) in length
-    buckets, one jitted call per bucket: -> tokens [ceil(T_i / fpt), P] each.
+    """Encode many clips (joints [T_i, 15, 3] at ``tok.fps``, or :class:`~hvla_jax.clip.Clip`
+    objects at any rate, resampled to it; canonical frame) in length buckets, one jitted call
+    per bucket: -> tokens [ceil(T_i / fpt), P] each.
 
     The same tokens as :func:`encode` clip by clip, up to the edge padding (inside a bucket a
     clip is edge-padded past its end; the convolutions' receptive field makes the last token
@@ -227,7 +251,7 @@ def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.nda
     bucket = max(fpt, -(-bucket // fpt) * fpt)
     feats = []
     for i, j in enumerate(clips):
-        j = np.asarray(j, np.float32)
+        j = _at_tokenizer_rate(tok, j, None, f"clips[{i}]")
         if j.ndim != 3 or j.shape[1:] != (skeleton.NUM_JOINTS, 3) or j.shape[0] < max(fpt, 2):
             raise MotionDataError(
                 f"clip {i}: expected [T >= {max(fpt, 2)}, 15, 3] joints, got {list(j.shape)}",
