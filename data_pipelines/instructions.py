@@ -5,6 +5,9 @@ tokenizer once, and writes a *token dataset* folder::
 
     tokens.npy          [sum T', P] int16   motion codes of all clips, concatenated
     tracks.npy          [sum T', 3, 3] f32  root / left-hand / right-hand trajectories
+    headings.npy        [sum T'] f32        the body's facing angle at the same frames (turns a
+                                            crop's tracks into the crop's axes; folders written
+                                            before 2026-12-24 lack it, read with a warning)
     clips.jsonl         one row per clip: offset, steps, num_frames, fps, captions, quality,
                         source_id, meta (the dataset's splits)
     text_tokenizer.json the text tokenizer, trained on the task phrasings and the captions
@@ -22,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -71,7 +75,7 @@ def build_token_dataset(
             raise MotionDataError(f"dataset fps {ds.fps} != tokenizer fps {tok.fps}", path=d)
     fpt = tok.frames_per_token
     os.makedirs(out_dir, exist_ok=True)
-    rows, all_tokens, all_tracks, skipped = [], [], [], []
+    rows, all_tokens, all_tracks, all_headings, skipped = [], [], [], [], []
     offset = 0
     order = [(k, i) for k, ds in enumerate(datasets) for i in range(len(ds))]
     bar = None
@@ -111,6 +115,7 @@ def build_token_dataset(
             )
             all_tokens.append(t.astype(np.int16))
             all_tracks.append(np.moveaxis(tr, 0, 1))  # [T', 3, 3]
+            all_headings.append(tasks.compute_headings(j, fpt))
             offset += t.shape[0]
         if bar is not None:
             bar.update(len(chunk))
@@ -119,6 +124,7 @@ def build_token_dataset(
     p = tok.codebook.shape[0]
     tokens = np.concatenate(all_tokens) if all_tokens else np.zeros((0, p), np.int16)
     tracks = np.concatenate(all_tracks) if all_tracks else np.zeros((0, 3, 3), np.float32)
+    headings = np.concatenate(all_headings) if all_headings else np.zeros((0,), np.float32)
     train_captions = [
         c for r in rows if clip_split(r["meta"], split_key) == "train" for c in r["captions"]
     ]
@@ -139,6 +145,7 @@ def build_token_dataset(
     }
     np.save(os.path.join(out_dir, "tokens.npy"), tokens)
     np.save(os.path.join(out_dir, "tracks.npy"), tracks.astype(np.float32))
+    np.save(os.path.join(out_dir, "headings.npy"), headings.astype(np.float32))
     with open(os.path.join(out_dir, "clips.jsonl"), "w") as f:
         for r in rows:
             f.write(json.dumps(r) + "\n")
@@ -173,8 +180,22 @@ class TokenDataset:
             self.index = [json.loads(line) for line in f if line.strip()]
         self.tokens = np.load(os.path.join(self.path, "tokens.npy"), mmap_mode="r")
         self.tracks = np.load(os.path.join(self.path, "tracks.npy"), mmap_mode="r")
+        self.headings = None
+        hpath = os.path.join(self.path, "headings.npy")
+        if os.path.exists(hpath):
+            self.headings = np.load(hpath, mmap_mode="r")
+        else:
+            warnings.warn(
+                f"{self.path}: no headings.npy (written before 2026-12-24): the tracks of a "
+                "cropped clip stay in the whole clip's axes, not the crop's (rebuild with "
+                "`hvla lm data` for track examples of long clips that match their motion)",
+                stacklevel=2,
+            )
         n = self.index[-1]["offset"] + self.index[-1]["steps"] if self.index else 0
-        for name, arr in (("tokens.npy", self.tokens), ("tracks.npy", self.tracks)):
+        arrays = [("tokens.npy", self.tokens), ("tracks.npy", self.tracks)]
+        if self.headings is not None:
+            arrays.append(("headings.npy", self.headings))
+        for name, arr in arrays:
             if arr.shape[0] != n:
                 raise MotionDataError(
                     f"holds {arr.shape[0]} token steps but clips.jsonl indexes {n}",
@@ -205,6 +226,7 @@ class TokenDataset:
             fps=float(r["fps"]),
             captions=tuple(r["captions"]),
             frames_per_token=self.frames_per_token,
+            headings=None if self.headings is None else np.asarray(self.headings[a:b], np.float32),
         )
 
     def indices(

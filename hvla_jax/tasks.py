@@ -49,6 +49,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from hvla_jax import skeleton
+from hvla_jax.clip import facing_angle, rotate_z
 from hvla_jax.vocab import HAND_TRACK, ROOT_TRACK, Vocabulary
 
 # ----------------------------------------------------------------------------- clip view
@@ -60,7 +61,11 @@ class TaskClip:
 
     tokens: [T', P] int motion codes. tracks: [3, T', 3] float metres at the token rate —
     root relative to its first-frame ground position (z absolute height), left and right wrist
-    relative to the pelvis. num_frames: true length in frames (<= T' * frames_per_token).
+    relative to the pelvis, in the axes of the clip's first frame (its canonical frame).
+    num_frames: true length in frames (<= T' * frames_per_token). headings: [T'] float, the
+    body's facing angle at the same frames in the same axes (:func:`compute_headings`), which
+    :func:`crop` needs to turn a crop's tracks into the crop's own first-frame axes (the
+    tokens are heading-invariant: a crop's motion decodes facing +x); None when unknown.
     """
 
     tokens: np.ndarray
@@ -69,6 +74,7 @@ class TaskClip:
     fps: float
     captions: tuple[str, ...] = ()
     frames_per_token: int = 4
+    headings: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -93,6 +99,15 @@ def compute_tracks(joints: np.ndarray, frames_per_token: int) -> np.ndarray:
     ).astype(np.float32)
 
 
+def compute_headings(joints: np.ndarray, frames_per_token: int) -> np.ndarray:
+    """joints [T, 15, 3] -> facing angles [T'] (radians about +z) at the frames of
+    :func:`compute_tracks`."""
+    joints = np.asarray(joints, np.float64)
+    steps = -(-joints.shape[0] // frames_per_token)
+    idx = np.minimum(np.arange(steps) * frames_per_token, joints.shape[0] - 1)
+    return np.asarray(facing_angle(joints[idx]), np.float32)
+
+
 def make_task_clip(tokens, joints, fps, captions=(), frames_per_token=4) -> TaskClip:
     tokens = np.asarray(tokens, np.int32)
     tracks = compute_tracks(joints, frames_per_token)
@@ -101,19 +116,31 @@ def make_task_clip(tokens, joints, fps, captions=(), frames_per_token=4) -> Task
             f"tokens: {tokens.shape[0]} token steps, but {len(joints)} frames make "
             f"{tracks.shape[1]} steps of {frames_per_token} frames"
         )
-    return TaskClip(tokens, tracks, int(len(joints)), float(fps), tuple(captions), frames_per_token)
+    return TaskClip(
+        tokens, tracks, int(len(joints)), float(fps), tuple(captions), frames_per_token,
+        compute_headings(joints, frames_per_token),
+    )  # fmt: skip
 
 
 def crop(clip: TaskClip, start: int, steps: int) -> TaskClip:
-    """Token steps [start, start + steps) of a clip (tracks re-anchored at the new start)."""
+    """Token steps [start, start + steps) of a clip, its tracks as :func:`compute_tracks` gives
+    them for the crop's canonical frame: re-anchored at the new start and, when the clip has
+    headings, turned so that the body faces +x there, as the crop's tokens decode (without
+    headings they keep the clip's axes)."""
     end = min(start + steps, clip.steps)
     tracks = clip.tracks[:, start:end].copy()
     tracks[0, :, :2] -= tracks[0, :1, :2]
+    headings = None
+    if clip.headings is not None:
+        yaw = float(clip.headings[start])
+        tracks = np.asarray(rotate_z(tracks, -yaw), np.float32)
+        h = np.asarray(clip.headings[start:end], np.float64) - yaw
+        headings = np.angle(np.exp(1j * h)).astype(np.float32)
     frames = min(
         clip.num_frames - start * clip.frames_per_token, (end - start) * clip.frames_per_token
     )
     return dataclasses.replace(
-        clip, tokens=clip.tokens[start:end], tracks=tracks, num_frames=frames
+        clip, tokens=clip.tokens[start:end], tracks=tracks, num_frames=frames, headings=headings
     )
 
 
