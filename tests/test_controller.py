@@ -538,6 +538,29 @@ def test_cpu_mujoco_flags_a_diverged_state_instead_of_resetting_it(untrained_env
     assert not stepper.step(ref, jax.random.PRNGKey(1), kp)[3]
 
 
+def test_cpu_mujoco_starts_within_the_joint_limits_as_mjx_does(untrained_env):
+    """A reference qpos past a joint limit starts clipped to it in both simulators."""
+    env = untrained_env
+    ref = env.references
+    q0 = np.asarray(ref.qpos)[0, 0].copy()
+    lo, hi = np.asarray(env._lower), np.asarray(env._upper)
+    q0[g1.ROOT_QPOS] = hi[0] + 0.3  # the first joint 0.3 rad past its upper limit
+    q0[g1.ROOT_QPOS + 1] = lo[1] - 0.2
+    stepper = evaluate.MujocoStepper(env, _zero_policy)
+    got = stepper.reset(q0, np.asarray(ref.qvel)[0, 0], 0, jax.random.PRNGKey(0))
+    assert got[g1.ROOT_QPOS] == pytest.approx(hi[0]) and got[g1.ROOT_QPOS + 1] == pytest.approx(
+        lo[1]
+    )
+    np.testing.assert_array_equal(got[g1.ROOT_QPOS + 2 :], q0[g1.ROOT_QPOS + 2 :])
+    np.testing.assert_array_equal(stepper.data.ctrl, got[g1.ROOT_QPOS :])
+    clipped = ref.replace(qpos=ref.qpos.at[0, 0].set(jnp.asarray(q0)))
+    mjx_env = copy.copy(env)
+    mjx_env._ref = clipped
+    state = jax.jit(mjx_env.reset_at)(jax.random.PRNGKey(0), 0, 0)
+    assert float(env._config.init_noise.joint_pos) == 0.0  # an evaluation env: no noise
+    np.testing.assert_allclose(np.asarray(state.data.qpos), got, atol=1e-6)
+
+
 def test_cpu_mujoco_matches_mjx_at_the_start(evaluation):
     """Both start in the reference state; the first control step (same observation function,
     same policy, different engines) lands within a few millimetres."""

@@ -179,9 +179,14 @@ class MujocoStepper:
         self._act = act
 
     def reset(self, qpos: np.ndarray, qvel: np.ndarray, clip: int, key: jax.Array) -> np.ndarray:
-        """Start in the reference state (qpos [36], qvel [35]) of clip ``clip``; its qpos."""
+        """Start in the reference state (qpos [36], qvel [35]) of clip ``clip``, its joint
+        angles clipped to the env's limits as :meth:`TrackingEnv.reset_at` clips them; its qpos."""
         d = self.data
         mujoco.mj_resetData(self.model, d)
+        qpos = np.array(qpos, np.float64)
+        qpos[g1.ROOT_QPOS :] = np.clip(
+            qpos[g1.ROOT_QPOS :], np.asarray(self.env._lower), np.asarray(self.env._upper)
+        )
         d.qpos[:] = qpos
         d.qvel[:] = qvel
         d.ctrl[:] = d.qpos[g1.ROOT_QPOS :]
