@@ -69,6 +69,33 @@ def _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context):
     return ids, context
 
 
+def _check_steps(kind: str, min_steps, max_steps) -> None:
+    """ValueError unless a motion answer's bounds are integers with 1 <= min_steps <= max_steps
+    (a track's max_steps >= 1): the grammar forced a close at max_steps whatever min_steps
+    asked, min_steps 0 let an answer close empty and max_steps < 0 failed inside XLA."""
+    if kind not in grammar.KINDS:
+        raise ValueError(f"answer kind {kind!r}: expected one of {', '.join(grammar.KINDS)}")
+    if kind not in ("motion", "track"):
+        return
+    ok = all(isinstance(n, (int, np.integer)) and not isinstance(n, bool)
+             for n in (min_steps, max_steps))  # fmt: skip
+    if not ok or max_steps < 1 or (kind == "motion" and not 1 <= min_steps <= max_steps):
+        raise ValueError(
+            f"min_steps {min_steps!r}, max_steps {max_steps!r}: expected integers with "
+            f"1 <= min_steps <= max_steps"
+        )
+
+
+def _check_length(lm, lengths: np.ndarray, max_new: int) -> None:
+    """The longest prompt and the answer must fit the model's positions (the bucketed batch
+    width only sizes the cache: a prompt that fits is not refused for its padding)."""
+    n = int(np.max(lengths))
+    if n + max_new > lm.cfg.max_len:
+        raise ValueError(
+            f"prompt ({n}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}"
+        )
+
+
 def _padded(lm, ids: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Prompts right-padded to a bucketed common length: (batch [B, T], lengths [B])."""
     t = _bucket(max(len(x) for x in ids))
@@ -117,10 +144,10 @@ def generate_answers(
     w = 1; 0 guides it all (the prompt is read mostly in the first steps: RESULTS.md, "Where in
     the answer the prompt is read")."""
     decode.check_sampling(temperature, top_k, top_p)
+    _check_steps(kind, min_steps, max_steps)
     _check_context(lm, context)
     ids, context = _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context)
     batch, lengths = _padded(lm, ids)
-    t = batch.shape[1]
     P = lm.vocab.num_parts
     body = {"motion": P * max_steps + 1, "state": P + 1, "track": 3 * max_steps + 1, "time": 2,
             "caption": 47}[kind]  # fmt: skip
@@ -138,19 +165,17 @@ def generate_answers(
             or hi.shape != (len(prompts),)
             or (hi > max_steps).any()
             or (lo > hi).any()
+            or (lo < 1).any()
         ):
             raise ValueError(
-                "row_min_steps/row_max_steps: one bound per prompt, min <= max <= max_steps"
+                "row_min_steps/row_max_steps: one bound per prompt, 1 <= min <= max <= max_steps"
             )
         aux = {"min_steps": jnp.asarray(lo), "max_steps": jnp.asarray(hi)}
     fn = grammar.make_logits_fn(
         lm.vocab, kind, unit=unit, min_steps=min_steps, max_steps=max_steps, max_text=46,
         vocab_rows=lm.cfg.vocab_size, exclude_ids=grammar.text_special_ids(lm.text),
     )  # fmt: skip
-    if t + max_new > lm.cfg.max_len:
-        raise ValueError(
-            f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}"
-        )
+    _check_length(lm, lengths, max_new)
     opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
                 top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
                 apply_fn=getattr(lm, "apply_fn", None))  # fmt: skip
@@ -267,18 +292,19 @@ def stream_motion(
     :func:`generate_answers` (one twin).
     """
     decode.check_sampling(temperature, top_k, top_p)
+    _check_steps("motion", min_steps, max_steps)
+    if isinstance(chunk_steps, bool) or not isinstance(chunk_steps, (int, np.integer)) \
+            or chunk_steps < 1:  # fmt: skip
+        # 0 or less never moved the decoding on: the stream looped forever
+        raise ValueError(f"chunk_steps {chunk_steps!r}: expected an integer >= 1")
     segments = caption_prompt(prompt) if isinstance(prompt, str) else tuple(prompt)
     _check_context(lm, context)
     twins = None if uncond_prompt is None else [tuple(uncond_prompt)]
     ids, context = _with_twins(lm, [segments], guidance, twins, context, uncond_context)
     batch, lengths = _padded(lm, ids)
-    t = batch.shape[1]
     P = lm.vocab.num_parts
     max_new = P * max_steps + 3
-    if t + max_new > lm.cfg.max_len:
-        raise ValueError(
-            f"prompt ({t}) + answer ({max_new}) tokens exceed lm.max_len {lm.cfg.max_len}"
-        )
+    _check_length(lm, lengths, max_new)
     fn = grammar.make_logits_fn(
         lm.vocab, "motion", unit="frames", min_steps=min_steps, max_steps=max_steps, max_text=46,
         vocab_rows=lm.cfg.vocab_size,

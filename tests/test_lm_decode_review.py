@@ -1,0 +1,76 @@
+"""Review fixes of generation's argument checks: streaming chunk sizes, motion step bounds,
+and the context-length check (on a tiny random language-motion model, no training)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from hvla_jax import tasks
+from hvla_jax.config import LMConfig
+from hvla_jax.lm import generation, model, runner
+from hvla_jax.text_tokenizer import TextTokenizer
+from hvla_jax.vocab import for_text_tokenizer
+
+
+@pytest.fixture(scope="module")
+def lm():
+    text = TextTokenizer.train(tasks.corpus_texts(["a person walks forward, then turns left"]))
+    vocab = for_text_tokenizer(text, num_codes=8)
+    cfg = LMConfig(vocab_size=vocab.size, d_model=32, n_layers=2, n_heads=4, n_kv_heads=2,
+                   d_ff=48, max_len=512)  # fmt: skip
+    return runner.LanguageMotionModel(model.init_params(cfg, jax.random.key(0)), cfg, vocab, text)
+
+
+@pytest.mark.parametrize("chunk_steps", [0, -2])
+def test_stream_motion_refuses_chunk_steps_below_one(chunk_steps):
+    # 0 or less never moved advance's stop past the current step: the stream looped forever
+    with pytest.raises(ValueError, match="^chunk_steps"):
+        next(generation.stream_motion(None, "walk", jax.random.key(0), chunk_steps=chunk_steps))
+
+
+@pytest.mark.parametrize("bounds", [dict(min_steps=8, max_steps=3), dict(min_steps=0),
+                                    dict(max_steps=0), dict(max_steps=-1)])  # fmt: skip
+def test_motion_step_bounds_are_checked(bounds):
+    # min_steps > max_steps was silently capped at max_steps, min_steps 0 let the answer be an
+    # empty <Motion></Motion>, max_steps -1 failed inside XLA
+    key = jax.random.key(0)
+    with pytest.raises(ValueError, match="^min_steps"):
+        generation.generate_answers(None, [], key, kind="motion", **bounds)
+    with pytest.raises(ValueError, match="^min_steps"):
+        next(generation.stream_motion(None, "walk", key, **bounds))
+
+
+def test_row_min_steps_below_one_is_refused(lm):
+    prompts = [generation.caption_prompt("a person walks forward")] * 2
+    with pytest.raises(ValueError, match=r"1 <= min <= max <= max_steps"):
+        generation.generate_answers(lm, prompts, jax.random.key(0), max_steps=4,
+                                    row_min_steps=[0, 1], row_max_steps=[2, 2])  # fmt: skip
+
+
+def test_a_prompt_that_fits_is_not_refused_for_its_padding(lm):
+    # prompts are padded to a multiple of 32 tokens and the check used that width: a prompt
+    # and answer that fit the model's positions exactly were refused
+    prompt = generation.caption_prompt("a person walks forward")
+    n = len(generation.prompt_ids(lm, prompt))
+    steps = 4
+    answer = lm.vocab.num_parts * steps + 3
+    assert generation._bucket(n) + answer > n + answer
+    short = dataclasses.replace(lm, cfg=dataclasses.replace(lm.cfg, max_len=n + answer))
+    key = jax.random.key(1)
+    got = generation.generate_answers(short, [prompt], key, max_steps=steps, temperature=0.0)
+    want = generation.generate_answers(lm, [prompt], key, max_steps=steps, temperature=0.0)
+    np.testing.assert_array_equal(got[0], want[0])
+    streamed = list(generation.stream_motion(short, prompt, key, max_steps=steps, temperature=0.0))
+    np.testing.assert_array_equal(
+        np.concatenate(streamed), generation.answer_to_motion(lm, want[0])
+    )
+    # one position fewer does not fit
+    tight = dataclasses.replace(lm, cfg=dataclasses.replace(lm.cfg, max_len=n + answer - 1))
+    with pytest.raises(ValueError, match=rf"prompt \({n}\) \+ answer \({answer}\) tokens exceed"):
+        generation.generate_answers(tight, [prompt], key, max_steps=steps)
+    with pytest.raises(ValueError, match="exceed lm.max_len"):
+        next(generation.stream_motion(tight, prompt, key, max_steps=steps))
