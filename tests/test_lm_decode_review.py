@@ -74,3 +74,38 @@ def test_a_prompt_that_fits_is_not_refused_for_its_padding(lm):
         generation.generate_answers(tight, [prompt], key, max_steps=steps)
     with pytest.raises(ValueError, match="exceed lm.max_len"):
         next(generation.stream_motion(tight, prompt, key, max_steps=steps))
+
+
+def test_track_answers_keep_their_step_bounds_and_per_row_bounds():
+    """A track answer closes only at a triple boundary between min_steps and max_steps
+    triples, per row when row bounds are given (they used to be dropped: any length from one
+    triple to max_steps)."""
+    import jax.numpy as jnp
+
+    from hvla_jax.lm import decode, grammar
+    from hvla_jax.text_tokenizer import TextTokenizer
+    from hvla_jax.vocab import for_text_tokenizer
+
+    vocab = for_text_tokenizer(TextTokenizer.train(["a person walks"]), num_codes=8)
+    close = vocab.close("Track")
+
+    def close_allowed(fn, pos, aux=None, b=2):
+        state = decode.StepState(step=jnp.int32(pos + 1), positions=jnp.zeros(b, jnp.int32),
+                                 last_token=jnp.full(b, vocab.track_offset, jnp.int32),
+                                 tokens=jnp.zeros((b, 40), jnp.int32), done=jnp.zeros(b, bool),
+                                 aux=aux)  # fmt: skip
+        out = np.asarray(fn(jnp.zeros((b, vocab.size)), state))
+        return out[:, close] > grammar.NEG, (out > grammar.NEG).sum(-1)
+
+    fn = grammar.make_logits_fn(vocab, "track", min_steps=2, max_steps=4)
+    assert not close_allowed(fn, 3)[0].any()  # one triple: below min_steps
+    assert not close_allowed(fn, 7)[0].any()  # inside a triple
+    assert close_allowed(fn, 6)[0].all()  # two triples
+    ok, n = close_allowed(fn, 12)  # four triples: only the close is left
+    assert ok.all() and (n == 1).all()
+    aux = {"min_steps": jnp.asarray([1, 3]), "max_steps": jnp.asarray([2, 3])}
+    ok, n = close_allowed(fn, 3, aux)
+    np.testing.assert_array_equal(ok, [True, False])
+    ok, n = close_allowed(fn, 6, aux)
+    np.testing.assert_array_equal(ok, [True, False])
+    assert n[0] == 1 and n[1] > 1  # row 0 is at its max: close only

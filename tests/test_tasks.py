@@ -203,18 +203,20 @@ def _write_token_dataset(path, text, n=12, steps_of=None):
 
     os.makedirs(path, exist_ok=True)
     rng = np.random.default_rng(0)
-    rows, toks, trs, off = [], [], [], 0
+    rows, toks, trs, heads, off = [], [], [], [], 0
     for i in range(n):
         steps = int(rng.integers(3, 30)) if steps_of is None else int(steps_of[i])
         clip = _clip(steps=steps, captions=(CAPTION,) if i % 2 else (), seed=i)
         toks.append(clip.tokens.astype(np.int16))
         trs.append(np.moveaxis(clip.tracks, 0, 1))
+        heads.append(clip.headings)
         rows.append({"offset": off, "steps": steps, "num_frames": clip.num_frames, "fps": 20.0,
                      "captions": list(clip.captions), "quality": "synthetic", "source_id": f"c{i}",
                      "meta": {"split_random": "train" if i < 9 else "test"}})  # fmt: skip
         off += steps
     np.save(os.path.join(path, "tokens.npy"), np.concatenate(toks))
     np.save(os.path.join(path, "tracks.npy"), np.concatenate(trs))
+    np.save(os.path.join(path, "headings.npy"), np.concatenate(heads))
     with open(os.path.join(path, "clips.jsonl"), "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in rows)
     with open(os.path.join(path, "text_tokenizer.json"), "w") as f:

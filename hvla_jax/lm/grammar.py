@@ -7,7 +7,8 @@ Every answer is one span and then ``<eos>``. The grammar follows the vocabulary'
   part k's codes; ``</Motion>`` only at a step boundary after at least ``min_steps`` steps (and
   forced after ``max_steps``);
 - ``state``: ``<State>``, exactly P codes (part k at position k), ``</State>``;
-- ``track``: ``<Track>``, (x, y, z) bin triples, ``</Track>`` at a triple boundary;
+- ``track``: ``<Track>``, (x, y, z) bin triples, ``</Track>`` at a triple boundary after at
+  least ``min_steps`` triples (forced after ``max_steps``; per-row bounds as for motion);
 - ``time``: ``<Time>``, one frame-count (unit "frames") or decisecond token, ``</Time>``;
 - ``caption``: ``<Caption>``, 1 to ``max_text`` text tokens, ``</Caption>``: never bos, eos or
   pad, nor the ids of ``exclude_ids`` (:func:`text_special_ids`: unk and the tokenizer's
@@ -97,8 +98,10 @@ def make_logits_fn(
                 allowed = jnp.where(pos < P, allowed, _one(V, close_id))
         elif kind == "track":
             allowed = _range_mask(V, vocab.track_offset, vocab.track_offset + vocab.track_bins)
-            at_boundary = (jnp.mod(pos, 3) == 0) & (pos >= 3)
-            allowed = allowed & (pos < 3 * max_steps) | (_one(V, close_id) & at_boundary)
+            # whole (x, y, z) triples, between min and max steps of them (per row when given)
+            at_boundary = (jnp.mod(pos, 3) == 0) & (pos >= 3 * jnp.maximum(lo_steps, 1))
+            allowed = allowed & (pos < 3 * hi_steps) | (_one(V, close_id) & at_boundary)
+            allowed = allowed | (_one(V, close_id) & (pos >= 3 * hi_steps))
         elif kind == "time":
             lo = vocab.frames_offset if unit == "frames" else vocab.deciseconds_offset
             hi = lo + (vocab.max_frames + 1 if unit == "frames" else vocab.max_deciseconds + 1)
