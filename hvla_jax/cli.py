@@ -213,7 +213,11 @@ def _add_eval_parser(sub) -> None:
     t.add_argument("--data", required=True, help="dataset folder holding the held-out clips")
     t.add_argument("--model", action="append", default=[], metavar="NAME=LM_DIR:TOKENIZER_DIR",
                    help="a model to score (repeatable), e.g. parts=runs/lm:runs/tok")  # fmt: skip
-    t.add_argument("--tiers", default="D", help="comma list of D,T,A,S_n,D+T,D+A,D+S_n,D+S1SN")
+    t.add_argument(
+        "--tiers",
+        default="D",
+        help="comma list of D,T,A,S_n,D+T,D+A,D+S_n,D+S1SN (the seed's tiers), Tr,D+Tr (root <Track>)",
+    )
     t.add_argument("--split", default="test")
     t.add_argument("--split-key", default="split_random")
     t.add_argument("--limit", type=int, default=1000, help="at most this many held-out clips")

@@ -388,3 +388,35 @@ def test_guidance_steps_count_the_open_tag_and_whole_token_steps():
         guidance_tokens(lm, "motion", -1)
     with pytest.raises(ValueError, match="not 'caption'"):
         guidance_tokens(lm, "caption", 1)
+
+
+def test_track_tiers_prompt_the_root_trajectory_and_score_the_generated_one():
+    """Tr and D+Tr: the prompt holds the clip's root track, the answer has its token steps
+    (one per track point) and the condition error is the generated root's distance from it."""
+    from hvla_jax import shipped
+    from hvla_jax.eval import t2m_tables
+    from hvla_jax.lm.runner import load_lm
+    from hvla_jax.tokenizer import api
+    from hvla_jax.tokenizer.runner import load_tokenizer
+
+    lm, tok = load_lm(shipped.path("lm")), load_tokenizer(shipped.path("tokenizer"))
+    held = t2m_tables.HeldOut([turning_walk(n) for n in (40, 57, 64)],
+                              ["a person walks and turns"] * 3, 20.0)  # fmt: skip
+    clip_tokens = api.encode_many(tok, held.joints)
+    for tier in ("Tr", "D+Tr"):
+        gen, conds = t2m_tables.generate_for_tier(lm, tok, held, clip_tokens, tier, seed=0)
+        assert [len(g) for g in gen] == [4 * t.shape[0] for t in clip_tokens]
+        for c, j in zip(conds, held.joints, strict=True):
+            np.testing.assert_array_equal(c["track"], tasks.compute_tracks(j, 4)[0])
+        err = t2m_tables.conditional_metric(tier, gen, conds, held)["trajectory_error_mm"]
+        assert np.isfinite(err) and err > 0
+    # the metric itself: the real motion scores 0, one shifted 10 cm up 100 mm
+    real = [np.asarray(api.decode(tok, t)) for t in clip_tokens]
+    conds = [{"track": tasks.compute_tracks(r, 4)[0], "frames_per_token": 4} for r in real]
+    assert t2m_tables.conditional_metric("Tr", real, conds, held)[
+        "trajectory_error_mm"
+    ] == pytest.approx(0.0, abs=1e-6)
+    up = [r + np.array([0.0, 0.0, 0.1]) for r in real]
+    assert t2m_tables.conditional_metric("Tr", up, conds, held)[
+        "trajectory_error_mm"
+    ] == pytest.approx(100.0, rel=1e-5)

@@ -36,7 +36,8 @@ from hvla_jax import skeleton, tasks
 from hvla_jax.eval import t2m
 from hvla_jax.lm.generation import answer_to_motion, generate_answers
 
-TIERS = ("D", "T", "A", "S_n", "D+T", "D+A", "D+S_n", "D+S1SN")
+# the seed's tiers, then the root <Track> ones (issue 5's trajectory error): Tr, D+Tr
+TIERS = ("D", "T", "A", "S_n", "D+T", "D+A", "D+S_n", "D+S1SN", "Tr", "D+Tr")
 MAX_STEPS = 50  # 10 s at 4 frames a token and 20 fps
 SINGLE_PARTS = tuple(n for n, idx in tasks.OCCLUSIONS if len(idx) == 1)
 TIME_LENGTHS = ("free", "forced")
@@ -53,8 +54,10 @@ class HeldOut:
 
 
 def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, rng,
-            time_length: str = "free"):  # fmt: skip
-    """(segments, min_steps, max_steps, condition) for one clip.
+            time_length: str = "free", joints: np.ndarray | None = None):  # fmt: skip
+    """(segments, min_steps, max_steps, condition) for one clip (``joints``: its canonical
+    joints, which the <Track> tiers Tr and D+Tr take the root's trajectory from; the answer
+    then has the clip's token steps, one per track point).
 
     time_length: for the <Time> tiers (T, D+T), "free" leaves the answer's length to the model,
     so that the duration error measures whether it obeys the condition; "forced" holds it to the
@@ -83,6 +86,13 @@ def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, 
         lo = max(lo, n + 1)
         hi = max(hi, lo)
         cond["state_frames"] = [n * fpt]
+    if tier.endswith("Tr"):
+        if joints is None:
+            raise ValueError(f"tier {tier}: needs the clip's joints (its root trajectory)")
+        track = tasks.compute_tracks(joints, fpt)[0]
+        spans["<Track>"] = tasks.track_span(track, 0)
+        lo = hi = steps
+        cond["track"], cond["frames_per_token"] = track, fpt
     if tier.endswith("S1SN"):
         spans["<State1>"] = tasks.state_span(tokens[0])
         spans["<StateN>"] = tasks.state_span(tokens[-1])
@@ -96,6 +106,8 @@ def _prompt(tier: str, caption: str, tokens: np.ndarray, frames: int, fpt: int, 
         "D+A": "occlusion_caption_to_motion/{p}",
         "D+S_n": "caption_state_to_motion/at_n",
         "D+S1SN": "caption_state_to_motion/first_last",
+        "Tr": "track_to_motion/root",
+        "D+Tr": "track_caption_to_motion/root",
     }[tier].format(p=cond.get("part", "").replace(" ", "_"))
     template = tasks.get_subtask(name).templates[0]
     return tuple(tasks.fill_template(template, spans)), lo, hi, cond
@@ -115,7 +127,7 @@ def generate_for_tier(
     rng = np.random.default_rng([seed, TIERS.index(tier)])
     fpt = tok.frames_per_token
     items = [
-        _prompt(tier, c, t, len(j), fpt, rng, time_length)
+        _prompt(tier, c, t, len(j), fpt, rng, time_length, joints=j)
         for c, t, j in zip(held.captions, clip_tokens, held.joints, strict=True)
     ]
     out: list[np.ndarray | None] = [None] * len(items)
@@ -141,6 +153,12 @@ def conditional_metric(tier: str, gen: list[np.ndarray], conds: list[dict], held
         err = t2m.duration_error(gen, [c["frames"] for c in conds], held.fps)
         # generated lengths come in whole tokens: even an exact answer to 37 frames is 36 or 40
         return {"duration_error_frames": float(err.frames.mean())}
+    if tier.endswith("Tr"):
+        # the generated root's trajectory (canonical frame, at the token rate) against the
+        # real one the prompt gave (quantised there to the track bins)
+        err = t2m.trajectory_error(gen, [c["track"] for c in conds], "root",
+                                   frames_per_token=conds[0]["frames_per_token"])  # fmt: skip
+        return {"trajectory_error_mm": float(err.mean())}
     if tier.endswith("A"):
         # limbs relative to the root; the torso, whose tokens carry the root trajectory (and
         # whose joints include the pelvis, 0 by construction root-relative), in global
