@@ -438,12 +438,15 @@ def test_per_row_length_bounds_share_one_program(trained):
 
 
 def test_t2m_tier_prompts_carry_their_conditions():
+    from hvla_jax import tasks
     from hvla_jax.eval import t2m_tables
 
     rng = np.random.default_rng(0)
     tokens = rng.integers(0, 32, size=(9, 5))
+    joints = rng.normal(scale=0.3, size=(34, 15, 3))  # 34 frames: 9 token steps
     for tier in t2m_tables.TIERS:
-        seg, lo, hi, cond = t2m_tables._prompt(tier, "a person waves", tokens, 34, 4, rng)
+        seg, lo, hi, cond = t2m_tables._prompt(tier, "a person waves", tokens, 34, 4, rng,
+                                               joints=joints)  # fmt: skip
         kinds = [s[0] for s in seg if isinstance(s, tuple)]
         assert ("caption" in kinds) == tier.startswith("D"), tier
         if "T" in tier.split("+"):
@@ -460,6 +463,13 @@ def test_t2m_tier_prompts_carry_their_conditions():
             (st,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "state"]
             np.testing.assert_array_equal(st[0], tokens[n])
             assert lo >= n + 1
+        if tier.endswith("Tr"):
+            (tr,) = [s[1] for s in seg if isinstance(s, tuple) and s[0] == "track"]
+            want = tasks.track_span(tasks.compute_tracks(joints, 4)[0], 0)[1]
+            np.testing.assert_array_equal(tr, want)
+            assert lo == hi == 9 and cond["frames_per_token"] == 4
+            with pytest.raises(ValueError, match="needs the clip's joints"):
+                t2m_tables._prompt(tier, "a person waves", tokens, 34, 4, rng)
     with pytest.raises(ValueError, match="time_length"):
         t2m_tables._prompt("T", "a person waves", tokens, 34, 4, rng, "exact")
 
