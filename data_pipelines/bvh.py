@@ -440,20 +440,34 @@ def _map_indices(bvh: Bvh, smap: skeleton.SkeletonMap | None) -> tuple[list[int]
     return out, smap.name
 
 
+# frame rates of capture systems and video, preferred when a short Frame Time fits several
+COMMON_FPS = (24, 25, 30, 48, 50, 60, 90, 100, 120, 200, 240, 250, 480)
+
+
 def source_fps(frame_time: float) -> float:
-    """1 / frame_time, snapped to the nearest integer rate when that rate's frame time is
-    within 0.01 fps of it or within the precision the Frame Time was printed with: exporters
+    """1 / frame_time, snapped to an integer rate when it is within 0.01 fps of one, or when
+    that rate's frame time rounds to the Frame Time as printed (exporters
     print 1/120 s as 0.008333 or 0.0083 and 1/30 s as 0.0333 or 0.033, which taken literally
-    are 120.48 or 30.3 fps and would stretch the resampled motion in time by up to 1%."""
+    are 120.48 or 30.3 fps and would stretch the resampled motion in time by up to 1%). Where
+    several integer rates round to it, the one common rate among them (``COMMON_FPS``: 0.0083
+    fits 120 and 121), else none. A Frame Time that more than 3 rates fit (0.03: 29 to 40 fps)
+    is taken as it is."""
     fps = 1.0 / frame_time
     nearest = round(fps)
     if nearest < 1:
         return fps
+    if abs(fps - nearest) < 0.01:
+        return float(nearest)
     # half a unit in the last decimal place of the shortest text that reads back as frame_time
     half_ulp = 0.5 * 10.0 ** decimal.Decimal(repr(frame_time)).as_tuple().exponent
-    if abs(fps - nearest) < 0.01 or abs(1.0 / nearest - frame_time) <= half_ulp * (1 + 1e-9):
-        return float(nearest)
-    return fps
+    lo, hi = 1.0 / (frame_time + half_ulp), 1.0 / (frame_time - half_ulp)
+    fits = [n for n in range(max(1, math.floor(lo)), math.ceil(hi) + 1)
+            if abs(1.0 / n - frame_time) <= half_ulp * (1 + 1e-9)]  # fmt: skip
+    if len(fits) > 3:  # printed too coarsely to tell the rate
+        return fps
+    if len(fits) > 1:
+        fits = [n for n in fits if n in COMMON_FPS]
+    return float(fits[0]) if len(fits) == 1 else fps
 
 
 def read_bvh(

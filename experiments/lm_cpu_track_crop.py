@@ -16,7 +16,8 @@ axes), one the same folder without it (the old crops):
         --workdir runs/lm_track_old
 
 Scored by ``hvla eval t2m --tiers D,Tr,D+Tr`` (RESULTS.md, "Tracks of cropped clips"). About
-7 minutes each on the 2-core CPU with the cores free; resumes when killed.
+4 minutes each on the 2-core CPU with the cores free (252 and 257 s on 2026-12-24); resumes
+when killed.
 """
 
 import dataclasses

@@ -392,7 +392,8 @@ def test_tolerated_exporter_variants(tmp_path, good_text):
 @pytest.mark.parametrize(
     "frame_time, fps",
     [("0.0083", 120.0), ("0.0333", 30.0), ("0.033", 30.0), ("0.0167", 60.0),
-     ("0.008333", 120.0), ("0.0333667", None)],  # the last: NTSC 29.97 fps stays as it is
+     ("0.008333", 120.0), ("0.0333667", None),  # NTSC 29.97 fps stays as it is
+     ("0.03", None), ("0.011", None)],  # too coarse to tell (29-40 fps; 87-95 fps): literal
 )  # fmt: skip
 def test_frame_time_printed_short_reads_as_the_integer_rate(tmp_path, good_text, frame_time, fps):
     lines = good_text.splitlines()

@@ -42,6 +42,8 @@ def test_motion_step_bounds_are_checked(bounds):
         generation.generate_answers(None, [], key, kind="motion", **bounds)
     with pytest.raises(ValueError, match="^min_steps"):
         next(generation.stream_motion(None, "walk", key, **bounds))
+    with pytest.raises(ValueError, match="^min_steps"):  # a track's triples: the same rule
+        generation.generate_answers(None, [], key, kind="track", **bounds)
 
 
 def test_row_min_steps_below_one_is_refused(lm):

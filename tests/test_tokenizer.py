@@ -585,6 +585,8 @@ def test_joints_at_another_rate_are_resampled_to_the_tokenizer_s(trained):
     many = api.encode_many(tok, [make_clip(at40, 40.0), at20])  # bucket padding as at20's
     np.testing.assert_array_equal(many[0], many[1])
     assert api.encode(tok, at40).shape[0] == 2 * want.shape[0]  # read as 20 fps: twice as long
+    np.testing.assert_array_equal(api.reconstruct(tok, make_clip(at40, 40.0)),
+                                  api.reconstruct(tok, at20))  # fmt: skip
     with pytest.raises(MotionDataError, match="fps 30 given for a clip at 40 fps"):
         api.encode(tok, make_clip(at40, 40.0), fps=30.0)
     with pytest.raises(MotionDataError, match="absurd frame rate"):

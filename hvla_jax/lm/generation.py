@@ -70,8 +70,8 @@ def _with_twins(lm, prompts, guidance, uncond_prompts, context, uncond_context):
 
 
 def _check_steps(kind: str, min_steps, max_steps) -> None:
-    """ValueError unless a motion answer's bounds are integers with 1 <= min_steps <= max_steps
-    (a track's max_steps >= 1): the grammar forced a close at max_steps whatever min_steps
+    """ValueError unless a motion or track answer's bounds are integers with 1 <= min_steps
+    <= max_steps: the grammar forced a close at max_steps whatever min_steps
     asked, min_steps 0 let an answer close empty and max_steps < 0 failed inside XLA."""
     if kind not in grammar.KINDS:
         raise ValueError(f"answer kind {kind!r}: expected one of {', '.join(grammar.KINDS)}")
@@ -79,7 +79,7 @@ def _check_steps(kind: str, min_steps, max_steps) -> None:
         return
     ok = all(isinstance(n, (int, np.integer)) and not isinstance(n, bool)
              for n in (min_steps, max_steps))  # fmt: skip
-    if not ok or max_steps < 1 or (kind == "motion" and not 1 <= min_steps <= max_steps):
+    if not ok or not 1 <= min_steps <= max_steps:
         raise ValueError(
             f"min_steps {min_steps!r}, max_steps {max_steps!r}: expected integers with "
             f"1 <= min_steps <= max_steps"

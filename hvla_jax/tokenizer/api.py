@@ -194,9 +194,11 @@ def decode(tok: MotionTokenizer, tokens, *, num_frames: int | None = None) -> np
     return joints[:num_frames] if num_frames is not None else joints
 
 
-def reconstruct(tok: MotionTokenizer, joints) -> np.ndarray:
-    """encode then decode, cropped to the input length. [T, 15, 3] -> [T, 15, 3]."""
-    return decode(tok, encode(tok, joints), num_frames=np.asarray(joints).shape[0])
+def reconstruct(tok: MotionTokenizer, joints, *, fps: float | None = None) -> np.ndarray:
+    """encode then decode, cropped to the input length at ``tok.fps``. [T, 15, 3] (at ``fps``,
+    default ``tok.fps``, or a Clip at its own rate, as :func:`encode`) -> [T', 15, 3]."""
+    joints = _at_tokenizer_rate(tok, joints, fps, None)
+    return decode(tok, encode(tok, joints), num_frames=joints.shape[0])
 
 
 def _part(tok: MotionTokenizer, part: str | int) -> int:
@@ -241,7 +243,7 @@ def mask_part(tok: MotionTokenizer, tokens, part: str | int) -> np.ndarray:
 def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.ndarray]:
     """Encode many clips (joints [T_i, 15, 3] at ``tok.fps``, or :class:`~hvla_jax.clip.Clip`
     objects at any rate, resampled to it; canonical frame) in length buckets, one jitted call
-    per bucket: -> tokens [ceil(T_i / fpt), P] each.
+    per bucket: -> tokens [ceil(T_i' / fpt), P] each (T_i' frames at ``tok.fps``).
 
     The same tokens as :func:`encode` clip by clip, up to the edge padding (inside a bucket a
     clip is edge-padded past its end; the convolutions' receptive field makes the last token
