@@ -86,12 +86,16 @@ _TRACK_INDEX = (skeleton.ROOT, skeleton.LEFT_HAND, skeleton.RIGHT_HAND)
 _TRACK_QUANT = (ROOT_TRACK, HAND_TRACK, HAND_TRACK)
 
 
+def _token_frames(num_frames: int, frames_per_token: int) -> np.ndarray:
+    """The frames sampled at the token rate: 0, fpt, 2 fpt, ... (the last clamped), [T']."""
+    steps = -(-num_frames // frames_per_token)
+    return np.minimum(np.arange(steps) * frames_per_token, num_frames - 1)
+
+
 def compute_tracks(joints: np.ndarray, frames_per_token: int) -> np.ndarray:
     """joints [T, 15, 3] -> tracks [3, T', 3], sampled at frames 0, fpt, 2 fpt, ..."""
     joints = np.asarray(joints, np.float64)
-    steps = -(-joints.shape[0] // frames_per_token)
-    idx = np.minimum(np.arange(steps) * frames_per_token, joints.shape[0] - 1)
-    j = joints[idx]
+    j = joints[_token_frames(joints.shape[0], frames_per_token)]
     root = j[:, skeleton.ROOT]
     origin = np.array([joints[0, skeleton.ROOT, 0], joints[0, skeleton.ROOT, 1], 0.0])
     return np.stack(
@@ -103,9 +107,8 @@ def compute_headings(joints: np.ndarray, frames_per_token: int) -> np.ndarray:
     """joints [T, 15, 3] -> facing angles [T'] (radians about +z) at the frames of
     :func:`compute_tracks`."""
     joints = np.asarray(joints, np.float64)
-    steps = -(-joints.shape[0] // frames_per_token)
-    idx = np.minimum(np.arange(steps) * frames_per_token, joints.shape[0] - 1)
-    return np.asarray(facing_angle(joints[idx]), np.float32)
+    return np.asarray(facing_angle(joints[_token_frames(joints.shape[0], frames_per_token)]),
+                      np.float32)  # fmt: skip
 
 
 def make_task_clip(tokens, joints, fps, captions=(), frames_per_token=4) -> TaskClip:
