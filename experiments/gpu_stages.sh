@@ -26,7 +26,8 @@ SECONDS=0
 stamp() { echo "[$SECONDS s] $*"; }
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
 export PYTHONPATH=/tmp/site:$PWD
-export MUJOCO_GL=egl
+# MUJOCO_GL=disable for a call carrying no PyOpenGL wheel (mujoco imports it for egl)
+export MUJOCO_GL=${MUJOCO_GL:-egl}
 # A warm machine keeps /tmp between calls: a resumed train stage then loads its epoch's
 # compiled program instead of compiling it again (ppo._fixed_randomization keeps it the same).
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
@@ -68,11 +69,15 @@ snapshot_loop() {
   while [ "$stop" = 0 ]; do
     sleep 60 & nap=$!
     wait "$nap"; nap=
-    [ "$stop" = 0 ] && snapshot
+    [ "$stop" = 0 ] && snapshot && stamp "gpu $(nvidia-smi --query-gpu=utilization.gpu,memory.used,clocks.sm,power.draw --format=csv,noheader)"
   done
 }
-# Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls.
-sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50)
+# Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls, and
+# no in-training evaluation: on the H200 (2026-12-24) Brax's evaluator took ~140 s to compile
+# and compiled again (~110 s) after the first epoch (its first call's parameters are not
+# weak-type-stripped as the later ones are), the training epoch ~105 s: two thirds of a
+# 10-minute call. The eval stage (or `hvla controller eval`) measures the held-out clips.
+sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50 --set ppo.run_evals=false)
 if [[ $stages == *stream* ]]; then
   # generation on the GPU, decoding as chunks arrive; then the same into CPU-MuJoCo physics
   stamp "streaming generation"
@@ -111,9 +116,15 @@ if [[ $stages == *train* ]]; then
   snapshot_loop &
   snap=$!
   timeout --signal=INT --kill-after=20 "$train_s" python3 -m hvla_jax.cli controller train \
-    --config experiments/controller_default.py --workdir $wd "${sets[@]}"
+    --config experiments/controller_default.py --workdir $wd "${sets[@]}" &
+  trainer=$!
+  # every thread's Python stack 15 s before the stop (the CLI dumps them on SIGUSR1): where a
+  # run that stopped reporting is
+  (sleep $(( train_s > 30 ? train_s - 15 : 15 )); pkill -USR1 -f "hvla_jax.cli controller train") &
+  dog=$!
+  wait $trainer
   stamp "train exited $?"
-  kill $snap 2>/dev/null; wait $snap 2>/dev/null
+  kill $snap $dog 2>/dev/null; wait $snap 2>/dev/null
   snapshot
   stamp "workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
 fi

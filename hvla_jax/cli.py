@@ -24,6 +24,8 @@ with no traceback, and the exit status is non-zero.
 from __future__ import annotations
 
 import argparse
+import faulthandler
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -326,6 +328,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # `kill -USR1 PID` prints every thread's Python stack to stderr and the run goes on: where
+    # a long run that stopped reporting is waiting (not where stderr is no file: a notebook,
+    # a captured test)
+    if hasattr(signal, "SIGUSR1"):
+        try:
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
+        except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is an OSError
+            pass
     try:
         if args.command == "quickstart":
             from hvla_jax.commands import quickstart

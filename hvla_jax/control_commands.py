@@ -3,6 +3,7 @@
     hvla controller train --config experiments/controller_ci_tiny.py --workdir runs/ctl
     hvla controller eval --workdir runs/ctl --out experiments/results/controller_ctl.json
     hvla controller rollout --workdir runs/ctl --out runs/ctl/rollout.mp4 --clip 0
+    hvla controller references --config experiments/controller_default.py --workdir runs/ctl
 
 Hooked into :mod:`hvla_jax.cli` by ``add_controller_parser(sub)`` and, for
 ``args.command == "controller"``, ``getattr(control_commands, args.controller_command)(args)``.
@@ -41,6 +42,15 @@ def add_controller_parser(subparsers) -> None:
                        "(= --set motions.cache_dir=DIR; default WORKDIR/references)")  # fmt: skip
     train.add_argument("--timesteps", type=int, help="= --set ppo.num_timesteps=N")
     train.add_argument("--num-envs", type=int, help="= --set ppo.num_envs=N")
+
+    refs = csub.add_parser("references", help="retarget the run's reference motions and cache "
+                           "them, without training (e.g. on a CPU before a GPU run: "
+                           "JAX_PLATFORMS=cpu)")  # fmt: skip
+    config_args(refs)
+    refs.add_argument("--data", help="= --set motions.source=DIR (default: synthetic clips)")
+    refs.add_argument(
+        "--cache-dir", help="= --set motions.cache_dir=DIR (default WORKDIR/references)"
+    )
 
     ev = csub.add_parser("eval", help="held-out tracking metrics in MJX and CPU MuJoCo")
     config_args(ev)
@@ -103,6 +113,24 @@ def train(args: argparse.Namespace) -> int:
         f"trained {result.step} env steps (this run from {result.start_step}, "
         f"{result.wall_s:.0f} s); checkpoints in {args.workdir}/checkpoints"
         + (f"; {', '.join(f'{k} {v:.4g}' for k, v in last.items())}" if last else "")
+    )
+    return 0
+
+
+def references(args: argparse.Namespace) -> int:
+    """Retarget and cache the reference clips that ``train`` with the same config will read."""
+    from hvla_jax.control import ppo
+
+    cfg = _config(args, saved=False)
+    path = ppo.reference_cache_path(cfg.motions, args.workdir)
+    cached = os.path.exists(path)
+    refs = ppo.load_references(
+        cfg.motions, workdir=args.workdir, dt=cfg.env.ctrl_dt,
+        min_frames=int(max(cfg.env.lookahead)) + 2,
+    )  # fmt: skip
+    print(
+        f"{'already cached' if cached else 'cached'}: {path} "
+        f"({refs['train'].num_clips} train clips, {refs['eval'].num_clips} held-out clips)"
     )
     return 0
 

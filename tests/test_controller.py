@@ -988,3 +988,37 @@ def test_hvla_run_streams_into_the_controller(runs, tmp_path):
     for extra in (["--no-physics"], ["--sim", "mjx", "--controller", runs["workdir"]]):
         assert main(["run", "a person waves", "--stream", "--time", "1s", "--no-video",
                      "--out", out, *extra]) == 2  # fmt: skip
+
+
+def test_references_command_retargets_once_into_the_cache_that_train_reads(
+    tmp_path, monkeypatch, capsys
+):
+    """``hvla controller references`` writes WORKDIR/references/references_<key>.npz (the
+    file ``train`` with the same config reads) and, run again, reads it instead of retargeting.
+    The retargeting itself is replaced here (it has its own tests)."""
+    from hvla_jax.cli import main
+
+    solved = []
+
+    def fake_retarget(chosen, m, print_fn):
+        solved.append(len(chosen))
+        n = len(chosen)
+        return {"qpos": np.stack([walking_qpos(m.max_frames)] * n).astype(np.float32),
+                "lengths": np.full(n, m.max_frames, np.int32),
+                "ids": np.array([i for i, _ in chosen], np.int64),
+                "error_mm": np.zeros(n, np.float32)}  # fmt: skip
+
+    monkeypatch.setattr(ppo, "_retarget_split", fake_retarget)
+    config = os.path.join(os.path.dirname(__file__), "..", "experiments", "controller_ci_tiny.py")
+    workdir = str(tmp_path / "w")
+    argv = ["controller", "references", "--config", config, "--workdir", workdir]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    path = ppo.reference_cache_path(tiny_config().motions, workdir)
+    assert os.path.exists(path) and f"cached: {path} (8 train clips, 2 held-out clips)" in out
+    assert solved == [8, 2]  # max_train_clips, max_eval_clips
+    assert main(argv) == 0
+    assert f"already cached: {path}" in capsys.readouterr().out and solved == [8, 2]
+    # another motion setting is another cache file
+    assert main(argv + ["--set", "motions.max_train_clips=4"]) == 0
+    assert solved == [8, 2, 4, 2]

@@ -985,8 +985,9 @@ def train_controller(
     if progress_fn is None:
         from hvla_jax.progress import make_progress_fn
 
+        # (with ppo.run_evals off, Brax reports the epoch's losses instead of eval/ figures)
         keys = ("eval/episode_reward", "eval/avg_episode_length", "eval/episode_keypoint_error_per_step",
-                "training/sps", "training/walltime")  # fmt: skip
+                "training/policy_loss", "training/v_loss", "training/sps", "training/walltime")  # fmt: skip
         progress_fn, close = make_progress_fn(
             os.path.join(workdir, "tb"), console_keys=keys, print_fn=print_fn
         )

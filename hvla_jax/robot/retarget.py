@@ -396,10 +396,21 @@ def _solver_jit(**jit_kwargs):
     def decorate(fn):
         cpu = jax.jit(fn, compiler_options=_CPU_COMPILER_OPTIONS, **jit_kwargs)
         other = jax.jit(fn, **jit_kwargs)
+        # jax 0.11's XLA:CPU has no such option (its fusion emitters are the only ones) and
+        # refuses the compile: the solver then gets the plain jit, from that refusal on
 
         @functools.wraps(fn)
         def call(*args, **kwargs):
-            return (cpu if jax.default_backend() == "cpu" else other)(*args, **kwargs)
+            if jax.default_backend() == "cpu" and call.cpu_options_ok:
+                try:
+                    return cpu(*args, **kwargs)
+                except jax.errors.JaxRuntimeError as e:
+                    if "No such compile option" not in str(e):
+                        raise
+                    call.cpu_options_ok = False
+            return other(*args, **kwargs)
+
+        call.cpu_options_ok = True
 
         return call
 
