@@ -74,9 +74,9 @@ snapshot_loop() {
 }
 # Shorter epochs than the config (a checkpoint every ~4M env steps) for time-boxed calls, and
 # no in-training evaluation: on the H200 (2026-12-24) Brax's evaluator took ~140 s to compile
-# and compiled again (~110 s) after the first epoch (its first call's parameters are not
-# weak-type-stripped as the later ones are), the training epoch ~105 s: two thirds of a
-# 10-minute call. The eval stage (or `hvla controller eval`) measures the held-out clips.
+# and compiled again (~110 s) after the first epoch (on the CPU too: BENCHMARKS.md), the
+# training epoch ~105 s: two thirds of a 10-minute call. The eval stage (or `hvla controller
+# eval`) measures the held-out clips.
 sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50 --set ppo.run_evals=false)
 if [[ $stages == *stream* ]]; then
   # generation on the GPU, decoding as chunks arrive; then the same into CPU-MuJoCo physics
