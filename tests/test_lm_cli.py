@@ -166,8 +166,8 @@ def test_streamed_motion_equals_one_shot_generation(pipeline):
                                                  min_steps=12, max_steps=12, guidance=3.0)))  # fmt: skip
     assert guided.shape == (12, 5)  # (this 15-step model hardly reads its caption)
     np.testing.assert_array_equal(streamed, guided)
-    # guidance on the first 2 token steps: generate_motion drops the twins after them,
-    # streaming keeps them unguided; the tokens are the same
+    # guidance on the first 2 token steps: generate_motion and streaming drop the twins
+    # after them; the tokens are the same
     first = generate_motion(lm, "a person walks", key, min_steps=12, max_steps=12, guidance=3.0,
                             guidance_steps=2)  # fmt: skip
     streamed = np.concatenate(list(stream_motion(lm, "a person walks", key, chunk_steps=5,

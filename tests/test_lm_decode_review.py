@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -111,3 +112,37 @@ def test_track_answers_keep_their_step_bounds_and_per_row_bounds():
     ok, n = close_allowed(fn, 6, aux)
     np.testing.assert_array_equal(ok, [True, False])
     assert n[0] == 1 and n[1] > 1  # row 0 is at its max: close only
+
+
+def test_sampling_runs_in_float32_whatever_the_logits_dtype():
+    # bf16 logits 1000 and 1004 at temperature 3: in float32 333.3 and 334.7, token 1 with
+    # probability 1 / (1 + e^-4/3) = 0.79; divided in bf16 (spacing 2 there) both become 334
+    # and the draw is a coin toss
+    from hvla_jax.lm import decode
+
+    logits = jnp.asarray([[1000.0, 1004.0]] * 4000, jnp.bfloat16)
+    drawn = decode.sample_logits(logits, jax.random.key(0), temperature=3.0)
+    share = float(np.mean(np.asarray(drawn) == 1))
+    assert abs(share - 1 / (1 + np.exp(-4 / 3))) < 0.03, share
+
+
+def test_prompt_lengths_out_of_range_are_refused_with_the_row(lm):
+    from hvla_jax.lm import decode
+
+    prompt = jnp.ones((2, 6), jnp.int32)
+    cache = decode.init_cache(lm.cfg, 2, 12)
+    key = jax.random.key(0)
+    for lengths, row in (([6, 0], 1), ([7, 3], 0)):
+        with pytest.raises(
+            ValueError,
+            match=rf"lengths\[{row}\] = {lengths[row]}: expected a prompt length in \[1, 6\]",
+        ):
+            decode.prefill(lm.params, lm.cfg, prompt, jnp.asarray(lengths), cache)
+        with pytest.raises(ValueError, match=rf"lengths\[{row}\]"):
+            decode.generate(lm.params, lm.cfg, prompt, jnp.asarray(lengths), key, max_new_tokens=2)
+        with pytest.raises(ValueError, match=rf"lengths\[{row}\]"):
+            decode.start(lm.params, lm.cfg, prompt, jnp.asarray(lengths), key, max_new_tokens=2)
+    with pytest.raises(ValueError, match=r"lengths: expected shape \(2,\)"):
+        decode.generate(lm.params, lm.cfg, prompt, jnp.asarray([3]), key, max_new_tokens=2)
+    out = decode.generate(lm.params, lm.cfg, prompt, jnp.asarray([6, 1]), key, max_new_tokens=2)
+    assert out.tokens.shape == (2, 2)

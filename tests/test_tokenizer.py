@@ -94,6 +94,24 @@ def test_dead_codes_restart_from_encoder_outputs_and_live_ones_stay():
     assert float(vq.dead_fraction(new, 0.1)[0]) == 0.0
 
 
+def test_dead_codes_restart_as_distinct_rows_of_the_encoder_outputs():
+    # every code dead and exactly K rows to draw from: each row is used once (with
+    # replacement, 64 draws from 64 rows repeat one with probability 1 - 64!/64^64 ~ 1)
+    k = 64
+    cb = jnp.zeros((2, k, 3))
+    state = vq.VQState(cb, jnp.ones((2, k)), cb, jnp.zeros((2, k)))
+    z = jnp.stack([jnp.arange(k * 3.0).reshape(k, 3), -jnp.arange(k * 3.0).reshape(k, 3)])
+    new = vq.restart_dead_codes(state, z, jax.random.PRNGKey(0), threshold=0.1)
+    for part in range(2):
+        rows = {tuple(r) for r in np.asarray(new.codebook[part]).tolist()}
+        assert rows == {tuple(r) for r in np.asarray(z[part]).tolist()}
+    # fewer rows than codes: with replacement, every code still restarts from z
+    few = vq.restart_dead_codes(state, z[:, :5], jax.random.PRNGKey(1), threshold=0.1)
+    assert {tuple(r) for r in np.asarray(few.codebook[0]).tolist()} <= {
+        tuple(r) for r in np.asarray(z[0, :5]).tolist()
+    }
+
+
 def test_perplexity():
     assert float(vq.perplexity(jnp.arange(8)[None], 8)[0]) == pytest.approx(8.0)
     assert float(vq.perplexity(jnp.zeros((1, 8), jnp.int32), 8)[0]) == pytest.approx(1.0)

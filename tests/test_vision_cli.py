@@ -144,16 +144,33 @@ def test_cli_train_eval_and_generate_with_an_image(pipeline, cli_run, tmp_path, 
     seen = generate_motions(vlm, texts, np.stack([img, img]), key, max_steps=6, min_steps=6,
                             image_guidance=3.0)  # fmt: skip
     assert [m.shape for m in seen] == [(6, 5), (6, 5)]
-    # guidance on the first 2 token steps: one-shot generation drops the twins (and their
-    # visual tokens, on the context's own batch axis) after them, streaming keeps them
+    # guidance on the first 2 token steps: one-shot generation and streaming both drop the
+    # twins (and their visual tokens, on the context's own batch axis) after them, in the
+    # middle of a chunk when streaming; the tokens are the same
+    from hvla_jax.lm import decode
     from hvla_jax.lm.generation import generate_motion, stream_motion
 
     ctx = vlm.visual_tokens(img[None])
     opts = dict(max_steps=6, min_steps=6, context=ctx, guidance=3.0, guidance_steps=2)
     once = generate_motion(vlm, "kick the ball", key, **opts)
-    streamed = np.concatenate(list(stream_motion(vlm, "kick the ball", key, chunk_steps=3, **opts)))
+    dropped = []
+    real_drop = decode.drop_twins
+
+    def drop(state, axis=0):
+        out = real_drop(state, axis)
+        dropped.append((int(state.step), state.last.shape[0], out.last.shape[0]))
+        return out
+
+    decode.drop_twins = drop
+    try:
+        streamed = np.concatenate(list(stream_motion(vlm, "kick the ball", key, chunk_steps=3,
+                                                     **opts)))  # fmt: skip
+    finally:
+        decode.drop_twins = real_drop
     assert once.shape == (6, 5)
     np.testing.assert_array_equal(once, streamed)
+    # once, after the open tag and 2 token steps of 5 parts, from 2 rows to 1
+    assert dropped == [(1 + 2 * 5, 2, 1)]
 
     # the language_model column's model is the language model the adapter was trained on
     from hvla_jax.lm.runner import load_lm

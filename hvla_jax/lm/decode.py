@@ -37,6 +37,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from hvla_jax.config import LMConfig
@@ -66,6 +67,27 @@ def lm_apply(
 ApplyFn = Callable[[Any, LMConfig, jax.Array, Cache, bool, Any], tuple[jax.Array, Cache]]
 
 
+def check_lengths(lengths, prompt_shape) -> None:
+    """Raise ValueError unless ``lengths`` is [B] with each length in [1, T] for right-padded
+    prompts of ``prompt_shape`` (B, T): a length of 0 or past T would read another position's
+    logits (a gather index wraps or is clamped under jit) and decode from the wrong token.
+    Traced lengths (inside a caller's jit) cannot be checked here and pass."""
+    if isinstance(lengths, jax.core.Tracer):
+        return
+    lengths = np.asarray(lengths)
+    b, t = (int(n) for n in prompt_shape)
+    if lengths.shape != (b,):
+        raise ValueError(
+            f"lengths: expected shape ({b},) (one per prompt row), got {lengths.shape}"
+        )
+    if b and (lengths.min() < 1 or lengths.max() > t):
+        bad = int(np.flatnonzero((lengths < 1) | (lengths > t))[0])
+        raise ValueError(
+            f"lengths[{bad}] = {int(lengths[bad])}: expected a prompt length in [1, {t}] "
+            f"(the padded prompts' width)"
+        )
+
+
 def prefill(
     params: Any,
     cfg: LMConfig,
@@ -80,6 +102,7 @@ def prefill(
     tokens [B, T] right-padded prompts; lengths [B] int32 (1 <= length <= T).
     Returns (logits of each row's last prompt token [B, V] float32, cache with end_index = lengths).
     """
+    check_lengths(lengths, tokens.shape)
     logits, cache = apply_fn(params, cfg, tokens, cache, True, context)
     lengths = lengths.astype(jnp.int32)
     last = jnp.take_along_axis(logits, (lengths - 1)[:, None, None], axis=1)[:, 0]
@@ -159,6 +182,9 @@ def sample_logits(
     1.0 = all; the most likely token always stays). [B, V] -> [B]. Arguments out of range:
     ValueError (:func:`check_sampling`)."""
     check_sampling(temperature, top_k, top_p)
+    # float32 whatever the model computes in: bf16 logits hold 8 bits of mantissa, so dividing
+    # by a temperature and the softmax inside the sampling would round the probabilities
+    logits = logits.astype(jnp.float32)
     if temperature == 0.0:
         return jnp.argmax(logits, axis=-1).astype(jnp.int32)
     # a masked logit (the grammar writes -1e9) stays out at any temperature: divided by a
@@ -268,6 +294,15 @@ def start(
         tokens=jnp.full((b, max_new_tokens), pad_id, jnp.int32), done=jnp.zeros((b,), bool),
         rng=rng, aux=logits_aux, context=context,
     )  # fmt: skip
+
+
+_start_jit = start
+
+
+@functools.wraps(_start_jit)
+def start(params, cfg, prompt, lengths, rng, **kwargs) -> DecodeState:
+    check_lengths(lengths, jnp.shape(prompt))
+    return _start_jit(params, cfg, prompt, lengths, rng, **kwargs)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
@@ -413,3 +448,12 @@ def generate(
     out = finish(state, eos_ids, guidance)
     # a row that never emitted an EOS ran the whole budget
     return out.replace(num_tokens=jnp.where(out.done, out.num_tokens, max_new_tokens))
+
+
+_generate_jit = generate
+
+
+@functools.wraps(_generate_jit)
+def generate(params, cfg, prompt, lengths, rng, **kwargs) -> GenerateOutput:
+    check_lengths(lengths, jnp.shape(prompt))
+    return _generate_jit(params, cfg, prompt, lengths, rng, **kwargs)

@@ -288,8 +288,9 @@ def stream_motion(
 
     The same tokens as :func:`generate_motion` with the same key (one KV cache carried from
     chunk to chunk, :func:`hvla_jax.lm.decode.start` / ``advance``); each chunk is one call of
-    a program compiled once. guidance / uncond_prompt / uncond_context / guidance_steps: as
-    :func:`generate_answers` (one twin).
+    a program compiled once (twice with ``guidance_steps``: the twin is dropped once its
+    guided steps are done, as :func:`generate_answers` drops it). guidance / uncond_prompt /
+    uncond_context / guidance_steps: as :func:`generate_answers` (one twin).
     """
     decode.check_sampling(temperature, top_k, top_p)
     _check_steps("motion", min_steps, max_steps)
@@ -311,14 +312,22 @@ def stream_motion(
     )  # fmt: skip
     opts = dict(max_new_tokens=max_new, eos_ids=(lm.vocab.eos_id,), temperature=float(temperature),
                 top_k=int(top_k), top_p=float(top_p), logits_fn=fn, pad_id=lm.vocab.pad_id,
-                apply_fn=getattr(lm, "apply_fn", None), guidance=float(guidance),
-                guidance_tokens=guidance_tokens(lm, "motion", guidance_steps))  # fmt: skip
+                apply_fn=getattr(lm, "apply_fn", None))  # fmt: skip
+    gt = guidance_tokens(lm, "motion", guidance_steps)
+    # guided for the first gt tokens, then without the twin (half the work per token), as
+    # generate_motion: the same tokens
+    drop_at = gt if float(guidance) != 1.0 and 0 < gt < max_new else None
+    now = dict(opts, guidance=float(guidance), guidance_tokens=gt)
     state = decode.start(lm.params, lm.cfg, jnp.asarray(batch), jnp.asarray(lengths), rng,
-                         context=context, **opts)  # fmt: skip
+                         context=context, **now)  # fmt: skip
     sent = 0
     until = 1 + P * chunk_steps  # the open tag, then whole token steps
     while True:
-        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(until), **opts)
+        if drop_at is not None and until >= drop_at:
+            state = decode.advance(lm.params, lm.cfg, state, jnp.int32(drop_at), **now)
+            state = decode.drop_twins(state, getattr(lm, "context_batch_axis", 0))
+            now, drop_at = opts, None
+        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(until), **now)
         step, done = int(state.step), bool(state.done[0])
         toks = np.asarray(state.tokens[0, :step])
         body = toks[1:]

@@ -94,7 +94,8 @@ def ema_update(state: VQState, z, idx, *, decay: float, eps: float = 1e-5) -> VQ
 
 
 def restart_dead_codes(state: VQState, z, rng, *, threshold: float) -> VQState:
-    """Codes with ``usage`` below ``threshold`` become random rows of z [P, N, D].
+    """Codes with ``usage`` below ``threshold`` become random rows of z [P, N, D], no two the
+    same row when N >= K.
 
     Their EMA statistics are reset to match (count 1, sum = the new code), and their usage to
     the uniform share, so a restarted code gets a fair chance before it can be judged again.
@@ -104,7 +105,9 @@ def restart_dead_codes(state: VQState, z, rng, *, threshold: float) -> VQState:
     k = state.codebook.shape[1]
     dead = state.usage < threshold  # [P, K]
     keys = jax.random.split(rng, p)
-    pick = jax.vmap(lambda key: jax.random.randint(key, (k,), 0, n))(keys)
+    # distinct rows while z has enough (drawn with replacement, two dead codes could restart
+    # as the same vector and split its assignments between them from then on)
+    pick = jax.vmap(lambda key: jax.random.choice(key, n, (k,), replace=n < k))(keys)
     fresh = jnp.take_along_axis(z, pick[..., None], axis=1)  # [P, K, D]
     d3 = dead[..., None]
     return VQState(
