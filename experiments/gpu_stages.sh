@@ -112,21 +112,35 @@ fi
 if [[ $stages == *train* ]]; then
   # DEADLINE (seconds since the script started) caps the train stage, e.g. DEADLINE=540.
   [ -n "${DEADLINE:-}" ] && train_s=$(( DEADLINE - SECONDS < train_s ? DEADLINE - SECONDS : train_s ))
-  stamp "train (at most $train_s s)"
-  snapshot_loop &
-  snap=$!
-  timeout --signal=INT --kill-after=20 "$train_s" python3 -m hvla_jax.cli controller train \
-    --config experiments/controller_default.py --workdir $wd "${sets[@]}" &
-  trainer=$!
-  # every thread's Python stack 15 s before the stop (the CLI dumps them on SIGUSR1): where a
-  # run that stopped reporting is
-  (sleep $(( train_s > 30 ? train_s - 15 : 15 )); pkill -USR1 -f "hvla_jax.cli controller train") &
-  dog=$!
-  wait $trainer
-  stamp "train exited $?"
-  kill $snap $dog 2>/dev/null; wait $snap 2>/dev/null
-  snapshot
-  stamp "workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
+  if (( train_s < 1 )); then
+    stamp "train skipped: no time left before DEADLINE"  # (timeout 0 would mean no limit)
+  else
+    stamp "train (at most $train_s s)"
+    snapshot_loop &
+    snap=$!
+    timeout --signal=INT --kill-after=20 "$train_s" python3 -m hvla_jax.cli controller train \
+      --config experiments/controller_default.py --workdir $wd "${sets[@]}" &
+    trainer=$!
+    # every thread's Python stack 15 s before the stop (the CLI dumps them on SIGUSR1): where a
+    # run that stopped reporting is. Sent to timeout's child only (a SIGUSR1 kills timeout
+    # itself, which then never stops the trainer); a TERM ends the wait before it, quietly.
+    dog=
+    if (( train_s > 30 )); then
+      (
+        nap=
+        trap '[ -n "$nap" ] && kill "$nap" 2>/dev/null; exit 0' TERM
+        sleep $(( train_s - 15 )) >/dev/null 2>&1 & nap=$!
+        wait "$nap"
+        pkill -USR1 -P "$trainer"
+      ) &
+      dog=$!
+    fi
+    wait $trainer
+    stamp "train exited $?"
+    kill $snap $dog 2>/dev/null; wait $snap $dog 2>/dev/null
+    snapshot
+    stamp "workdir: $(ls $wd/checkpoints 2>/dev/null | tr '\n' ' ')"
+  fi
 fi
 if [[ $stages == *eval* ]]; then
   stamp eval

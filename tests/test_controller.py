@@ -983,7 +983,10 @@ def test_hvla_run_streams_into_the_controller(runs, tmp_path):
         rep = json.load(f)
     assert rep["tracking"]["streamed"] is True and rep["motion"]["frames"] == 20
     t = rep["timings_s"]
-    assert 0 < t["first_motion_frame_s"] <= t["first_physics_step_s"] <= t["stream_total_s"]
+    # on the request's clock (stream_total_s alone runs from the stream's start: comparing it
+    # with the request-clock times failed once loading took longer than the stream's tail)
+    assert 0 < t["stream_start_s"] <= t["first_motion_frame_s"] <= t["first_physics_step_s"]
+    assert t["first_physics_step_s"] <= t["stream_start_s"] + t["stream_total_s"]
     assert rep["retarget"]["frames"] == 20 and np.isfinite(rep["tracking"]["mpjpe_mm"])
     for extra in (["--no-physics"], ["--sim", "mjx", "--controller", runs["workdir"]]):
         assert main(["run", "a person waves", "--stream", "--time", "1s", "--no-video",
@@ -1019,6 +1022,8 @@ def test_references_command_retargets_once_into_the_cache_that_train_reads(
     assert solved == [8, 2]  # max_train_clips, max_eval_clips
     assert main(argv) == 0
     assert f"already cached: {path}" in capsys.readouterr().out and solved == [8, 2]
-    # another motion setting is another cache file
+    # the batch size only groups the clips: the same cache; another motion setting is another
+    assert main(argv + ["--set", "motions.retarget_batch=256"]) == 0
+    assert f"already cached: {path}" in capsys.readouterr().out and solved == [8, 2]
     assert main(argv + ["--set", "motions.max_train_clips=4"]) == 0
     assert solved == [8, 2, 4, 2]

@@ -415,18 +415,19 @@ def test_solver_jit_compiles_with_its_cpu_options_and_changes_no_result():
     lowered.compile()  # every option is one this XLA knows (else a slower plain-jit compile)
 
 
-def test_solver_jit_hands_its_options_to_the_cpu_compiler_and_falls_back_when_refused(monkeypatch):
+def test_solver_jit_falls_back_to_a_plain_jit_when_the_cpu_compiler_refuses_its_options(
+    monkeypatch,
+):
     # An option this XLA does not know (jax 0.11's CPU has no xla_cpu_use_fusion_emitters)
-    # fails the compile: the solver then runs as a plain jit, and remembers it. Seen failing
-    # on 2026-12-24: `JAX_PLATFORMS=cpu hvla controller references` on jax 0.11.2 stopped at
-    # "No such compile option".
-    monkeypatch.setattr(rt, "_CPU_COMPILER_OPTIONS", {"xla_no_such_option_here": True})
+    # fails a compile: the solver then runs as a plain jit. Seen failing on 2026-12-24:
+    # `JAX_PLATFORMS=cpu hvla controller references` on jax 0.11.2 stopped at "No such
+    # compile option".
+    bogus_options = {"xla_no_such_option_here": True}
+    with pytest.raises(Exception, match="xla_no_such_option_here"):  # what the probe catches
+        jax.jit(lambda x: x, compiler_options=bogus_options).lower(1.0).compile()
+    assert rt._cpu_accepts(tuple(bogus_options.items())) is False
+    assert rt._cpu_accepts(tuple(sorted(rt._CPU_COMPILER_OPTIONS.items()))) is True
+    monkeypatch.setattr(rt, "_CPU_COMPILER_OPTIONS", bogus_options)
     bogus = rt._solver_jit()(lambda x: x + 1)
     np.testing.assert_array_equal(np.asarray(bogus(jnp.ones(3))), 2.0)
-    # on the CPU the options reached the compiler (which refused them); elsewhere unused
-    assert bogus.cpu_options_ok is (jax.default_backend() != "cpu")
     np.testing.assert_array_equal(np.asarray(bogus(jnp.zeros(3))), 1.0)
-    monkeypatch.setattr(rt, "_CPU_COMPILER_OPTIONS", {"xla_cpu_use_fusion_emitters": False})
-    known = rt._solver_jit()(lambda x: x * 2)
-    np.testing.assert_array_equal(np.asarray(known(jnp.ones(3))), 2.0)
-    assert known.cpu_options_ok  # options this XLA knows are kept

@@ -401,8 +401,13 @@ def read_layout(workdir: str) -> dict[str, Any]:
 
 
 def _motion_key(m: MotionConfig) -> str:
+    """The reference cache's key: every motion setting that changes the retargeted clips
+    (not where the cache lives, nor ``retarget_batch``, which only groups clips padded to
+    one shape: `hvla controller references` with the default batch then serves a GPU run
+    that retargets 256 at a time)."""
     d = dataclasses.asdict(m)
     d.pop("cache_dir")
+    d.pop("retarget_batch")
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -458,7 +463,9 @@ def _retarget_split(
         joints, lens = rt.pad_clips(chunk, m.max_frames)
         t = time.time()
         res = jax.device_get(rt.retarget_batch(joints, lens, m.fps, config))
-        print_fn(f"retargeted clips {lo}..{lo + n - 1} of {len(keep)} in {time.time() - t:.0f} s")
+        dt = time.time() - t
+        print_fn(f"retargeted clips {lo}..{lo + n - 1} of {len(keep)} in {dt:.2f} s "
+                 f"({B * m.max_frames / dt:,.0f} padded frames/s)")  # fmt: skip
         qpos.append(np.asarray(res.qpos[:n], np.float32))
         lengths.append(lens[:n])
         mask = np.asarray(res.mask[:n], bool)

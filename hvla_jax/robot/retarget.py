@@ -389,28 +389,34 @@ def _frame_pass(targets, contact, shifts, first, init, fps: float, config: Retar
 _CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 
+@functools.cache
+def _cpu_accepts(options: tuple) -> bool:
+    """Whether this XLA:CPU knows every compiler option of ``options`` ((name, value) pairs):
+    jax 0.11's has no ``xla_cpu_use_fusion_emitters`` (its fusion emitters are the only ones)
+    and refuses a compile that names it. Probed once per process on a one-op program."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=dict(options)).lower(jnp.float32(0)).compile()
+    except jax.errors.JaxRuntimeError as e:
+        if "No such compile option" not in str(e):
+            raise
+        return False
+    return True
+
+
 def _solver_jit(**jit_kwargs):
     """``jax.jit(**jit_kwargs)`` as a decorator, with :data:`_CPU_COMPILER_OPTIONS` when the
-    default backend is the CPU."""
+    default backend is the CPU and its XLA knows them (else a plain jit)."""
 
     def decorate(fn):
-        cpu = jax.jit(fn, compiler_options=_CPU_COMPILER_OPTIONS, **jit_kwargs)
+        options = tuple(sorted(_CPU_COMPILER_OPTIONS.items()))
+        cpu = jax.jit(fn, compiler_options=dict(options), **jit_kwargs)
         other = jax.jit(fn, **jit_kwargs)
-        # jax 0.11's XLA:CPU has no such option (its fusion emitters are the only ones) and
-        # refuses the compile: the solver then gets the plain jit, from that refusal on
 
         @functools.wraps(fn)
         def call(*args, **kwargs):
-            if jax.default_backend() == "cpu" and call.cpu_options_ok:
-                try:
-                    return cpu(*args, **kwargs)
-                except jax.errors.JaxRuntimeError as e:
-                    if "No such compile option" not in str(e):
-                        raise
-                    call.cpu_options_ok = False
+            if jax.default_backend() == "cpu" and _cpu_accepts(options):
+                return cpu(*args, **kwargs)
             return other(*args, **kwargs)
-
-        call.cpu_options_ok = True
 
         return call
 
