@@ -24,8 +24,13 @@ exec > >(tee "$out/log.txt") 2>&1
 export PYTHONUNBUFFERED=1
 SECONDS=0
 stamp() { echo "[$SECONDS s] $*"; }
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
-export PYTHONPATH=/tmp/site:$PWD
+# SKIP_WHEELS=1: the Python already has MuJoCo, MJX and Brax (a dry run on a CPU machine)
+if [ "${SKIP_WHEELS:-0}" != 1 ]; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl
+  export PYTHONPATH=/tmp/site:$PWD
+else
+  export PYTHONPATH=$PWD
+fi
 # MUJOCO_GL=disable for a call carrying no PyOpenGL wheel (mujoco imports it for egl)
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 # A warm machine keeps /tmp between calls: a resumed train stage then loads its epoch's
@@ -78,6 +83,12 @@ snapshot_loop() {
 # training epoch ~105 s: two thirds of a 10-minute call. The eval stage (or `hvla controller
 # eval`) measures the held-out clips.
 sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50 --set ppo.run_evals=false)
+# CONTROLLER_CONFIG / EXTRA_SETS: another experiment file and more overrides, e.g. a CPU dry
+# run of the whole stage: SKIP_WHEELS=1 CONTROLLER_CONFIG=experiments/controller_ci_tiny.py
+# EXTRA_SETS="--set ppo.num_evals=3 --set ppo.num_timesteps=3072" (word-split, no quoting)
+config=${CONTROLLER_CONFIG:-experiments/controller_default.py}
+read -r -a extra <<< "${EXTRA_SETS:-}"
+sets+=("${extra[@]}")
 if [[ $stages == *stream* ]]; then
   # generation on the GPU, decoding as chunks arrive; then the same into CPU-MuJoCo physics
   stamp "streaming generation"
@@ -119,7 +130,7 @@ if [[ $stages == *train* ]]; then
     snapshot_loop &
     snap=$!
     timeout --signal=INT --kill-after=20 "$train_s" python3 -m hvla_jax.cli controller train \
-      --config experiments/controller_default.py --workdir $wd "${sets[@]}" &
+      --config "$config" --workdir $wd "${sets[@]}" &
     trainer=$!
     # every thread's Python stack 15 s before the stop (the CLI dumps them on SIGUSR1): where a
     # run that stopped reporting is. Sent to timeout's child only (a SIGUSR1 kills timeout
