@@ -15,6 +15,11 @@
 # (device calls return at most 8 files, no more than 2 folders deep): config, layout,
 # TensorBoard logs and the latest checkpoint only (with its optimizer state ~10 MB of the
 # default networks; all three orbax keeps would pass the 16 MiB a returned file may have).
+# Carry: the tracked tree (~30 MB), .whl (~30 MB) and runs/gpu/controller.tar (~9 MB) pass
+# the 64 MiB a call may carry together. For a resumed train-only call, move pyopengl-*.whl and
+# glfw-*.whl out of .whl (to a folder git ignores or outside the checkout) and run with
+# MUJOCO_GL=disable: 62.9 MiB on 2026-12-24. The retargeted references (12 MB) do not fit, so
+# each call retargets again (~40 s on the H200, compile included).
 set -uo pipefail
 stages=${1:-train}
 train_s=${2:-420}
