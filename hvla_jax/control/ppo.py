@@ -404,7 +404,8 @@ def _motion_key(m: MotionConfig) -> str:
     """The reference cache's key: every motion setting that changes the retargeted clips
     (not where the cache lives, nor ``retarget_batch``, which only groups clips padded to
     one shape: `hvla controller references` with the default batch then serves a GPU run
-    that retargets 256 at a time)."""
+    that retargets 256 at a time; on the CPU, controller_default.py's 448 clips came out
+    bit-identical in batches of 16 and of 256, 2026-12-24)."""
     d = dataclasses.asdict(m)
     d.pop("cache_dir")
     d.pop("retarget_batch")
