@@ -72,9 +72,10 @@ def check_lengths(lengths, prompt_shape) -> None:
     prompts of ``prompt_shape`` (B, T): a length of 0 or past T would read another position's
     logits (a gather index wraps or is clamped under jit) and decode from the wrong token.
     Traced lengths (inside a caller's jit) cannot be checked here and pass."""
-    if isinstance(lengths, jax.core.Tracer):
-        return
-    lengths = np.asarray(lengths)
+    try:
+        lengths = np.asarray(lengths)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return  # traced (no `jax.core.Tracer` test: that name is not public in every jax)
     b, t = (int(n) for n in prompt_shape)
     if lengths.shape != (b,):
         raise ValueError(
