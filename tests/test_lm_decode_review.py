@@ -146,3 +146,34 @@ def test_prompt_lengths_out_of_range_are_refused_with_the_row(lm):
         decode.generate(lm.params, lm.cfg, prompt, jnp.asarray([3]), key, max_new_tokens=2)
     out = decode.generate(lm.params, lm.cfg, prompt, jnp.asarray([6, 1]), key, max_new_tokens=2)
     assert out.tokens.shape == (2, 2)
+
+
+def test_guided_answers_drop_the_twins_and_keep_the_tokens_of_guidance_tokens(lm, monkeypatch):
+    # generate_answers with guidance_steps guides the first gt tokens, drops the twins, then
+    # samples the conditional rows alone: the tokens of one decode.generate over both rows with
+    # guidance_tokens=gt (which keeps the twins to the end), on the same batch and key
+    from hvla_jax.lm import decode
+
+    started, dropped = [], []
+    real_start, real_drop = decode.start, decode.drop_twins
+
+    def start(*args, **kwargs):
+        started.append((args, kwargs))
+        return real_start(*args, **kwargs)
+
+    def drop(state, axis=0):
+        dropped.append(int(state.step))
+        return real_drop(state, axis)
+
+    monkeypatch.setattr(decode, "start", start)
+    monkeypatch.setattr(decode, "drop_twins", drop)
+    key = jax.random.key(5)
+    got = generation.generate_motion(lm, "a person walks", key, min_steps=4, max_steps=4,
+                                     temperature=1.0, guidance=3.0, guidance_steps=2)  # fmt: skip
+    gt = generation.guidance_tokens(lm, "motion", 2)
+    assert dropped == [gt]
+    (params, cfg, batch, lengths, rng), kwargs = started[0]
+    ref = decode.generate(params, cfg, batch, lengths, rng, **kwargs, guidance_tokens=gt)
+    answer = np.asarray(ref.tokens[0, : int(ref.num_tokens[0])])
+    answer = answer[:-1] if answer[-1] == lm.vocab.eos_id else answer
+    np.testing.assert_array_equal(got, generation.answer_to_motion(lm, answer))

@@ -96,6 +96,17 @@ def _check_length(lm, lengths: np.ndarray, max_new: int) -> None:
         )
 
 
+def _advance_to(lm, state, until: int, plain: dict, guided: dict, drop_at: int | None):
+    """``decode.advance`` to ``until`` tokens with the ``guided`` options; when the way passes
+    ``drop_at`` (None: never), the twins are dropped there and the rest runs with ``plain``
+    (unguided, half the rows). -> (state, the options now in use, drop_at still ahead)."""
+    if drop_at is not None and until >= drop_at:
+        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(drop_at), **guided)
+        state = decode.drop_twins(state, getattr(lm, "context_batch_axis", 0))
+        guided, drop_at = plain, None
+    return decode.advance(lm.params, lm.cfg, state, jnp.int32(until), **guided), guided, drop_at
+
+
 def _padded(lm, ids: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Prompts right-padded to a bucketed common length: (batch [B, T], lengths [B])."""
     t = _bucket(max(len(x) for x in ids))
@@ -184,12 +195,10 @@ def generate_answers(
     if guidance != 1.0 and 0 < gt < max_new:
         # guided for the first gt tokens; then the twins are dropped and the rest costs what
         # unguided decoding does (the same tokens as decode.generate with guidance_tokens=gt)
-        w = float(guidance)
+        guided = dict(opts, guidance=float(guidance))
         state = decode.start(lm.params, lm.cfg, batch, lengths, rng, logits_aux=aux,
-                             context=context, guidance=w, **opts)  # fmt: skip
-        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(gt), guidance=w, **opts)
-        state = decode.drop_twins(state, getattr(lm, "context_batch_axis", 0))
-        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(max_new), **opts)
+                             context=context, **guided)  # fmt: skip
+        state, _, _ = _advance_to(lm, state, max_new, opts, guided, gt)
         out = decode.finish(state, opts["eos_ids"])
         out = out.replace(num_tokens=jnp.where(out.done, out.num_tokens, max_new))
     else:
@@ -323,11 +332,7 @@ def stream_motion(
     sent = 0
     until = 1 + P * chunk_steps  # the open tag, then whole token steps
     while True:
-        if drop_at is not None and until >= drop_at:
-            state = decode.advance(lm.params, lm.cfg, state, jnp.int32(drop_at), **now)
-            state = decode.drop_twins(state, getattr(lm, "context_batch_axis", 0))
-            now, drop_at = opts, None
-        state = decode.advance(lm.params, lm.cfg, state, jnp.int32(until), **now)
+        state, now, drop_at = _advance_to(lm, state, until, opts, now, drop_at)
         step, done = int(state.step), bool(state.done[0])
         toks = np.asarray(state.tokens[0, :step])
         body = toks[1:]
