@@ -42,6 +42,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -952,6 +953,51 @@ def _brax_jax_compat() -> None:
     jax.device_put_replicated = device_put_replicated
 
 
+def _evaluator_unpmap(unpmap: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """Brax's ``ppo.train._unpmap`` (device 0's slice of the replicated TrainingState: the
+    params its evaluator, ``policy_params_fn`` and the caller get), each array then copied
+    through the host onto the default device: uncommitted, with no mesh and no weak type.
+
+    Brax's ``acting.Evaluator`` donates to each ``generate_eval_unroll`` call the env state
+    that the call before returned. The first one is ``jax.jit(eval_env.reset)``'s: uncommitted
+    (its only input is a PRNG key), without a mesh. Every later one is an unroll's, which is
+    committed to the params' sharding, and with one local device jax 0.10's pmap leaves the
+    params on a one-device ``Mesh('i')`` that this state then carries in its type (traced on
+    the CPU with ``jax_explain_cache_misses``; the H200's jax 0.11.2 compiled twice too). And the
+    initial normalizer's ``std_eps`` is weakly typed (Brax strips weak types from its epochs'
+    outputs only). So the first evaluation after a training epoch missed jit's cache and
+    compiled the whole eval program a second time (38 s of a tiny CPU run, 110-140 s on an
+    H200). Uncommitted params keep every unroll's output uncommitted, as the first state is.
+    The values are unchanged (a copy of a few MB per epoch), and the TrainingState the epochs
+    train on is not touched.
+    """
+
+    def leaf(x):
+        if not isinstance(x, jax.Array):
+            return x
+        return jnp.asarray(np.asarray(x), dtype=x.dtype)
+
+    def host(tree):
+        return jax.tree_util.tree_map(leaf, unpmap(tree))
+
+    return host
+
+
+@contextlib.contextmanager
+def _evaluator_inputs(ppo_train):
+    """Brax's ``ppo.train._unpmap`` is :func:`_evaluator_unpmap` of it while inside: the eval
+    program compiles once per ``train`` call, not twice (a no-op for a Brax without one)."""
+    unpmap = getattr(ppo_train, "_unpmap", None)
+    if unpmap is None:
+        yield
+        return
+    ppo_train._unpmap = _evaluator_unpmap(unpmap)
+    try:
+        yield
+    finally:
+        ppo_train._unpmap = unpmap
+
+
 def train_controller(
     cfg_or_config_dict: ControllerConfig | Mapping[str, Any],
     workdir: str,
@@ -1066,40 +1112,41 @@ def train_controller(
                  "checkpointed, and Adam restarts on every resume")  # fmt: skip
     t0 = time.time()
     try:
-        _, params, _ = ppo_train.train(
-            environment=env,
-            eval_env=eval_env,
-            num_timesteps=num_timesteps,
-            num_evals=num_evals,
-            episode_length=p.episode_length,
-            num_envs=p.num_envs,
-            batch_size=p.batch_size,
-            num_minibatches=p.num_minibatches,
-            unroll_length=p.unroll_length,
-            num_updates_per_batch=p.num_updates_per_batch,
-            learning_rate=p.learning_rate,
-            entropy_cost=p.entropy_cost,
-            discounting=p.discounting,
-            gae_lambda=p.gae_lambda,
-            clipping_epsilon=p.clipping_epsilon,
-            max_grad_norm=p.max_grad_norm,
-            reward_scaling=p.reward_scaling,
-            normalize_observations=p.normalize_observations,
-            num_resets_per_eval=p.num_resets_per_eval,
-            num_eval_envs=p.num_eval_envs,
-            deterministic_eval=p.deterministic_eval,
-            run_evals=p.run_evals,
-            action_repeat=1,
-            network_factory=network_factory(p),
-            wrap_env_fn=wrap_for_training,
-            randomization_fn=randomizer,
-            max_devices_per_host=p.max_devices_per_host or None,
-            # A resumed run draws new env/eval keys (the same seed would replay run 1's).
-            seed=_run_seed(p.seed, done),
-            restore_params=restored,
-            progress_fn=progress,
-            policy_params_fn=on_params,
-        )
+        with _evaluator_inputs(ppo_train):  # the eval program compiles once, not twice
+            _, params, _ = ppo_train.train(
+                environment=env,
+                eval_env=eval_env,
+                num_timesteps=num_timesteps,
+                num_evals=num_evals,
+                episode_length=p.episode_length,
+                num_envs=p.num_envs,
+                batch_size=p.batch_size,
+                num_minibatches=p.num_minibatches,
+                unroll_length=p.unroll_length,
+                num_updates_per_batch=p.num_updates_per_batch,
+                learning_rate=p.learning_rate,
+                entropy_cost=p.entropy_cost,
+                discounting=p.discounting,
+                gae_lambda=p.gae_lambda,
+                clipping_epsilon=p.clipping_epsilon,
+                max_grad_norm=p.max_grad_norm,
+                reward_scaling=p.reward_scaling,
+                normalize_observations=p.normalize_observations,
+                num_resets_per_eval=p.num_resets_per_eval,
+                num_eval_envs=p.num_eval_envs,
+                deterministic_eval=p.deterministic_eval,
+                run_evals=p.run_evals,
+                action_repeat=1,
+                network_factory=network_factory(p),
+                wrap_env_fn=wrap_for_training,
+                randomization_fn=randomizer,
+                max_devices_per_host=p.max_devices_per_host or None,
+                # A resumed run draws new env/eval keys (the same seed would replay run 1's).
+                seed=_run_seed(p.seed, done),
+                restore_params=restored,
+                progress_fn=progress,
+                policy_params_fn=on_params,
+            )
     finally:
         if strip is not None:
             ppo_train._strip_weak_type = strip
