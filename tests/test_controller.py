@@ -94,8 +94,9 @@ def runs(tmp_path_factory, clips, compile_cache):
     with pytest.MonkeyPatch.context() as mp:
         _spy_optimizer_states(mp, opt_in, opt_out, lambda: call[0])
         mp.setattr(te, "domain_randomize", spy(0))
+        # (both calls log Brax's training-rollout episode statistics: one compiled epoch)
         r1 = ppo.train_controller(
-            tiny_config(), workdir, references=train, eval_references=held_out,
+            tiny_config(log_training_metrics=True), workdir, references=train, eval_references=held_out,
             progress_fn=lambda s, m: logged1.append((s, dict(m))),
         )  # fmt: skip
         run1_dir = workdir + "_after_run1"
@@ -103,7 +104,7 @@ def runs(tmp_path_factory, clips, compile_cache):
         mp.setattr(te, "domain_randomize", spy(1))
         call[0] = 1
         r2 = ppo.train_controller(
-            tiny_config(num_timesteps=2 * STEPS), workdir, references=train,
+            tiny_config(num_timesteps=2 * STEPS, log_training_metrics=True), workdir, references=train,
             eval_references=held_out, progress_fn=lambda s, m: logged2.append((s, dict(m))),
             policy_params_fn=lambda s, p: start_params.append((s, jax.device_get(p))),
         )  # fmt: skip
@@ -160,17 +161,68 @@ def _leaves_equal(a, b) -> bool:
 def test_first_run_trains_checkpoints_and_logs(runs):
     r1 = runs["r1"]
     assert r1.start_step == 0 and r1.step == STEPS
-    steps = [s for s, _ in runs["logged1"]]
-    assert steps == [STEPS]
-    metrics = runs["logged1"][-1][1]
+    epochs = [(s, m) for s, m in runs["logged1"] if "training/sps" in m]
+    assert [s for s, _ in epochs] == [STEPS]
+    metrics = epochs[-1][1]
     for k in ("training/policy_loss", "training/v_loss", "training/sps"):
         assert np.isfinite(metrics[k]), k
+    assert r1.metrics["training/sps"] == metrics["training/sps"]
     ckpts = os.listdir(os.path.join(runs["run1_dir"], "checkpoints"))
     assert ckpts == [str(STEPS)]
     layout = json.load(open(os.path.join(runs["run1_dir"], ppo.LAYOUT_FILE)))
     assert layout == json.loads(json.dumps(ppo.observation_layout(tiny_config())))
     # proprio (with the pelvis linear velocity) + 2 lookahead frames
     assert layout["observation_size"]["state"] == 96 + 2 * 83
+
+
+def test_training_rollout_episodes_are_logged_once_an_epoch_at_the_runs_step(runs):
+    # ppo.log_training_metrics: Brax's episode statistics of the training rollouts, with the
+    # resumed call's steps counted on from the first call's (episodes of the tiny clips end,
+    # at the clip's end or on losing track, within the epoch's 128 control steps)
+    for key, step in (("logged1", STEPS), ("logged2", 2 * STEPS)):
+        episodes = [(s, m) for s, m in runs[key] if "episode/length" in m]
+        assert [s for s, _ in episodes] == [step], key
+        m = episodes[0][1]
+        assert 0 < m["episode/length"] <= tiny_config().ppo.episode_length, m
+        assert np.isfinite(m["episode/sum_reward"]) and np.isfinite(
+            m["episode/keypoint_error_per_step"]
+        )
+        assert 0 < m["episode/keypoint_error_per_step"] < 1.0  # metres a step, not a sum
+    assert "episode/length" in runs["r2"].metrics and "training/sps" in runs["r2"].metrics
+
+
+@pytest.mark.slow  # two compiled 40-step rollouts: 80 s on the 2-core CPU
+def test_episode_stats_pass_the_full_reset_and_change_nothing_else(clips):
+    # ppo.wrap_for_training(episode_stats=True): the ended episode's statistics reach Brax's
+    # unroll (Playground's full reset zeroes them otherwise), and the rollout is the same
+    train, _ = clips
+    env = ppo.make_env(tiny_config().env, train)
+    steps, n = 40, 4
+
+    def rollout(episode_stats):
+        wrapped = ppo.wrap_for_training(env, episode_length=100, episode_stats=episode_stats)
+
+        def body(state, t):
+            action = 0.3 * jnp.sin(t + jnp.arange(n * env.action_size, dtype=jnp.float32))
+            state = wrapped.step(state, action.reshape(n, env.action_size))
+            return state, (state.obs["state"], state.reward, state.done,
+                           state.info["episode_done"], state.info["episode_metrics"]["length"])  # fmt: skip
+
+        state = wrapped.reset(jax.random.split(jax.random.PRNGKey(0), n))
+        return jax.jit(lambda s: jax.lax.scan(body, s, jnp.arange(steps, dtype=jnp.float32))[1])(
+            state
+        )
+
+    obs, reward, done, ep_done, length = rollout(True)
+    obs0, reward0, done0, ep_done0, length0 = rollout(False)
+    np.testing.assert_array_equal(obs, obs0)
+    np.testing.assert_array_equal(reward, reward0)
+    np.testing.assert_array_equal(done, done0)
+    assert done.sum() > 0  # episodes ended (the robots fall or lose track within 40 steps)
+    assert not ep_done0.any() and not (length0[done0 > 0] > 0).any()  # what the reset erased
+    np.testing.assert_array_equal(ep_done, done)
+    ends = length[done > 0]
+    assert (ends >= 1).all() and (ends <= steps).all()
 
 
 def test_second_run_starts_from_first_runs_params_and_step(runs):
@@ -181,7 +233,7 @@ def test_second_run_starts_from_first_runs_params_and_step(runs):
     assert step0 == STEPS
     assert _leaves_equal(params0, r1.params)
     # progress and checkpoints continue the step count; training moved the params.
-    assert [s for s, _ in runs["logged2"]] == [2 * STEPS]
+    assert [s for s, m in runs["logged2"] if "training/sps" in m] == [2 * STEPS]
     assert sorted(int(s) for s in os.listdir(os.path.join(runs["workdir"], "checkpoints"))) == [
         STEPS, 2 * STEPS,
     ]  # fmt: skip

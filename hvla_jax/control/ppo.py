@@ -57,6 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from ml_collections import config_dict
+from mujoco_playground import wrapper as pg_wrapper
 
 from hvla_jax.control import envs
 from hvla_jax.control import references as refs
@@ -126,6 +127,12 @@ class PPOConfig:
     num_eval_envs: int = 128
     deterministic_eval: bool = True
     run_evals: bool = True
+    # Brax's training-rollout episode statistics (episode/length, episode/sum_reward and each
+    # env metric, over the last 100 episodes that ended) through progress_fn, at most once per
+    # training_metrics_steps env steps (0: once per epoch): a learning curve at the cost of a
+    # host callback per training step, where ppo.run_evals=false leaves only the losses.
+    log_training_metrics: bool = False
+    training_metrics_steps: int = 0
     policy_hidden_layer_sizes: tuple = (512, 256, 128)
     value_hidden_layer_sizes: tuple = (512, 256, 128)
     policy_obs_key: str = "state"
@@ -285,16 +292,66 @@ def eval_env_config(cfg: EnvConfig) -> config_dict.ConfigDict:
     )  # fmt: skip
 
 
-def wrap_for_training(env, **kwargs):
+def wrap_for_training(
+    env, episode_length: int = 1000, action_repeat: int = 1, randomization_fn=None,
+    *, episode_stats: bool = False,
+):  # fmt: skip
     """Playground's Brax training wrappers with full resets (Brax's ``wrap_env_fn``).
 
     The tracking env keeps its episode's clip, start frame and step count in ``info``; the
     default auto-reset (``full_reset=False``) restores only the cached first state's data and
     observation, so after its first episode an env would be scored against the wrong frames.
-    """
-    from mujoco_playground import wrapper
 
-    return wrapper.wrap_for_brax_training(env, full_reset=True, **kwargs)
+    A full reset also replaces ``info["episode_done"]`` and ``info["episode_metrics"]`` (Brax's
+    ``EpisodeWrapper`` keeps them there) with the fresh episode's zeros, so Brax's training
+    metrics logger (``ppo.log_training_metrics``) would never see an episode end. With
+    ``episode_stats`` the two pass the reset through the auto-reset's preserved-info key, as
+    Brax's own auto-reset leaves them: the ended episode's figures for one step, then zeroed by
+    ``EpisodeWrapper`` as usual. (The same wrappers as Playground's ``wrap_for_brax_training``
+    otherwise.)
+    """
+    from brax.envs.wrappers import training as brax_training
+
+    if not episode_stats:
+        return pg_wrapper.wrap_for_brax_training(
+            env, episode_length=episode_length, action_repeat=action_repeat,
+            randomization_fn=randomization_fn, full_reset=True,
+        )  # fmt: skip
+    if randomization_fn is None:
+        env = brax_training.VmapWrapper(env)
+    else:
+        env = pg_wrapper.BraxDomainRandomizationVmapWrapper(env, randomization_fn)
+    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+    env = pg_wrapper.BraxAutoResetWrapper(_SaveEpisodeStats(env), full_reset=True)
+    return _EpisodeStatsThroughReset(env)
+
+
+_PRESERVED = "AutoResetWrapper_preserve_info"  # Playground's full auto-reset passes it on
+_EPISODE_STATS = ("episode_done", "episode_metrics")
+
+
+class _SaveEpisodeStats(pg_wrapper.Wrapper):
+    """Inside the auto-reset: a copy of EpisodeWrapper's episode statistics under the key that
+    Playground's full reset carries over from the stepped state."""
+
+    def _save(self, state):
+        state.info[_PRESERVED] = {k: state.info[k] for k in _EPISODE_STATS}
+        return state
+
+    def reset(self, rng):
+        return self._save(self.env.reset(rng))
+
+    def step(self, state, action):
+        return self._save(self.env.step(state, action))
+
+
+class _EpisodeStatsThroughReset(pg_wrapper.Wrapper):
+    """Outside the auto-reset: the saved statistics back where Brax's unroll reads them."""
+
+    def step(self, state, action):
+        state = self.env.step(state, action)
+        state.info.update(state.info[_PRESERVED])
+        return state
 
 
 def make_env(cfg: EnvConfig, references: refs.ReferenceSet, *, evaluation: bool = False):
@@ -1041,6 +1098,7 @@ def train_controller(
 
         # (with ppo.run_evals off, Brax reports the epoch's losses instead of eval/ figures)
         keys = ("eval/episode_reward", "eval/avg_episode_length", "eval/episode_keypoint_error_per_step",
+                "episode/sum_reward", "episode/length", "episode/clip_end", "episode/keypoint_error_per_step",
                 "training/policy_loss", "training/v_loss", "training/sps", "training/walltime")  # fmt: skip
         progress_fn, close = make_progress_fn(
             os.path.join(workdir, "tb"), console_keys=keys, print_fn=print_fn
@@ -1136,9 +1194,13 @@ def train_controller(
                 num_eval_envs=p.num_eval_envs,
                 deterministic_eval=p.deterministic_eval,
                 run_evals=p.run_evals,
+                log_training_metrics=p.log_training_metrics,
+                training_metrics_steps=p.training_metrics_steps or epoch,
                 action_repeat=1,
                 network_factory=network_factory(p),
-                wrap_env_fn=wrap_for_training,
+                wrap_env_fn=functools.partial(
+                    wrap_for_training, episode_stats=p.log_training_metrics
+                ),
                 randomization_fn=randomizer,
                 max_devices_per_host=p.max_devices_per_host or None,
                 # A resumed run draws new env/eval keys (the same seed would replay run 1's).
@@ -1155,7 +1217,11 @@ def train_controller(
             close()
     wall = time.time() - t0
     step = done + num_timesteps
-    last = history[-1][1] if history else {}
+    # every metric reported at the last step (Brax's epoch figures, and with
+    # ppo.log_training_metrics the episode statistics it logs just before them)
+    last = (
+        {k: v for s, m in history if s == history[-1][0] for k, v in m.items()} if history else {}
+    )
     return TrainResult(params, step, done, last, layout, history, wall)
 
 
