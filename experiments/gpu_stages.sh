@@ -86,10 +86,11 @@ snapshot_loop() {
 # no in-training evaluation: on the H200 (2026-12-24) Brax's evaluator took ~140 s to compile
 # and compiled again (~110 s) after the first epoch (on the CPU too: BENCHMARKS.md), the
 # training epoch ~105 s: two thirds of a 10-minute call. The eval stage (or `hvla controller
-# eval`) measures the held-out clips. ppo.log_training_metrics: the training rollouts' episode
-# length, reward and clip-end (no-fall) fraction each epoch, the learning curve without evals.
-sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50 --set ppo.run_evals=false
-      --set ppo.log_training_metrics=true)
+# eval`) measures the held-out clips. EXTRA_SETS="--set ppo.log_training_metrics=true" logs
+# the training rollouts' episode length, reward and clip-end share each epoch (a learning
+# curve without evals), but its host callback keeps the epoch out of the compilation cache:
+# a warm machine's next call then compiles it again (~2 minutes).
+sets=(--set motions.retarget_batch=256 --set ppo.num_evals=50 --set ppo.run_evals=false)
 # CONTROLLER_CONFIG / EXTRA_SETS: another experiment file and more overrides, e.g. a CPU dry
 # run of the whole stage: SKIP_WHEELS=1 CONTROLLER_CONFIG=experiments/controller_ci_tiny.py
 # EXTRA_SETS="--set ppo.num_evals=3 --set ppo.num_timesteps=3072" (word-split, no quoting)

@@ -94,9 +94,8 @@ def runs(tmp_path_factory, clips, compile_cache):
     with pytest.MonkeyPatch.context() as mp:
         _spy_optimizer_states(mp, opt_in, opt_out, lambda: call[0])
         mp.setattr(te, "domain_randomize", spy(0))
-        # (both calls log Brax's training-rollout episode statistics: one compiled epoch)
         r1 = ppo.train_controller(
-            tiny_config(log_training_metrics=True), workdir, references=train, eval_references=held_out,
+            tiny_config(), workdir, references=train, eval_references=held_out,
             progress_fn=lambda s, m: logged1.append((s, dict(m))),
         )  # fmt: skip
         run1_dir = workdir + "_after_run1"
@@ -104,7 +103,7 @@ def runs(tmp_path_factory, clips, compile_cache):
         mp.setattr(te, "domain_randomize", spy(1))
         call[0] = 1
         r2 = ppo.train_controller(
-            tiny_config(num_timesteps=2 * STEPS, log_training_metrics=True), workdir, references=train,
+            tiny_config(num_timesteps=2 * STEPS), workdir, references=train,
             eval_references=held_out, progress_fn=lambda s, m: logged2.append((s, dict(m))),
             policy_params_fn=lambda s, p: start_params.append((s, jax.device_get(p))),
         )  # fmt: skip
@@ -175,20 +174,30 @@ def test_first_run_trains_checkpoints_and_logs(runs):
     assert layout["observation_size"]["state"] == 96 + 2 * 83
 
 
-def test_training_rollout_episodes_are_logged_once_an_epoch_at_the_runs_step(runs):
-    # ppo.log_training_metrics: Brax's episode statistics of the training rollouts, with the
-    # resumed call's steps counted on from the first call's (episodes of the tiny clips end,
-    # at the clip's end or on losing track, within the epoch's 128 control steps)
-    for key, step in (("logged1", STEPS), ("logged2", 2 * STEPS)):
-        episodes = [(s, m) for s, m in runs[key] if "episode/length" in m]
-        assert [s for s, _ in episodes] == [step], key
-        m = episodes[0][1]
-        assert 0 < m["episode/length"] <= tiny_config().ppo.episode_length, m
-        assert np.isfinite(m["episode/sum_reward"]) and np.isfinite(
-            m["episode/keypoint_error_per_step"]
-        )
-        assert 0 < m["episode/keypoint_error_per_step"] < 1.0  # metres a step, not a sum
-    assert "episode/length" in runs["r2"].metrics and "training/sps" in runs["r2"].metrics
+def test_training_metrics_reach_brax_with_the_episode_stats_wrappers(clips, tmp_path, monkeypatch):
+    # ppo.log_training_metrics: Brax logs the training rollouts' episodes (once an epoch by
+    # default) and the env wrappers carry them past the full reset; off, Playground's own
+    # wrappers (the rollout test below checks both). Brax's train is replaced: no compile.
+    from brax.training.agents.ppo import train as ppo_train
+
+    seen = []
+
+    def fake_train(**kw):
+        seen.append(kw)
+        raise KeyboardInterrupt  # stop before any training (nothing to save)
+
+    monkeypatch.setattr(ppo_train, "train", fake_train)
+    train, held_out = clips
+    for on, every in ((True, 0), (True, 512), (False, 0)):
+        cfg = tiny_config(log_training_metrics=on, training_metrics_steps=every)
+        with pytest.raises(KeyboardInterrupt):
+            ppo.train_controller(cfg, str(tmp_path / f"{on}{every}"), references=train,
+                                 eval_references=held_out, progress_fn=lambda s, m: None)  # fmt: skip
+    epoch = ppo._epoch_plan(tiny_config().ppo, 0)[2]
+    assert [k["log_training_metrics"] for k in seen] == [True, True, False]
+    assert [k["training_metrics_steps"] for k in seen] == [epoch, 512, epoch]
+    assert [k["wrap_env_fn"].keywords["episode_stats"] for k in seen] == [True, True, False]
+    assert all(k["wrap_env_fn"].func is ppo.wrap_for_training for k in seen)
 
 
 @pytest.mark.slow  # two compiled 40-step rollouts: 80 s on the 2-core CPU

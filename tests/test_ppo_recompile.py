@@ -98,7 +98,8 @@ def test_brax_evaluator_compiles_once_per_train_call():
         assert isinstance(leaf.sharding, jax.sharding.SingleDeviceSharding)
         assert not jax.typeof(leaf).weak_type
     # the same evaluations (values) as Brax's own _unpmap
-    _, plain_history, plain_params = _train_counting_eval_compiles(patched=False)
+    plain, plain_history, plain_params = _train_counting_eval_compiles(patched=False)
+    assert plain == 2  # Brax's own _unpmap: the eval program compiles again after epoch 1
     np.testing.assert_array_equal(np.array(history), np.array(plain_history))
     jax.tree_util.tree_map(
         lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)),

@@ -129,8 +129,10 @@ class PPOConfig:
     run_evals: bool = True
     # Brax's training-rollout episode statistics (episode/length, episode/sum_reward and each
     # env metric, over the last 100 episodes that ended) through progress_fn, at most once per
-    # training_metrics_steps env steps (0: once per epoch): a learning curve at the cost of a
-    # host callback per training step, where ppo.run_evals=false leaves only the losses.
+    # training_metrics_steps env steps (0: once per epoch): a learning curve where
+    # ppo.run_evals=false leaves only the losses. The cost: a host callback per training step,
+    # and jax keeps no program with a host callback in its persistent compilation cache, so a
+    # resumed call on a warm machine compiles the epoch again (~2 minutes on an H200).
     log_training_metrics: bool = False
     training_metrics_steps: int = 0
     policy_hidden_layer_sizes: tuple = (512, 256, 128)
@@ -334,8 +336,11 @@ class _SaveEpisodeStats(pg_wrapper.Wrapper):
     """Inside the auto-reset: a copy of EpisodeWrapper's episode statistics under the key that
     Playground's full reset carries over from the stepped state."""
 
-    def _save(self, state):
-        state.info[_PRESERVED] = {k: state.info[k] for k in _EPISODE_STATS}
+    def _save(self, state):  # (merged into whatever else the key may carry)
+        state.info[_PRESERVED] = {
+            **state.info.get(_PRESERVED, {}),
+            **{k: state.info[k] for k in _EPISODE_STATS},
+        }
         return state
 
     def reset(self, rng):
@@ -350,7 +355,7 @@ class _EpisodeStatsThroughReset(pg_wrapper.Wrapper):
 
     def step(self, state, action):
         state = self.env.step(state, action)
-        state.info.update(state.info[_PRESERVED])
+        state.info.update({k: state.info[_PRESERVED][k] for k in _EPISODE_STATS})
         return state
 
 
@@ -730,7 +735,7 @@ class TrainResult(NamedTuple):
     params: Any  # (normalizer, policy, value)
     step: int  # env steps done over all runs
     start_step: int  # where this run started (0 unless it resumed)
-    metrics: dict[str, float]  # the last progress_fn metrics
+    metrics: dict[str, float]  # every progress_fn metric of the last step logged
     layout: dict[str, Any]
     history: list[tuple[int, dict[str, float]]]  # every progress_fn call of this run
     wall_s: float
