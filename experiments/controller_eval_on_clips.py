@@ -38,6 +38,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     refs = None
+    if args.clips_workdir and not args.clips_config:
+        ap.error("--clips-workdir is read only with --clips-config (whose clips it caches)")
     if args.clips_config:
         if not args.clips_workdir:
             ap.error("--clips-config needs --clips-workdir (where its clips are cached)")

@@ -200,6 +200,15 @@ def test_training_metrics_reach_brax_with_the_episode_stats_wrappers(clips, tmp_
     assert all(k["wrap_env_fn"].func is ppo.wrap_for_training for k in seen)
 
 
+def test_train_result_metrics_merge_everything_logged_at_the_last_step():
+    history = [(8, {"training/sps": 1.0}), (16, {"episode/length": 30.0}),
+               (16, {"training/sps": 2.0, "training/v_loss": 0.5})]  # fmt: skip
+    assert ppo._last_step_metrics(history) == {
+        "episode/length": 30.0, "training/sps": 2.0, "training/v_loss": 0.5,
+    }  # fmt: skip
+    assert ppo._last_step_metrics([]) == {}
+
+
 @pytest.mark.slow  # two compiled 40-step rollouts: 80 s on the 2-core CPU
 def test_episode_stats_pass_the_full_reset_and_change_nothing_else(clips):
     # ppo.wrap_for_training(episode_stats=True): the ended episode's statistics reach Brax's

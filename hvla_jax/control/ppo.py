@@ -1222,12 +1222,16 @@ def train_controller(
             close()
     wall = time.time() - t0
     step = done + num_timesteps
-    # every metric reported at the last step (Brax's epoch figures, and with
-    # ppo.log_training_metrics the episode statistics it logs just before them)
-    last = (
-        {k: v for s, m in history if s == history[-1][0] for k, v in m.items()} if history else {}
-    )
-    return TrainResult(params, step, done, last, layout, history, wall)
+    return TrainResult(params, step, done, _last_step_metrics(history), layout, history, wall)
+
+
+def _last_step_metrics(history: list[tuple[int, dict[str, float]]]) -> dict[str, float]:
+    """Every metric reported at the last step of ``history``: Brax's epoch figures, and with
+    ppo.log_training_metrics the episode statistics it logs at the same step just before."""
+    if not history:
+        return {}
+    last = history[-1][0]
+    return {k: v for s, m in history if s == last for k, v in m.items()}
 
 
 # --------------------------------------------------------------------------------------------
