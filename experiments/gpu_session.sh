@@ -4,6 +4,9 @@
 #   1. tokenizer: train + held-out eval of both layouts (parts, whole_body) on 20k synthetic clips
 #   2. LM: the cuDNN-vs-XLA attention test, and training throughput (SmolLM2 shape, bf16)
 #   3. tokenizer speed benchmark (both layouts, both stream implementations)
+# LAYOUTS="parts" trains one layout only; LM_BENCH=0 / TOK_BENCH=0 skip steps 2 / 3; TRAIN_CAP
+# (seconds) stops a layout's training, which resumes from its last checkpoint (every 1,000
+# steps) in the next call on a warm machine (/tmp survives there, $OUT does not).
 set -uo pipefail
 steps=${1:-6000}
 out=${OUT:-experiments/results/gpu}
@@ -22,13 +25,15 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
-for layout in parts whole_body; do
+for layout in ${LAYOUTS:-parts whole_body}; do
   stamp "train $layout"
   cfg=experiments/tokenizer_default.py
   [ "$layout" = whole_body ] && cfg=experiments/tokenizer_whole_body.py
-  python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
+  timeout --signal=INT --kill-after=20 "${TRAIN_CAP:-100000}" \
+    python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
     --no-progress --set tokenizer_train.steps="$steps" --set tokenizer_train.eval_every="$steps" \
-    --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40))
+    --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40)) \
+    || { stamp "train $layout stopped ($?): it resumes next call"; continue; }
   # (a split_param evaluation needs a tokenizer trained with tokenizer_train.split_key=split_param:
   # this one trained on split_random's train clips, most of split_param's test clips among them)
   for split in split_random; do
@@ -37,12 +42,16 @@ for layout in parts whole_body; do
       --split test --split-key "$split" --limit 500 --out "$out/eval_${layout}_${split}.json"
   done
 done
+if [ "${LM_BENCH:-1}" != 0 ]; then
 stamp "lm cudnn test"
 JAX_PLATFORMS=cuda timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_lm_model.py -m gpu 2>&1 | tail -5
 stamp "lm bench 135M"
 timeout 150 python3 experiments/bench_lm.py --shape smollm2 --batch-size 32 --seq-len 512 --decode --out "$out/bench_lm.json"
 stamp "lm bench 360M"
 timeout 100 python3 experiments/bench_lm.py --shape smollm2_360m --batch-size 32 --seq-len 512 --out "$out/bench_lm_360m.json"
+fi
+if [ "${TOK_BENCH:-1}" != 0 ]; then
 stamp "tokenizer bench"
 python3 experiments/bench_tokenizer.py --data /tmp/synth --steps 10 --blocks 3 --out "$out/bench_tokenizer.json"
+fi
 stamp done
