@@ -143,6 +143,20 @@ def test_fk_gradient_matches_mujoco_jacobian():
             np.testing.assert_allclose(ours[k, :, :3], jacp[:, :3], atol=1e-5)
 
 
+def test_eager_body_points_match_the_traced_ones_at_any_length():
+    # outside jit, body_points pads the rows to a power of two and cuts them off again: the
+    # result must be the traced function's, row for row, at lengths that pad and that don't
+    tree = kin.g1_tree()
+    rng = np.random.default_rng(0)
+    traced = jax.jit(lambda q: kin.keypoints(tree, q))
+    for shape in [(3, 36), (2, 35, 36), (64, 36)]:
+        q = (0.3 * rng.normal(size=shape)).astype(np.float32)
+        q[..., 3] += 1.0
+        eager = kin.keypoints(tree, q)
+        assert eager.shape == shape[:-1] + (15, 3)
+        np.testing.assert_allclose(np.asarray(eager), np.asarray(traced(q)), atol=2e-6)
+
+
 def test_fk_names_a_wrong_qpos_width_and_bad_keypoints():
     tree = kin.g1_tree()
     # a [.., 29] joint-angle array (no root) failed with an IndexError naming nothing

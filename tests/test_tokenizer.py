@@ -414,6 +414,32 @@ def test_batched_metrics_equal_per_clip_frame_weighted_means(trained):
     assert ev["frames"] == sum(n) and ev["clips"] == 2
 
 
+def test_chunked_metrics_equal_one_masked_reduction():
+    # evaluate's metrics run a few clips per compiled call; the frame-weighted combination must
+    # equal one masked reduction over the whole padded batch, for every metric and any chunk
+    from hvla_jax import metrics
+    from hvla_jax.tokenizer.evaluate import _frame_weighted_metrics
+
+    rng = np.random.default_rng(0)
+    lengths = np.array([9, 4, 12, 7, 12])
+    t = rng.normal(size=(5, 12, 15, 3)).astype(np.float32)
+    p = t + 0.05 * rng.normal(size=t.shape).astype(np.float32)
+    mask = np.arange(12)[None, :] < lengths[:, None]
+    p[~mask] = np.nan  # padding must not leak into any figure
+    ref = {
+        "mpjpe_mm": metrics.mpjpe(p, t, mask=mask),
+        "mpjpe_root_mm": metrics.mpjpe(p, t, root_relative=True, mask=mask),
+        "pa_mpjpe_mm": metrics.pa_mpjpe(p, t, mask=mask),
+        "vel_err_mm_s": metrics.velocity_error(p, t, 20.0, mask=mask),
+        "accel_err_mm_s2": metrics.acceleration_error(p, t, 20.0, mask=mask),
+    }
+    for chunk in (1, 2, 5, 64):
+        got = _frame_weighted_metrics(p, t, lengths, 20.0, chunk)
+        assert set(got) == set(ref)
+        for k, v in ref.items():
+            assert got[k] == pytest.approx(float(v), rel=1e-5), (chunk, k)
+
+
 def test_whole_body_tokenizer_refuses_part_edits():
     tok = api.MotionTokenizer(
         params={}, codebook=jnp.zeros((1, 4, 2)), mean=jnp.zeros(93), std=jnp.ones(93),

@@ -369,8 +369,22 @@ def body_points(tree: KinematicTree, qpos: jax.Array, body, offset) -> jax.Array
     offset = tuple(
         tuple(float(v) for v in o) for o in np.asarray(offset, np.float64).reshape(-1, 3)
     )
-    pts = _points_flat(tree, body, offset, qpos.reshape((-1, qpos.shape[-1])))
+    flat = qpos.reshape((-1, qpos.shape[-1]))
+    n = flat.shape[0]
+    if isinstance(flat, jax.core.Tracer) or n == 0:
+        pts = _points_flat(tree, body, offset, flat)
+    else:
+        # Called eagerly (figures of a clip, a plot): one compiled program per power-of-two row
+        # count. Op by op, every new clip length compiled the whole FK again (about 1 s a clip
+        # on the CPU, more on a GPU). The padding (the last row repeated) is added and cut off
+        # on the host, where a new length compiles nothing.
+        rows = max(64, 1 << (n - 1).bit_length())
+        padded = np.pad(np.asarray(flat), ((0, rows - n), (0, 0)), mode="edge")
+        pts = jnp.asarray(np.asarray(_points_flat_jit(tree, body, offset, padded))[:n])
     return pts.reshape(lead + pts.shape[1:])
+
+
+_points_flat_jit = jax.jit(_points_flat, static_argnums=(0, 1, 2))
 
 
 def keypoints_from_frames(tree: KinematicTree, xpos: jax.Array, xmat: jax.Array) -> jax.Array:

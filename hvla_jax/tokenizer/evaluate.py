@@ -64,18 +64,49 @@ def reconstruct_batch(tok: api.MotionTokenizer, clips: list[np.ndarray], *, buck
 
 @functools.partial(jax.jit, static_argnums=3)
 def _metrics(pred, target, mask, fps: float) -> dict:
-    """Frame-weighted means over a padded batch [N, T, 15, 3] with mask [N, T]."""
+    """Per-clip means over a padded batch [N, T, 15, 3] with mask [N, T] -> [N] each."""
+    kw = {"mask": mask, "reduce": False}
     return {
-        "mpjpe_mm": metrics.mpjpe(pred, target, mask=mask),
-        "mpjpe_root_mm": metrics.mpjpe(pred, target, root_relative=True, mask=mask),
-        "pa_mpjpe_mm": metrics.pa_mpjpe(pred, target, mask=mask),
-        "vel_err_mm_s": metrics.velocity_error(pred, target, fps, mask=mask),
-        "accel_err_mm_s2": metrics.acceleration_error(pred, target, fps, mask=mask),
+        "mpjpe_mm": metrics.mpjpe(pred, target, **kw),
+        "mpjpe_root_mm": metrics.mpjpe(pred, target, root_relative=True, **kw),
+        "pa_mpjpe_mm": metrics.pa_mpjpe(pred, target, **kw),
+        "vel_err_mm_s": metrics.velocity_error(pred, target, fps, **kw),
+        "accel_err_mm_s2": metrics.acceleration_error(pred, target, fps, **kw),
     }
 
 
-def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: int = 32) -> dict:
-    """Mean errors over all frames of the clips, and codebook use.
+# What each metric averages over in a clip of T valid frames: frames, frame pairs, triples.
+_FRAMES_LOST = {"vel_err_mm_s": 1, "accel_err_mm_s2": 2}
+
+
+def _frame_weighted_metrics(pred, target, lengths, fps: float, chunk: int) -> dict:
+    """Means over all valid frames of a padded batch, ``chunk`` clips per compiled call (one
+    call over hundreds of whole clips asked an H200 for over 100 GiB on 2026-12-24); the last
+    chunk is filled with masked copies, so every call has one shape."""
+    n = pred.shape[0]
+    chunk = max(1, min(chunk, n))
+    lengths = np.asarray(lengths)
+    per_clip: dict[str, list[np.ndarray]] = {}
+    for lo in range(0, n, chunk):
+        rows = np.arange(lo, lo + chunk)
+        valid = rows < n
+        rows = np.where(valid, rows, lo)
+        mask = (np.arange(pred.shape[1])[None, :] < lengths[rows][:, None]) & valid[:, None]
+        out = _metrics(pred[rows], target[rows], mask, fps)
+        for k, v in out.items():
+            per_clip.setdefault(k, []).append(np.asarray(v, np.float64)[valid])
+    result = {}
+    for k, parts in per_clip.items():
+        w = np.maximum(lengths - _FRAMES_LOST.get(k, 0), 0).astype(np.float64)
+        result[k] = float(np.sum(np.concatenate(parts) * w) / max(w.sum(), 1.0))
+    return result
+
+
+def evaluate(
+    tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: int = 32, chunk: int = 64
+) -> dict:
+    """Mean errors over all frames of the clips, and codebook use (``chunk``: clips per
+    compiled metrics call).
 
     Keys: mpjpe_mm (global), mpjpe_root_mm (root-relative), pa_mpjpe_mm, vel_err_mm_s,
     accel_err_mm_s2, perplexity/<stream>, used_codes/<stream> (fraction of K), clips, frames.
@@ -84,8 +115,8 @@ def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: i
     if not clips:
         raise ValueError("evaluate: no clips")
     recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket)
-    # One padded batch with a frame mask: each metric is one compiled call, not one per clip
-    # length (eager ops on arrays of a new shape each compile anew).
+    # Padded batches of one shape with a frame mask: each metric is one compiled program, not
+    # one per clip length (eager ops on arrays of a new shape each compile anew).
     t_max = max(t.shape[0] for t in targets)
 
     def padded(arrays):
@@ -93,9 +124,9 @@ def evaluate(tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: i
                          for a in arrays])  # fmt: skip
 
     pred, target = padded(recon), padded(targets)
-    mask = np.arange(t_max)[None, :] < np.array([t.shape[0] for t in targets])[:, None]
-    out = {k: float(v) for k, v in _metrics(pred, target, mask, tok.fps).items()}
-    frames = int(mask.sum())
+    lengths = np.array([t.shape[0] for t in targets])
+    out = _frame_weighted_metrics(pred, target, lengths, tok.fps, chunk)
+    frames = int(lengths.sum())
     all_idx = np.concatenate(tokens, axis=0).T  # [P, N]
     k = int(tok.codebook.shape[1])
     ppl = np.asarray(vq.perplexity(jnp.asarray(all_idx), k))
