@@ -414,6 +414,29 @@ def test_batched_metrics_equal_per_clip_frame_weighted_means(trained):
     assert ev["frames"] == sum(n) and ev["clips"] == 2
 
 
+def test_error_by_length_bins_add_up_to_the_eval(trained, dataset):
+    # experiments/tokenizer_error_by_length.py: the bins, weighted by their frames, must give
+    # back the eval's own global and root-relative MPJPE
+    from data_pipelines.dataset import MotionDataset
+    from experiments.tokenizer_error_by_length import by_length
+    from hvla_jax.tokenizer.evaluate import evaluate
+
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    ds = MotionDataset(dataset)
+    clips = [ds.joints(i) for i in range(len(ds))]
+    clips = [c for c in clips if c.shape[0] >= tok.frames_per_token]
+    bins = by_length(tok, clips, [0, 70, 85, 10_000])
+    assert len(bins) >= 2  # the clips span more than one bin
+    ev = evaluate(tok, clips)
+    assert sum(b["clips"] for b in bins) == len(clips)
+    frames = np.array([b["frames"] for b in bins])
+    assert frames.sum() == ev["frames"]
+    for key in ("mpjpe_mm", "mpjpe_root_mm"):
+        got = np.average([b[key] for b in bins], weights=frames)
+        assert got == pytest.approx(ev[key], rel=1e-4), key
+
+
 def test_chunked_metrics_equal_one_masked_reduction():
     # evaluate's metrics run a few clips per compiled call; the frame-weighted combination must
     # equal one masked reduction over the whole padded batch, for every metric and any chunk

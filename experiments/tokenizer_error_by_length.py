@@ -1,0 +1,69 @@
+"""Held-out tokenizer error by clip length: global against root-relative MPJPE and the root's
+distance from the truth at the last frame, per length bin (how much of the global error is
+drift of the integrated root trajectory).
+
+    python experiments/tokenizer_error_by_length.py --workdir runs/tok --data data/synth10k
+"""
+
+import argparse
+
+import numpy as np
+
+from data_pipelines.dataset import MotionDataset
+from hvla_jax import metrics
+from hvla_jax.tokenizer import runner
+from hvla_jax.tokenizer.evaluate import reconstruct_batch
+
+
+def by_length(tok, clips, bins) -> list[dict]:
+    """Per length bin [lo, hi): clips, frames, frame-weighted global and root-relative MPJPE
+    (mm, as `hvla tokenizer eval` weights them) and the mean root error at the last frame."""
+    recon, targets, _ = reconstruct_batch(tok, clips)
+    rows = np.array(
+        [
+            (
+                t.shape[0],
+                float(metrics.mpjpe(r, t)),
+                float(metrics.mpjpe(r, t, root_relative=True)),
+                float(np.linalg.norm(r[-1, 0] - t[-1, 0]) * 1000.0),
+            )
+            for r, t in zip(recon, targets, strict=True)
+        ]
+    )
+    out = []
+    for lo, hi in zip(bins[:-1], bins[1:], strict=True):
+        m = (rows[:, 0] >= lo) & (rows[:, 0] < hi)
+        if m.any():
+            w = rows[m, 0]
+            out.append({
+                "frames_from": int(lo), "frames_to": int(hi - 1), "clips": int(m.sum()),
+                "frames": int(w.sum()),
+                "mpjpe_mm": float(np.average(rows[m, 1], weights=w)),
+                "mpjpe_root_mm": float(np.average(rows[m, 2], weights=w)),
+                "root_error_last_frame_mm": float(rows[m, 3].mean()),
+            })  # fmt: skip
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workdir", required=True, help="a tokenizer work directory")
+    ap.add_argument("--data", required=True, help="a dataset written by `hvla data synth`")
+    ap.add_argument("--split-key", default="split_random")
+    ap.add_argument("--limit", type=int, default=256)
+    ap.add_argument("--bins", type=int, nargs="+", default=[0, 64, 100, 150, 201])
+    args = ap.parse_args(argv)
+    tok = runner.load_tokenizer(args.workdir)
+    ds = MotionDataset(args.data)
+    clips = runner.eval_clips(ds, "test", args.split_key, args.limit,
+                              min_frames=max(tok.frames_per_token, 2))  # fmt: skip
+    print("| frames | clips | MPJPE global | root-relative | root error at the last frame |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for b in by_length(tok, clips, args.bins):
+        print(f"| {b['frames_from']}-{b['frames_to']} | {b['clips']} | {b['mpjpe_mm']:.1f} mm | "
+              f"{b['mpjpe_root_mm']:.1f} mm | {b['root_error_last_frame_mm']:.0f} mm |")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
