@@ -80,9 +80,10 @@ _FRAMES_LOST = {"vel_err_mm_s": 1, "accel_err_mm_s2": 2}
 
 
 def _frame_weighted_metrics(pred, target, lengths, fps: float, chunk: int) -> dict:
-    """Means over all valid frames of a padded batch, ``chunk`` clips per compiled call (one
-    call over hundreds of whole clips asked an H200 for over 100 GiB on 2026-12-24); the last
-    chunk is filled with masked copies, so every call has one shape."""
+    """Means over all valid frames of a padded batch, ``chunk`` clips per compiled call, so the
+    memory a call needs does not grow with the number of clips (an eval of 500 whole clips on
+    an H200 on 2026-12-24 compiled programs asking for over 100 GiB; which programs was not
+    established). The last chunk is filled with masked copies, so every call has one shape."""
     n = pred.shape[0]
     chunk = max(1, min(chunk, n))
     lengths = np.asarray(lengths)
