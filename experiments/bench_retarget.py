@@ -78,12 +78,11 @@ def run(num_clips: int, batch_size: int, bucket: int, seed: int, config: rt.Reta
         results.extend(rt.unbatch(out)[:valid])
         _say(f"batch {i + 1}/{len(batches)} {list(joints.shape)}: {time.perf_counter() - t0:.2f} s")
     errors = np.concatenate([r.error_mm for r in results])
-    # Per-clip figures on the host CPU: each clip has its own length, and eager ops on a GPU
-    # compile anew for every new shape (on an H200 on 2026-12-24 this phase ran past a
-    # 150 s cap after the timed batches had finished).
+    # Per-clip figures (each clip has its own length: on an H200 on 2026-12-24 this phase ran
+    # past a 150 s cap once the timed batches had finished, when kinematics.body_points still
+    # compiled the FK op by op for every new length; it now pads to a power of two).
     t0 = time.perf_counter()
-    with jax.default_device(jax.devices("cpu")[0]):
-        per_clip = [rt.summarize(r) for r in results]
+    per_clip = [rt.summarize(r) for r in results]
     _say(f"figures of {len(per_clip)} clips in {time.perf_counter() - t0:.1f} s")
     frames = int(sum(s["frames"] for s in per_clip))
     slides = [s["planted_slide_mm_s_mean"] for s in per_clip if s["planted_slide_mm_s_mean"] > 0]

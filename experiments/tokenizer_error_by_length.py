@@ -10,37 +10,29 @@ import argparse
 import numpy as np
 
 from data_pipelines.dataset import MotionDataset
-from hvla_jax import metrics
 from hvla_jax.tokenizer import runner
-from hvla_jax.tokenizer.evaluate import reconstruct_batch
+from hvla_jax.tokenizer.evaluate import clip_metrics, reconstruct_batch
 
 
 def by_length(tok, clips, bins) -> list[dict]:
     """Per length bin [lo, hi): clips, frames, frame-weighted global and root-relative MPJPE
     (mm, as `hvla tokenizer eval` weights them) and the mean root error at the last frame."""
     recon, targets, _ = reconstruct_batch(tok, clips)
-    rows = np.array(
-        [
-            (
-                t.shape[0],
-                float(metrics.mpjpe(r, t)),
-                float(metrics.mpjpe(r, t, root_relative=True)),
-                float(np.linalg.norm(r[-1, 0] - t[-1, 0]) * 1000.0),
-            )
-            for r, t in zip(recon, targets, strict=True)
-        ]
-    )
+    per = clip_metrics(recon, targets, tok.fps)  # one compiled program, not one per length
+    lengths = np.array([t.shape[0] for t in targets])
+    root_end = np.array([np.linalg.norm(r[-1, 0] - t[-1, 0]) * 1000.0
+                         for r, t in zip(recon, targets, strict=True)])  # fmt: skip
     out = []
     for lo, hi in zip(bins[:-1], bins[1:], strict=True):
-        m = (rows[:, 0] >= lo) & (rows[:, 0] < hi)
+        m = (lengths >= lo) & (lengths < hi)
         if m.any():
-            w = rows[m, 0]
+            w = lengths[m]
             out.append({
                 "frames_from": int(lo), "frames_to": int(hi - 1), "clips": int(m.sum()),
                 "frames": int(w.sum()),
-                "mpjpe_mm": float(np.average(rows[m, 1], weights=w)),
-                "mpjpe_root_mm": float(np.average(rows[m, 2], weights=w)),
-                "root_error_last_frame_mm": float(rows[m, 3].mean()),
+                "mpjpe_mm": float(np.average(per["mpjpe_mm"][m], weights=w)),
+                "mpjpe_root_mm": float(np.average(per["mpjpe_root_mm"][m], weights=w)),
+                "root_error_last_frame_mm": float(root_end[m].mean()),
             })  # fmt: skip
     return out
 
@@ -53,6 +45,10 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=256)
     ap.add_argument("--bins", type=int, nargs="+", default=[0, 64, 100, 150, 201])
     args = ap.parse_args(argv)
+    if len(args.bins) < 2 or any(
+        b <= a for a, b in zip(args.bins[:-1], args.bins[1:], strict=True)
+    ):
+        ap.error(f"--bins: expected at least two increasing frame counts, got {args.bins}")
     tok = runner.load_tokenizer(args.workdir)
     ds = MotionDataset(args.data)
     clips = runner.eval_clips(ds, "test", args.split_key, args.limit,

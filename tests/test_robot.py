@@ -149,12 +149,15 @@ def test_eager_body_points_match_the_traced_ones_at_any_length():
     tree = kin.g1_tree()
     rng = np.random.default_rng(0)
     traced = jax.jit(lambda q: kin.keypoints(tree, q))
-    for shape in [(3, 36), (2, 35, 36), (64, 36)]:
+    compiled = kin._points_flat_jit._cache_size()
+    for shape in [(3, 36), (2, 35, 36), (64, 36), (41, 36)]:  # rows 3, 70, 64, 41
         q = (0.3 * rng.normal(size=shape)).astype(np.float32)
         q[..., 3] += 1.0
         eager = kin.keypoints(tree, q)
         assert eager.shape == shape[:-1] + (15, 3)
         np.testing.assert_allclose(np.asarray(eager), np.asarray(traced(q)), atol=2e-6)
+    # four lengths, two padded sizes (64 and 128 rows): two eager programs, not four
+    assert kin._points_flat_jit._cache_size() - compiled <= 2
 
 
 def test_fk_names_a_wrong_qpos_width_and_bad_keypoints():

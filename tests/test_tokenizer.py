@@ -441,7 +441,7 @@ def test_chunked_metrics_equal_one_masked_reduction():
     # evaluate's metrics run a few clips per compiled call; the frame-weighted combination must
     # equal one masked reduction over the whole padded batch, for every metric and any chunk
     from hvla_jax import metrics
-    from hvla_jax.tokenizer.evaluate import _frame_weighted_metrics
+    from hvla_jax.tokenizer.evaluate import _frame_weighted, _per_clip_metrics
 
     rng = np.random.default_rng(0)
     lengths = np.array([9, 4, 12, 7, 12])
@@ -457,7 +457,7 @@ def test_chunked_metrics_equal_one_masked_reduction():
         "accel_err_mm_s2": metrics.acceleration_error(p, t, 20.0, mask=mask),
     }
     for chunk in (1, 2, 5, 64):
-        got = _frame_weighted_metrics(p, t, lengths, 20.0, chunk)
+        got = _frame_weighted(_per_clip_metrics(p, t, lengths, 20.0, chunk), lengths)
         assert set(got) == set(ref)
         for k, v in ref.items():
             assert got[k] == pytest.approx(float(v), rel=1e-5), (chunk, k)

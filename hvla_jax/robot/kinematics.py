@@ -371,7 +371,11 @@ def body_points(tree: KinematicTree, qpos: jax.Array, body, offset) -> jax.Array
     )
     flat = qpos.reshape((-1, qpos.shape[-1]))
     n = flat.shape[0]
-    if isinstance(flat, jax.core.Tracer) or n == 0:
+    try:
+        host = np.asarray(flat)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        host = None  # traced (inside a caller's jit): part of the caller's program
+    if host is None or n == 0:
         pts = _points_flat(tree, body, offset, flat)
     else:
         # Called eagerly (figures of a clip, a plot): one compiled program per power-of-two row
@@ -379,7 +383,7 @@ def body_points(tree: KinematicTree, qpos: jax.Array, body, offset) -> jax.Array
         # on the CPU, more on a GPU). The padding (the last row repeated) is added and cut off
         # on the host, where a new length compiles nothing.
         rows = max(64, 1 << (n - 1).bit_length())
-        padded = np.pad(np.asarray(flat), ((0, rows - n), (0, 0)), mode="edge")
+        padded = np.pad(host, ((0, rows - n), (0, 0)), mode="edge")
         pts = jnp.asarray(np.asarray(_points_flat_jit(tree, body, offset, padded))[:n])
     return pts.reshape(lead + pts.shape[1:])
 

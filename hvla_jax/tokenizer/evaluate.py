@@ -79,15 +79,16 @@ def _metrics(pred, target, mask, fps: float) -> dict:
 _FRAMES_LOST = {"vel_err_mm_s": 1, "accel_err_mm_s2": 2}
 
 
-def _frame_weighted_metrics(pred, target, lengths, fps: float, chunk: int) -> dict:
-    """Means over all valid frames of a padded batch, ``chunk`` clips per compiled call, so the
-    memory a call needs does not grow with the number of clips (an eval of 500 whole clips on
-    an H200 on 2026-12-24 compiled programs asking for over 100 GiB; which programs was not
-    established). The last chunk is filled with masked copies, so every call has one shape."""
+def _per_clip_metrics(pred, target, lengths, fps: float, chunk: int) -> dict[str, np.ndarray]:
+    """Each clip's metrics [N] (float64) from a padded batch, ``chunk`` clips per compiled
+    call, so the memory a call needs does not grow with the number of clips (an eval of 500
+    whole clips on an H200 on 2026-12-24 compiled programs asking for over 100 GiB; which
+    programs was not established). The last chunk is filled with masked copies, so every call
+    has one shape."""
     n = pred.shape[0]
     chunk = max(1, min(chunk, n))
     lengths = np.asarray(lengths)
-    per_clip: dict[str, list[np.ndarray]] = {}
+    parts: dict[str, list[np.ndarray]] = {}
     for lo in range(0, n, chunk):
         rows = np.arange(lo, lo + chunk)
         valid = rows < n
@@ -95,12 +96,35 @@ def _frame_weighted_metrics(pred, target, lengths, fps: float, chunk: int) -> di
         mask = (np.arange(pred.shape[1])[None, :] < lengths[rows][:, None]) & valid[:, None]
         out = _metrics(pred[rows], target[rows], mask, fps)
         for k, v in out.items():
-            per_clip.setdefault(k, []).append(np.asarray(v, np.float64)[valid])
+            parts.setdefault(k, []).append(np.asarray(v, np.float64)[valid])
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def _frame_weighted(per_clip: dict[str, np.ndarray], lengths) -> dict[str, float]:
+    """Per-clip means -> the mean over all valid frames (frame pairs, triples) of the clips."""
+    lengths = np.asarray(lengths)
     result = {}
-    for k, parts in per_clip.items():
+    for k, v in per_clip.items():
         w = np.maximum(lengths - _FRAMES_LOST.get(k, 0), 0).astype(np.float64)
-        result[k] = float(np.sum(np.concatenate(parts) * w) / max(w.sum(), 1.0))
+        result[k] = float(np.sum(v * w) / max(w.sum(), 1.0))
     return result
+
+
+def clip_metrics(
+    recon: list[np.ndarray], targets: list[np.ndarray], fps: float, *, chunk: int = 64
+) -> dict[str, np.ndarray]:
+    """Each clip's errors, [N] per key (the keys of :func:`evaluate`'s errors), for joint arrays
+    [T_i, 15, 3] of any lengths (e.g. :func:`reconstruct_batch`'s). Padded batches of one shape
+    with a frame mask: one compiled program, not one per clip length (eager ops on arrays of a
+    new shape each compile anew)."""
+    t_max = max(t.shape[0] for t in targets)
+
+    def padded(arrays):
+        return np.stack([np.pad(a, [(0, t_max - a.shape[0]), (0, 0), (0, 0)], mode="edge")
+                         for a in arrays])  # fmt: skip
+
+    lengths = np.array([t.shape[0] for t in targets])
+    return _per_clip_metrics(padded(recon), padded(targets), lengths, fps, chunk)
 
 
 def evaluate(
@@ -116,17 +140,8 @@ def evaluate(
     if not clips:
         raise ValueError("evaluate: no clips")
     recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket)
-    # Padded batches of one shape with a frame mask: each metric is one compiled program, not
-    # one per clip length (eager ops on arrays of a new shape each compile anew).
-    t_max = max(t.shape[0] for t in targets)
-
-    def padded(arrays):
-        return np.stack([np.pad(a, [(0, t_max - a.shape[0]), (0, 0), (0, 0)], mode="edge")
-                         for a in arrays])  # fmt: skip
-
-    pred, target = padded(recon), padded(targets)
     lengths = np.array([t.shape[0] for t in targets])
-    out = _frame_weighted_metrics(pred, target, lengths, tok.fps, chunk)
+    out = _frame_weighted(clip_metrics(recon, targets, tok.fps, chunk=chunk), lengths)
     frames = int(lengths.sum())
     all_idx = np.concatenate(tokens, axis=0).T  # [P, N]
     k = int(tok.codebook.shape[1])
