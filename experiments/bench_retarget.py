@@ -78,9 +78,10 @@ def run(num_clips: int, batch_size: int, bucket: int, seed: int, config: rt.Reta
         results.extend(rt.unbatch(out)[:valid])
         _say(f"batch {i + 1}/{len(batches)} {list(joints.shape)}: {time.perf_counter() - t0:.2f} s")
     errors = np.concatenate([r.error_mm for r in results])
-    # Per-clip figures (each clip has its own length: on an H200 on 2026-12-24 this phase ran
-    # past a 150 s cap once the timed batches had finished, when kinematics.body_points still
-    # compiled the FK op by op for every new length; it now pads to a power of two).
+    # Per-clip figures (each clip has its own length). On an H200 and then an H100 (2026-12-24)
+    # this phase ran past a 150 s cap once the timed batches had finished: eager jnp work in
+    # kinematics.body_points compiled a small program for every new clip length. It now pads
+    # to a power of two and keeps the rest on the host (no compile for a new length).
     t0 = time.perf_counter()
     per_clip = [rt.summarize(r) for r in results]
     _say(f"figures of {len(per_clip)} clips in {time.perf_counter() - t0:.1f} s")

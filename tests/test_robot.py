@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import jax
 import jax.numpy as jnp
@@ -143,7 +144,7 @@ def test_fk_gradient_matches_mujoco_jacobian():
             np.testing.assert_allclose(ours[k, :, :3], jacp[:, :3], atol=1e-5)
 
 
-def test_eager_body_points_match_the_traced_ones_at_any_length():
+def test_eager_body_points_match_the_traced_ones_at_any_length(caplog):
     # outside jit, body_points pads the rows to a power of two and cuts them off again: the
     # result must be the traced function's, row for row, at lengths that pad and that don't
     tree = kin.g1_tree()
@@ -158,6 +159,14 @@ def test_eager_body_points_match_the_traced_ones_at_any_length():
         np.testing.assert_allclose(np.asarray(eager), np.asarray(traced(q)), atol=2e-6)
     # four lengths, two padded sizes (64 and 128 rows): two eager programs, not four
     assert kin._points_flat_jit._cache_size() - compiled <= 2
+    # and a new length of a padded size compiles nothing at all (a jnp reshape or asarray of
+    # the new shape did: on a GPU 256 clips' figures took over 100 s)
+    q = np.zeros((2, 45, 36), np.float32)
+    q[..., 3] = 1.0
+    with caplog.at_level(logging.WARNING, logger="jax"), jax.log_compiles():
+        kin.keypoints(tree, q)
+        kin.keypoints(tree, q[0, :50])
+    assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
 
 
 def test_fk_names_a_wrong_qpos_width_and_bad_keypoints():

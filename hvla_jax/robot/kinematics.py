@@ -362,30 +362,36 @@ def body_points(tree: KinematicTree, qpos: jax.Array, body, offset) -> jax.Array
 
     qpos: [..., nq]; body: [K] ids and offset: [K, 3] (host constants). Returns [..., K, 3].
     """
-    qpos = jnp.asarray(qpos, jnp.float32)
-    _check_nq(tree, qpos)
-    lead = qpos.shape[:-1]
     body = tuple(int(b) for b in np.asarray(body).reshape(-1))
     offset = tuple(
         tuple(float(v) for v in o) for o in np.asarray(offset, np.float64).reshape(-1, 3)
     )
-    flat = qpos.reshape((-1, qpos.shape[-1]))
-    n = flat.shape[0]
     try:
-        host = np.asarray(flat)
+        host = np.asarray(qpos, np.float32)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         host = None  # traced (inside a caller's jit): part of the caller's program
-    if host is None or n == 0:
+    if host is None:
+        qpos = jnp.asarray(qpos, jnp.float32)
+        _check_nq(tree, qpos)
+        flat = qpos.reshape((-1, qpos.shape[-1]))
         pts = _points_flat(tree, body, offset, flat)
-    else:
-        # Called eagerly (figures of a clip, a plot): one compiled program per power-of-two row
-        # count. Op by op, every new clip length compiled the whole FK again (about 1 s a clip
-        # on the CPU, more on a GPU). The padding (the last row repeated) is added and cut off
-        # on the host, where a new length compiles nothing.
-        rows = max(64, 1 << (n - 1).bit_length())
-        padded = np.pad(host, ((0, rows - n), (0, 0)), mode="edge")
-        pts = jnp.asarray(np.asarray(_points_flat_jit(tree, body, offset, padded))[:n])
-    return pts.reshape(lead + pts.shape[1:])
+        return pts.reshape(qpos.shape[:-1] + pts.shape[1:])
+    # Called eagerly (figures of a clip, a plot): one compiled program per power-of-two row
+    # count, everything else on the host. Op by op, every new clip length compiled the whole FK
+    # again (about 1 s a clip on the CPU), and a reshape or jnp.asarray of a new shape still
+    # compiles a small program of its own: on an H100 (2026-12-24) 256 clips' figures ran for
+    # over 100 s. The padding (the last row repeated) is added and cut off on the host, and the
+    # result goes back by device_put, which compiles nothing.
+    _check_nq(tree, host)
+    lead = host.shape[:-1]
+    flat = host.reshape((-1, host.shape[-1]))
+    n = flat.shape[0]
+    if n == 0:
+        return jax.device_put(np.zeros(lead + (len(body), 3), np.float32))
+    rows = max(64, 1 << (n - 1).bit_length())
+    padded = np.pad(flat, ((0, rows - n), (0, 0)), mode="edge")
+    pts = np.asarray(_points_flat_jit(tree, body, offset, padded))[:n]
+    return jax.device_put(pts.reshape(lead + pts.shape[1:]))
 
 
 _points_flat_jit = jax.jit(_points_flat, static_argnums=(0, 1, 2))

@@ -1,0 +1,40 @@
+"""The GPU controller with BeyondMimic's torque authority, no pushes and a longer horizon.
+
+    bash experiments/gpu_stages.sh train 540   # with CONTROLLER_CONFIG=experiments/controller_effort.py
+    hvla controller eval --workdir runs/controller_effort --out experiments/results/controller_effort.json
+
+``controller_default.py`` trained 69.6M env steps on one H200 (2026-12-24) to 69 mm and 3%
+no-fall on its held-out clips; its Brax evaluations ended 73-85% of episodes on lost track,
+after 38-45 control steps (0.9 s), barely longer than the zero action's ~50 steps. The G1
+held by PD at a reference pose leans forward and falls within about a second (RESULTS.md):
+the policy must learn active balance first. Three changes from that run, all from
+BeyondMimic's G1 tracking recipe, and one for the learning curve:
+
+* ``env.action_scale_mode="effort"``: a unit action asks every joint for a quarter of its
+  torque limit (ankle pitch 12.5 N·m instead of 5 N·m of the 11 N·m that holding a typical
+  lean takes).
+* ``env.push=False``: the held-out metric has no pushes, and the default's kicks (up to
+  1 m/s, twice BeyondMimic's largest, each episode's first within its first 1-3 s) hit
+  episodes that do not yet last one second. Friction and mass randomisation stay.
+* ``ppo.discounting=0.99`` (BeyondMimic; Playground's joystick task uses 0.97, a horizon of
+  0.66 s, shorter than a fall).
+* ``ppo.log_training_metrics=True``: the training rollouts' episode length and terminations
+  every ~8M env steps, since ``gpu_stages.sh`` turns the in-training evaluations off.
+
+Everything else is ``controller_default.py``'s.
+"""
+
+import dataclasses
+
+from experiments import controller_default
+
+
+def get_config():
+    cfg = controller_default.get_config()
+    return dataclasses.replace(
+        cfg,
+        env=dataclasses.replace(cfg.env, action_scale_mode="effort", push=False),
+        ppo=dataclasses.replace(
+            cfg.ppo, discounting=0.99, log_training_metrics=True, training_metrics_steps=8_000_000
+        ),
+    )
