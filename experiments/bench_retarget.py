@@ -78,27 +78,37 @@ def run(num_clips: int, batch_size: int, bucket: int, seed: int, config: rt.Reta
         results.extend(rt.unbatch(out)[:valid])
         _say(f"batch {i + 1}/{len(batches)} {list(joints.shape)}: {time.perf_counter() - t0:.2f} s")
     errors = np.concatenate([r.error_mm for r in results])
-    # Per-clip figures (each clip has its own length). On an H200 and then an H100 (2026-12-24)
-    # this phase ran past a 150 s cap once the timed batches had finished: eager jnp work in
-    # kinematics.body_points compiled a small program for every new clip length. It now pads
-    # to a power of two and keeps the rest on the host (no compile for a new length).
-    t0 = time.perf_counter()
-    per_clip = [rt.summarize(r) for r in results]
-    _say(f"figures of {len(per_clip)} clips in {time.perf_counter() - t0:.1f} s")
-    frames = int(sum(s["frames"] for s in per_clip))
-    slides = [s["planted_slide_mm_s_mean"] for s in per_clip if s["planted_slide_mm_s_mean"] > 0]
-    return {
+    valid_frames = int(sum(len(r.error_mm) for r in results))
+    timing = {
         "clips": len(results),
-        "frames": frames,
+        "frames": valid_frames,
         "batches": len(batches),
         "batch_size": batch_size,
         "shapes": sorted(list(s) for s in seen),
         "seconds": round(seconds, 3),
         "compile_and_first_run_seconds": round(compile_s, 1),
-        "frames_per_s": round(frames / seconds, 1),
+        "frames_per_s": round(valid_frames / seconds, 1),
         "keypoint_error_mm_mean": round(float(errors.mean()), 2),
         "keypoint_error_mm_p95": round(float(np.percentile(errors, 95)), 2),
         "keypoint_error_mm_max": round(float(errors.max()), 2),
+    }
+    return timing, results
+
+
+def figures(results) -> dict:
+    """Per-clip quality figures (each clip has its own length), summed over the clips.
+
+    Run on the host's CPU device: on an H200 and then an H100 (2026-12-24) this phase ran past
+    150 s and 120 s caps after the timed batches had finished, on the GPU, even once
+    kinematics.body_points stopped compiling per clip length (its cause there is not known);
+    these are small per-clip NumPy/FK computations that need no accelerator.
+    """
+    t0 = time.perf_counter()
+    with jax.default_device(jax.devices("cpu")[0]):
+        per_clip = [rt.summarize(r) for r in results]
+    _say(f"figures of {len(per_clip)} clips in {time.perf_counter() - t0:.1f} s")
+    slides = [s["planted_slide_mm_s_mean"] for s in per_clip if s["planted_slide_mm_s_mean"] > 0]
+    return {
         "limit_violations": int(sum(s["limit_violations"] for s in per_clip)),
         "soft_limit_entries": int(sum(s["soft_limit_violations"] for s in per_clip)),
         "floor_penetration_mm_max": round(max(s["floor_penetration_mm_max"] for s in per_clip), 2),
@@ -119,18 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
     config = rt.RetargetConfig()
     load_before = os.getloadavg()[0]
-    res = run(args.num_clips, args.batch_size, args.bucket, args.seed, config)
-    cols = (
-        "clips",
-        "frames",
-        "frames_per_s",
-        "keypoint_error_mm_mean",
-        "keypoint_error_mm_p95",
-        "limit_violations",
-    )
-    heads = ("clips", "frames", "frames/s", "kp err mm", "kp err p95", "violations")
-    print(" | ".join(f"{h:>11s}" for h in heads))
-    print(" | ".join(f"{res[c]:>11}" for c in cols))
+    res, results = run(args.num_clips, args.batch_size, args.bucket, args.seed, config)
     device = jax.devices()[0]
     res.update(
         {
@@ -153,8 +152,28 @@ def main(argv: list[str] | None = None) -> int:
         os.path.dirname(os.path.abspath(__file__)), "results", f"retarget_{device.platform}.json"
     )
     os.makedirs(os.path.dirname(out), exist_ok=True)
-    with open(out, "w") as f:
-        json.dump(res, f, indent=2)
+
+    def write():
+        tmp = out + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(res, f, indent=2)
+        os.replace(tmp, out)
+
+    # The throughput first: a run stopped while the per-clip figures are worked out keeps it.
+    write()
+    res.update(figures(results))
+    write()
+    cols = (
+        "clips",
+        "frames",
+        "frames_per_s",
+        "keypoint_error_mm_mean",
+        "keypoint_error_mm_p95",
+        "limit_violations",
+    )
+    heads = ("clips", "frames", "frames/s", "kp err mm", "kp err p95", "violations")
+    print(" | ".join(f"{h:>11s}" for h in heads))
+    print(" | ".join(f"{res[c]:>11}" for c in cols))
     print(f"wrote {out}")
     return 0
 

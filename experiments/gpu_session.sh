@@ -6,7 +6,10 @@
 #   3. tokenizer speed benchmark (both layouts, both stream implementations)
 # LAYOUTS="parts" trains one layout only; LM_BENCH=0 / TOK_BENCH=0 skip steps 2 / 3; TRAIN_CAP
 # (seconds) stops a layout's training, which resumes from its last checkpoint (every 1,000
-# steps) in the next call on a warm machine (/tmp survives there, $OUT does not).
+# steps) in the next call on a warm machine (/tmp survives there, $OUT does not). Training runs
+# no held-out eval of its own (--no-eval): on an H100 (2026-12-24) the one at its last step
+# compiled a program per clip-length bucket, each asking for ~101 GiB (XLA's warnings), and
+# was still at it when TRAIN_CAP stopped the call; `hvla tokenizer eval` follows instead.
 set -uo pipefail
 steps=${1:-6000}
 out=${OUT:-experiments/results/gpu}
@@ -31,7 +34,7 @@ for layout in ${LAYOUTS:-parts whole_body}; do
   [ "$layout" = whole_body ] && cfg=experiments/tokenizer_whole_body.py
   timeout --signal=INT --kill-after=20 "${TRAIN_CAP:-100000}" \
     python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
-    --no-progress --set tokenizer_train.steps="$steps" --set tokenizer_train.eval_every="$steps" \
+    --no-progress --no-eval --set tokenizer_train.steps="$steps" \
     --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40)) \
     || { stamp "train $layout stopped ($?): it resumes next call"; continue; }
   # (a split_param evaluation needs a tokenizer trained with tokenizer_train.split_key=split_param:

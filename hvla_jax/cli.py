@@ -95,6 +95,11 @@ def _add_tokenizer_parser(sub) -> None:
     train.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     train.add_argument("--steps", type=int, help="= --set tokenizer_train.steps=N")
     train.add_argument("--no-progress", action="store_true")
+    train.add_argument(
+        "--no-eval",
+        action="store_true",
+        help="no held-out evaluation while training (hvla tokenizer eval measures it after)",
+    )
     ev = tsub.add_parser("eval", help="reconstruction quality on held-out clips")
     ev.add_argument("--workdir", required=True)
     ev.add_argument("--data", required=True)

@@ -26,7 +26,8 @@ def train(args: argparse.Namespace) -> int:
     from hvla_jax.tokenizer.runner import train as run
 
     cfg = _config(args)
-    _, last_eval = run(cfg, args.data, args.workdir, progress=not args.no_progress)
+    kwargs = {"eval_limit": 0} if getattr(args, "no_eval", False) else {}
+    _, last_eval = run(cfg, args.data, args.workdir, progress=not args.no_progress, **kwargs)
     if last_eval:
         print("held-out reconstruction:\n" + summarize(last_eval))
     print(f"checkpoints in {args.workdir}")

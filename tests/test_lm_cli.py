@@ -120,9 +120,12 @@ def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
     # a tokenizer whose codebook differs from the model's vocabulary
     other = str(tmp_path / "tok64")
     assert main(["tokenizer", "train", "--config", "experiments/tokenizer_ci_tiny.py", "--data", ds,
-                 "--workdir", other, "--no-progress", "--steps", "2",
+                 "--workdir", other, "--no-progress", "--steps", "2", "--no-eval",
                  "--set", "tokenizer.num_codes=64"]) == 0  # fmt: skip
-    capsys.readouterr()
+    # --no-eval: no held-out evaluation at the last step (the pipeline's tokenizer has one)
+    assert "held-out reconstruction" not in capsys.readouterr().out
+    assert not os.path.exists(os.path.join(other, "eval.json"))
+    assert os.path.exists(os.path.join(tok, "eval.json"))
     assert (
         main(["generate", "x", "--workdir", lm, "--tokenizer", other, "--out", str(tmp_path / "g")])
         == 2

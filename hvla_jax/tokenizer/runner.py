@@ -116,7 +116,8 @@ def train(
     stop_at: leave the loop after this step without a final save, as a killed run would
       (for tests of resumption).
     eval_split: (split, split_key) of the held-out clips; default ``("test",
-      tokenizer_train.split_key)``.
+      tokenizer_train.split_key)``. eval_limit: how many of them are evaluated every
+      ``eval_every`` steps and at the last (0: no evaluation while training).
     """
     tcfg, tk = cfg.tokenizer_train, cfg.tokenizer
     cfg.data.validate()
