@@ -18,8 +18,10 @@
 # Carry: the tracked tree (~30 MB), .whl (~30 MB) and runs/gpu/controller.tar (~9 MB) pass
 # the 64 MiB a call may carry together. For a resumed train-only call, move pyopengl-*.whl and
 # glfw-*.whl out of .whl (to a folder git ignores or outside the checkout) and run with
-# MUJOCO_GL=disable: 62.9 MiB on 2026-12-24. The retargeted references (12 MB) do not fit, so
-# each call retargets again (~40 s on the H200, compile included).
+# MUJOCO_GL=disable: 62.9 MiB on 2026-12-24, and 0.3 MiB over the limit by that evening, as
+# the tree grew; `python experiments/slim_playground_wheel.py` takes 4.9 MB out of Playground's
+# wheel (three robots' terrain textures nothing here reads). The retargeted references (12 MB)
+# do not fit, so each call retargets again (~40 s on the H200, compile included).
 set -uo pipefail
 stages=${1:-train}
 train_s=${2:-420}
