@@ -1,11 +1,12 @@
 """The GPU controller with BeyondMimic's torque authority, no pushes and a longer horizon.
 
-    bash experiments/gpu_stages.sh train 540   # with CONTROLLER_CONFIG=experiments/controller_effort.py
+    CONTROLLER_CONFIG=experiments/controller_effort.py bash experiments/gpu_stages.sh train 540
     hvla controller eval --workdir runs/controller_effort --out experiments/results/controller_effort.json
 
 ``controller_default.py`` trained 69.6M env steps on one H200 (2026-12-24) to 69 mm and 3%
 no-fall on its held-out clips; its Brax evaluations ended 73-85% of episodes on lost track,
-after 38-45 control steps (0.9 s), barely longer than the zero action's ~50 steps. The G1
+after 38-45 control steps (0.9 s): shorter than the zero action's 53 steps without pushes
+(experiments/controller_zero_action_terminations.py). The G1
 held by PD at a reference pose leans forward and falls within about a second (RESULTS.md):
 the policy must learn active balance first. Three changes from that run, all from
 BeyondMimic's G1 tracking recipe, and one for the learning curve:

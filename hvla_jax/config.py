@@ -93,6 +93,14 @@ class TokenizerConfig:
     # trajectory integrated as the decoder's user sees it: it penalises drift, which errors
     # in velocity channels alone let accumulate
     position_weight: float = 0.0
+    # weight of the mean absolute heading error (radians) of the reconstruction, the yaw-rate
+    # error integrated over the window: putting the true yaw rate back into a CPU-scale
+    # tokenizer's reconstructions more than halved its global error (93.5 -> 41.6 mm;
+    # experiments/tokenizer_drift_sources.py), so heading drift is most of the root's drift
+    heading_weight: float = 0.0
+    # weight of the mean distance (metres) that the root's planar velocity error integrates to
+    # over the window (with the heading held true): the other root channel that drifts
+    drift_weight: float = 0.0
 
     @property
     def frames_per_token(self) -> int:
@@ -133,7 +141,8 @@ class TokenizerConfig:
             )
         if not 0.0 < self.ema_decay < 1.0:  # 1 never moves a code, 0 keeps no average
             raise ValueError(f"tokenizer.ema_decay: expected in (0, 1), got {self.ema_decay}")
-        for name in ("dead_threshold", "commitment", "velocity_weight", "position_weight"):
+        for name in ("dead_threshold", "commitment", "velocity_weight", "position_weight",
+                     "heading_weight", "drift_weight"):  # fmt: skip
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"tokenizer.{name}: expected a finite value >= 0, got {v}")

@@ -78,6 +78,8 @@ def test_tokenizer_config_refuses_out_of_range_fields():
         ("commitment", float("nan"), "tokenizer.commitment: expected a finite value >= 0"),
         ("velocity_weight", -1.0, "tokenizer.velocity_weight"),
         ("position_weight", float("inf"), "tokenizer.position_weight"),
+        ("heading_weight", -0.5, "tokenizer.heading_weight"),
+        ("drift_weight", float("nan"), "tokenizer.drift_weight"),
         ("dilation_growth", 0, "tokenizer.dilation_growth: expected >= 1"),
         ("whole_body_codes", -5, "tokenizer.whole_body_codes: expected >= 0"),
         ("stream_impl", "scan", "tokenizer.stream_impl: expected 'vmap' or 'einsum'"),

@@ -658,3 +658,50 @@ def test_joints_at_another_rate_are_resampled_to_the_tokenizer_s(trained):
         api.encode(tok, make_clip(at40, 40.0), fps=30.0)
     with pytest.raises(MotionDataError, match="absurd frame rate"):
         api.encode(tok, at40, fps=0.0)
+
+
+def test_heading_loss_is_the_recovered_heading_error_and_has_finite_gradients():
+    from hvla_jax import features as F
+
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(rng.normal(size=(2, 16, 93)), jnp.float32)
+    mean = jnp.asarray(rng.normal(size=93), jnp.float32)
+    std = jnp.asarray(rng.uniform(0.5, 2.0, size=93), jnp.float32)
+    pred = x.at[..., F.FEATURE_NAMES.index("root.yaw_rate")].add(0.1)  # a constant bias
+    # the heading recover_root integrates from each, differenced: the loss is its mean |.|
+    h_pred = F.recover_root(pred * std + mean, 20.0)[0]
+    h_true = F.recover_root(x * std + mean, 20.0)[0]
+    want = float(jnp.mean(jnp.abs(h_pred - h_true)))
+    assert want > 0.01  # the bias grows with the frame index
+    assert float(T.heading_error(pred, x, std, 20.0)) == pytest.approx(want, rel=1e-4)
+    assert float(T.heading_error(x, x, std, 20.0)) < 1e-5
+    # a bias in another channel is not a heading error
+    other = x.at[..., F.FEATURE_NAMES.index("root.vel_x")].add(0.1)
+    assert float(T.heading_error(other, x, std, 20.0)) < 1e-5
+    g = jax.grad(lambda p: T.heading_error(p, x, std, 20.0))(x)  # exact: 0/0 without the eps
+    assert np.isfinite(np.asarray(g)).all()
+    # in the objective: the weight adds weight * heading error to the loss
+    st = T.init_state(TINY, TINY_TRAIN, x, jax.random.PRNGKey(0))
+    base, aux = T.loss_fn(st.params, st.vq, x, TINY, mean, std, 20.0)
+    heavy = dataclasses.replace(TINY, heading_weight=2.0)
+    loss, aux2 = T.loss_fn(st.params, st.vq, x, heavy, mean, std, 20.0)
+    head = float(aux["losses"]["heading"])
+    assert head > 0 and float(loss) == pytest.approx(float(base) + 2.0 * head, rel=1e-5)
+
+
+def test_root_drift_loss_integrates_the_planar_velocity_error():
+    from hvla_jax import features as F
+
+    rng = np.random.default_rng(2)
+    x = jnp.asarray(rng.normal(size=(2, 16, 93)), jnp.float32)
+    std = jnp.asarray(rng.uniform(0.5, 2.0, size=93), jnp.float32)
+    vx = F.FEATURE_NAMES.index("root.vel_x")
+    pred = x.at[..., vx].add(0.1)  # a constant bias of 0.1 * std m/s along the heading
+    # frame t has drifted t frames' worth: 0.1 * std * t / fps metres; the loss is its mean
+    t = np.arange(16)
+    want = float(np.mean(0.1 * float(std[vx]) * t / 20.0))
+    assert float(T.root_velocity_drift(pred, x, std, 20.0)) == pytest.approx(want, rel=1e-4)
+    yaw = x.at[..., F.FEATURE_NAMES.index("root.yaw_rate")].add(0.1)
+    assert float(T.root_velocity_drift(yaw, x, std, 20.0)) < 1e-5
+    g = jax.grad(lambda p: T.root_velocity_drift(p, x, std, 20.0))(x)
+    assert np.isfinite(np.asarray(g)).all()

@@ -2,7 +2,8 @@
 
 Objective (per batch of normalised feature windows x [B, T, 93]):
 
-    L = L_rec + w_vel * L_vel + beta * L_commit + w_pos * L_pos
+    L = L_rec + w_vel * L_vel + beta * L_commit + w_pos * L_pos + w_head * L_head
+        + w_drift * L_drift
 
 * L_rec: smooth-L1 between reconstructed and input features (the padding of narrower parts is
   dropped before the loss).
@@ -11,6 +12,11 @@ Objective (per batch of normalised feature windows x [B, T, 93]):
 * L_commit: ||z - sg(e)||^2, pulling encoder outputs to their codes.
 * L_pos (weight ``position_weight``, 0 by default): the mean joint-position error in metres of
   the reconstruction with its root trajectory integrated, which penalises drift.
+* L_head (weight ``heading_weight``, 0 by default): the mean absolute heading error in radians,
+  the reconstruction's yaw-rate error integrated over the window (cumulative sum / fps): a
+  heading that drifts turns every later frame of the trajectory.
+* L_drift (weight ``drift_weight``, 0 by default): the mean distance in metres that the root's
+  planar velocity error (in each frame's heading frame) integrates to over the window.
 * The embedding term ||sg(z) - e||^2 is minimised in closed form by the EMA codebook update
   (outside the gradient path); its value is logged as ``embedding``.
 
@@ -154,6 +160,34 @@ def position_error(pred, target):
     return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(pred - target), axis=-1) + 1e-12))
 
 
+_YAW_RATE = F.FEATURE_NAMES.index("root.yaw_rate")
+_ROOT_VEL = np.array([F.FEATURE_NAMES.index("root.vel_x"), F.FEATURE_NAMES.index("root.vel_y")])
+
+
+def _integrated(err, fps: float):
+    """Rates [..., T, C] -> their running sums as features.recover_root integrates them (frame t
+    sums frames 0..t-1, / fps), [..., T, C]."""
+    run = jnp.cumsum(err[..., :-1, :], axis=-2) / fps
+    return jnp.concatenate([jnp.zeros_like(err[..., :1, :]), run], axis=-2)
+
+
+def heading_error(pred, target, std, fps: float):
+    """Mean absolute heading error in radians of normalised features [..., T, 93]: the yaw-rate
+    error (rad/s) integrated as :func:`features.recover_root` integrates the heading.
+    sqrt(h^2 + eps) as position_error: frame 0's is exactly 0."""
+    err = (pred[..., _YAW_RATE] - target[..., _YAW_RATE]) * std[_YAW_RATE]
+    heading = _integrated(err[..., None], fps)[..., 0]
+    return jnp.mean(jnp.sqrt(jnp.square(heading) + 1e-12))
+
+
+def root_velocity_drift(pred, target, std, fps: float):
+    """Mean distance in metres that the root's planar velocity error (m/s, each frame's heading
+    frame) integrates to over the window: the root's drift with the heading held true."""
+    err = (pred[..., _ROOT_VEL] - target[..., _ROOT_VEL]) * std[_ROOT_VEL]
+    drift = _integrated(err, fps)
+    return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(drift), axis=-1) + 1e-12))
+
+
 def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     recon, z, idx, zq = forward(cfg, params, vq_state, x)
     rec = jnp.mean(_smooth_l1(recon - x))  # from_streams drops the padding of narrow parts
@@ -163,7 +197,10 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     pred = joints_from_normalized(recon, mean, std, fps)
     target = joints_from_normalized(x, mean, std, fps)
     pos = position_error(pred, target)
+    head = heading_error(recon, x, std, fps)
+    drift = root_velocity_drift(recon, x, std, fps)
     loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit + cfg.position_weight * pos
+    loss = loss + cfg.heading_weight * head + cfg.drift_weight * drift
     aux = {
         "recon": recon,
         "mpjpe_mm": pos * 1000.0,
@@ -175,6 +212,8 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
             "velocity": vel,
             "commitment": commit,
             "position": pos,
+            "heading": head,
+            "root_drift": drift,
             "embedding": commit,  # same value; minimised by the EMA update, not by gradients
         },
     }
