@@ -16,6 +16,10 @@ def get_config() -> Config:
             # the drift-penalising position term: 16% lower global MPJPE in the CPU-scale
             # comparison of RESULTS.md
             position_weight=1.0,
+            # the integrated heading error: at CPU scale (RESULTS.md, 2026-12-24, two seeds) it
+            # cut the held-out global MPJPE from 95-100 mm to 55-56 mm. The GPU rows of RESULTS
+            # made before it trained without (--set tokenizer.heading_weight=0 repeats them).
+            heading_weight=1.0,
         ),
         tokenizer_train=TokenizerTrainConfig(
             steps=20000, batch_size=256, window=64, learning_rate=2e-4, warmup_steps=500,
