@@ -104,7 +104,11 @@ def figures(results) -> dict:
     these are small per-clip NumPy/FK computations that need no accelerator.
     """
     t0 = time.perf_counter()
-    with jax.default_device(jax.devices("cpu")[0]):
+    try:
+        cpu = jax.devices("cpu")[0]
+    except RuntimeError:  # JAX_PLATFORMS without cpu: the default device, then
+        cpu = jax.devices()[0]
+    with jax.default_device(cpu):
         per_clip = [rt.summarize(r) for r in results]
     _say(f"figures of {len(per_clip)} clips in {time.perf_counter() - t0:.1f} s")
     slides = [s["planted_slide_mm_s_mean"] for s in per_clip if s["planted_slide_mm_s_mean"] > 0]
@@ -161,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # The throughput first: a run stopped while the per-clip figures are worked out keeps it.
     write()
+    _say(f"{res['frames_per_s']} valid frames/s; throughput written to {out}")
     res.update(figures(results))
     write()
     cols = (

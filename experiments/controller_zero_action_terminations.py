@@ -60,8 +60,8 @@ def main(argv=None) -> int:
         done = (fall[i] + lost[i] + end[i]) > 0
         f = int(np.argmax(done)) if done.any() else args.steps
         why = "-" if f == args.steps else "fall" if fall[i, f] else "lost" if lost[i, f] else "end"
-        lengths.append(f + 1)
-        print(f"clip {i:3d}  ends at step {f + 1:3d} ({why:4s})  pelvis z {z[i, 9]:.3f} / "
+        lengths.append(min(f + 1, args.steps))  # a clip that never ends counts its steps
+        print(f"clip {i:3d}  ends at step {lengths[-1]:3d} ({why:4s})  pelvis z {z[i, 9]:.3f} / "
               f"{z[i, 29]:.3f} m  keypoint error {kp[i, 9] * 1e3:.0f} / {kp[i, 29] * 1e3:.0f} mm "
               "(steps 10 / 30)")  # fmt: skip
     print(f"mean episode length {np.mean(lengths):.1f} control steps over {ref.num_clips} clips")

@@ -4,7 +4,7 @@ A device call carries at most 64 MiB: the tracked tree (~32 MB, the shipped mode
 it), the wheels (~26 MB) and a PPO checkpoint tar (~9 MB) passed it by 0.3 MiB on 2026-12-24.
 Playground's wheel holds the same 1.6 MB ``rocky_texture.png`` four times (G1, Go1, T1,
 Berkeley Humanoid rough-terrain scenes); only the G1's is read here (our env and
-``G1JoystickFlatTerrain``, the benchmark's baseline). Dropping the other three saves 4.8 MB.
+``G1JoystickFlatTerrain``, the benchmark's baseline). Dropping the other three saves 4.9 MB.
 Python modules and metadata stay, so every Playground import works; only those three robots'
 rough-terrain scenes would fail to load. The original is kept in ``runs/wheels_orig/`` (git
 ignores ``runs/``; inside ``.whl`` it would travel with every call).
@@ -34,7 +34,9 @@ def slim(path: str, keep: str) -> tuple[int, int]:
     before, bytes after)."""
     os.makedirs(keep, exist_ok=True)
     orig = os.path.join(keep, os.path.basename(path))
-    if not os.path.exists(orig):
+    with zipfile.ZipFile(path) as z:
+        whole = any(n.startswith(DROP_PREFIXES) for n in z.namelist())
+    if whole or not os.path.exists(orig):  # a wheel fetched again replaces the kept one
         shutil.copy2(path, orig)
     tmp = path + ".tmp"
     with zipfile.ZipFile(orig) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
@@ -63,7 +65,11 @@ def _check(path: str) -> None:
             if not digest:
                 continue
             algo, want = digest.split("=", 1)
-            got = base64.urlsafe_b64encode(hashlib.new(algo, z.read(name)).digest()).rstrip(b"=")
+            try:
+                data = z.read(name)
+            except KeyError:
+                raise SystemExit(f"{path}: {name} is listed in its RECORD but missing") from None
+            got = base64.urlsafe_b64encode(hashlib.new(algo, data).digest()).rstrip(b"=")
             if got.decode() != want:
                 raise SystemExit(f"{path}: {name} does not match its RECORD hash")
 

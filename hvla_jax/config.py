@@ -98,8 +98,9 @@ class TokenizerConfig:
     # tokenizer's reconstructions more than halved its global error (93.5 -> 41.6 mm;
     # experiments/tokenizer_drift_sources.py), so heading drift is most of the root's drift
     heading_weight: float = 0.0
-    # weight of the mean distance (metres) that the root's planar velocity error integrates to
-    # over the window (with the heading held true): the other root channel that drifts
+    # weight of the mean distance (metres) between the root trajectories integrated from the
+    # reconstructed and the true planar velocity, both turned by the true heading: the other
+    # root channel that drifts
     drift_weight: float = 0.0
 
     @property

@@ -51,6 +51,15 @@ def test_slim_wheel_drops_other_robots_textures_and_keeps_a_consistent_record(tm
     assert slim.main(["--wheels", str(wheels), "--keep", str(keep)]) == 0
     with zipfile.ZipFile(path) as z:
         assert set(z.namelist()) == names
+    # a wheel fetched again (whole) replaces the kept original
+    files["mujoco_playground/new.py"] = b"x = 1\n"
+    _wheel(path, files)
+    assert slim.main(["--wheels", str(wheels), "--keep", str(keep)]) == 0
+    with zipfile.ZipFile(keep / path.name) as z:
+        assert "mujoco_playground/new.py" in z.namelist()
+    with zipfile.ZipFile(path) as z:
+        assert "mujoco_playground/new.py" in z.namelist()
+        assert f"{loco}/go1/xmls/assets/rocky_texture.png" not in z.namelist()
 
 
 def test_slim_wheel_names_a_folder_without_the_wheel(tmp_path, capsys):

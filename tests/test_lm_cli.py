@@ -126,6 +126,13 @@ def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
     assert "held-out reconstruction" not in capsys.readouterr().out
     assert not os.path.exists(os.path.join(other, "eval.json"))
     assert os.path.exists(os.path.join(tok, "eval.json"))
+    # resumed without an eval: an older call's eval.json no longer describes the state
+    with open(os.path.join(other, "eval.json"), "w") as f:
+        json.dump({"step": 2}, f)
+    assert main(["tokenizer", "train", "--config", "experiments/tokenizer_ci_tiny.py", "--data", ds,
+                 "--workdir", other, "--no-progress", "--steps", "3", "--no-eval",
+                 "--set", "tokenizer.num_codes=64"]) == 0  # fmt: skip
+    assert not os.path.exists(os.path.join(other, "eval.json"))
     assert (
         main(["generate", "x", "--workdir", lm, "--tokenizer", other, "--out", str(tmp_path / "g")])
         == 2

@@ -163,10 +163,13 @@ def test_eager_body_points_match_the_traced_ones_at_any_length(caplog):
     # the new shape did: on a GPU 256 clips' figures took over 100 s)
     q = np.zeros((2, 45, 36), np.float32)
     q[..., 3] = 1.0
+    compiles = lambda: [r for r in caplog.records if "Compiling" in r.getMessage()]  # noqa: E731
     with caplog.at_level(logging.WARNING, logger="jax"), jax.log_compiles():
-        kin.keypoints(tree, q)
-        kin.keypoints(tree, q[0, :50])
-    assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
+        kin.keypoints(tree, q)  # 90 rows: padded to 128
+        kin.keypoints(tree, q[0, :40])  # 40 rows: padded to 64
+        assert not compiles()
+        kin.keypoints(tree, np.concatenate([q[0]] * 6))  # 270 rows, a new padded size: logged
+        assert compiles()  # (so the capture works)
 
 
 def test_fk_names_a_wrong_qpos_width_and_bad_keypoints():

@@ -689,19 +689,23 @@ def test_heading_loss_is_the_recovered_heading_error_and_has_finite_gradients():
     assert head > 0 and float(loss) == pytest.approx(float(base) + 2.0 * head, rel=1e-5)
 
 
-def test_root_drift_loss_integrates_the_planar_velocity_error():
+def test_root_drift_loss_is_recover_roots_drift_with_the_true_heading():
     from hvla_jax import features as F
 
     rng = np.random.default_rng(2)
-    x = jnp.asarray(rng.normal(size=(2, 16, 93)), jnp.float32)
+    x = jnp.asarray(rng.normal(size=(2, 16, 93)), jnp.float32)  # a clip that turns
+    mean = jnp.asarray(rng.normal(size=93), jnp.float32)
     std = jnp.asarray(rng.uniform(0.5, 2.0, size=93), jnp.float32)
-    vx = F.FEATURE_NAMES.index("root.vel_x")
-    pred = x.at[..., vx].add(0.1)  # a constant bias of 0.1 * std m/s along the heading
-    # frame t has drifted t frames' worth: 0.1 * std * t / fps metres; the loss is its mean
-    t = np.arange(16)
-    want = float(np.mean(0.1 * float(std[vx]) * t / 20.0))
-    assert float(T.root_velocity_drift(pred, x, std, 20.0)) == pytest.approx(want, rel=1e-4)
+    vx, vy = F.FEATURE_NAMES.index("root.vel_x"), F.FEATURE_NAMES.index("root.vel_y")
+    pred = x.at[..., vx].add(0.1).at[..., vy].add(-0.05)  # the yaw rate stays true
+    # the drift recover_root integrates (world frame), the loss is its mean distance
+    r_pred = F.recover_root(pred * std + mean, 20.0)[1][..., :2]
+    r_true = F.recover_root(x * std + mean, 20.0)[1][..., :2]
+    want = float(jnp.mean(jnp.linalg.norm(r_pred - r_true, axis=-1)))
+    assert want > 0.01
+    got = float(T.root_velocity_drift(pred, x, std, mean, 20.0))
+    assert got == pytest.approx(want, rel=1e-3)
     yaw = x.at[..., F.FEATURE_NAMES.index("root.yaw_rate")].add(0.1)
-    assert float(T.root_velocity_drift(yaw, x, std, 20.0)) < 1e-5
-    g = jax.grad(lambda p: T.root_velocity_drift(p, x, std, 20.0))(x)
+    assert float(T.root_velocity_drift(yaw, x, std, mean, 20.0)) < 1e-5
+    g = jax.grad(lambda p: T.root_velocity_drift(p, x, std, mean, 20.0))(x)
     assert np.isfinite(np.asarray(g)).all()

@@ -208,10 +208,15 @@ def train(
                 return state, last_eval
         if ckpt.latest_step() != int(state.step):
             ckpt.save(int(state.step), state, {"step": int(state.step)})
+        eval_path = os.path.join(workdir, "eval.json")
         if last_eval is not None:
-            with open(os.path.join(workdir, "eval.json"), "w") as f:
+            with open(eval_path, "w") as f:
                 json.dump({"step": int(state.step), "split": list(eval_split), **last_eval}, f,
                           indent=2)  # fmt: skip
+        elif not held_out and os.path.exists(eval_path):
+            # trained on without evaluating (eval_limit 0): an earlier call's figures describe
+            # an older state, and an export would copy them as this one's
+            os.remove(eval_path)
     finally:
         if batches is not None:
             batches.close()  # stops the prefetch thread

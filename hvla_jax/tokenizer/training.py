@@ -15,8 +15,9 @@ Objective (per batch of normalised feature windows x [B, T, 93]):
 * L_head (weight ``heading_weight``, 0 by default): the mean absolute heading error in radians,
   the reconstruction's yaw-rate error integrated over the window (cumulative sum / fps): a
   heading that drifts turns every later frame of the trajectory.
-* L_drift (weight ``drift_weight``, 0 by default): the mean distance in metres that the root's
-  planar velocity error (in each frame's heading frame) integrates to over the window.
+* L_drift (weight ``drift_weight``, 0 by default): the mean distance in metres between the
+  root trajectories integrated from the reconstructed and the true planar velocity, both
+  turned by the true heading (the drift the heading term leaves).
 * The embedding term ||sg(z) - e||^2 is minimised in closed form by the EMA codebook update
   (outside the gradient path); its value is logged as ``embedding``.
 
@@ -180,11 +181,17 @@ def heading_error(pred, target, std, fps: float):
     return jnp.mean(jnp.sqrt(jnp.square(heading) + 1e-12))
 
 
-def root_velocity_drift(pred, target, std, fps: float):
-    """Mean distance in metres that the root's planar velocity error (m/s, each frame's heading
-    frame) integrates to over the window: the root's drift with the heading held true."""
-    err = (pred[..., _ROOT_VEL] - target[..., _ROOT_VEL]) * std[_ROOT_VEL]
-    drift = _integrated(err, fps)
+def root_velocity_drift(pred, target, std, mean, fps: float):
+    """Mean distance in metres between the root trajectory ``features.recover_root`` integrates
+    from the reconstruction's planar velocity and the true one, both turned by the true heading:
+    the root's drift with the heading held true (the heading's own share is
+    :func:`heading_error`'s)."""
+    err = (pred[..., _ROOT_VEL] - target[..., _ROOT_VEL]) * std[_ROOT_VEL]  # heading frames
+    yaw = target[..., _YAW_RATE] * std[_YAW_RATE] + mean[_YAW_RATE]
+    heading = _integrated(yaw[..., None], fps)[..., 0]
+    c, s = jnp.cos(heading), jnp.sin(heading)
+    world = jnp.stack([c * err[..., 0] - s * err[..., 1], s * err[..., 0] + c * err[..., 1]], -1)
+    drift = _integrated(world, fps)
     return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(drift), axis=-1) + 1e-12))
 
 
@@ -198,7 +205,7 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     target = joints_from_normalized(x, mean, std, fps)
     pos = position_error(pred, target)
     head = heading_error(recon, x, std, fps)
-    drift = root_velocity_drift(recon, x, std, fps)
+    drift = root_velocity_drift(recon, x, std, mean, fps)
     loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit + cfg.position_weight * pos
     loss = loss + cfg.heading_weight * head + cfg.drift_weight * drift
     aux = {
