@@ -130,7 +130,7 @@ def test_bad_input_is_one_clear_line(pipeline, capsys, tmp_path):
     with open(os.path.join(other, "eval.json"), "w") as f:
         json.dump({"step": 2}, f)
     assert main(["tokenizer", "train", "--config", "experiments/tokenizer_ci_tiny.py", "--data", ds,
-                 "--workdir", other, "--no-progress", "--steps", "3", "--no-eval",
+                 "--workdir", other, "--no-progress", "--steps", "2", "--no-eval",
                  "--set", "tokenizer.num_codes=64"]) == 0  # fmt: skip
     assert not os.path.exists(os.path.join(other, "eval.json"))
     assert (

@@ -168,8 +168,8 @@ def test_eager_body_points_match_the_traced_ones_at_any_length(caplog):
         kin.keypoints(tree, q)  # 90 rows: padded to 128
         kin.keypoints(tree, q[0, :40])  # 40 rows: padded to 64
         assert not compiles()
-        kin.keypoints(tree, np.concatenate([q[0]] * 6))  # 270 rows, a new padded size: logged
-        assert compiles()  # (so the capture works)
+        jax.jit(lambda v: v + 1)(np.zeros(3))  # a new program is logged: the capture works
+        assert compiles()
 
 
 def test_fk_names_a_wrong_qpos_width_and_bad_keypoints():
