@@ -709,3 +709,23 @@ def test_root_drift_loss_is_recover_roots_drift_with_the_true_heading():
     assert float(T.root_velocity_drift(yaw, x, std, mean, 20.0)) < 1e-5
     g = jax.grad(lambda p: T.root_velocity_drift(p, x, std, mean, 20.0))(x)
     assert np.isfinite(np.asarray(g)).all()
+
+
+def test_evaluate_edit_puts_true_channels_back(trained):
+    # experiments/tokenizer_drift_sources.py: putting every true channel back leaves no error,
+    # putting none back is the eval itself, and the root channels alone leave the local error
+    from experiments.tokenizer_drift_sources import put_back, sources
+    from hvla_jax import features as F
+    from hvla_jax.tokenizer.evaluate import evaluate
+
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    clips = [_waving_walk(1)[:45], _waving_walk(2)]
+    plain = evaluate(tok, clips)
+    assert evaluate(tok, clips, edit=put_back(F.FEATURE_NAMES))["mpjpe_mm"] < 0.05
+    rows = sources(tok, clips)
+    assert rows["none"]["mpjpe_mm"] == pytest.approx(plain["mpjpe_mm"], rel=1e-6)
+    assert rows["planar velocity"]["mpjpe_root_mm"] == pytest.approx(
+        plain["mpjpe_root_mm"], rel=1e-4
+    )  # a translation does not move joints relative to the root
+    assert rows["yaw rate + planar velocity"]["mpjpe_mm"] < plain["mpjpe_mm"]

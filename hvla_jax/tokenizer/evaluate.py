@@ -28,8 +28,15 @@ def _bucket(t: int, size: int) -> int:
     return -(-t // size) * size
 
 
-def reconstruct_batch(tok: api.MotionTokenizer, clips: list[np.ndarray], *, bucket: int = 32):
-    """Reconstruct joint arrays [T_i, 15, 3]; returns (reconstructions, targets, tokens) lists."""
+def reconstruct_batch(
+    tok: api.MotionTokenizer, clips: list[np.ndarray], *, bucket: int = 32, edit=None
+):
+    """Reconstruct joint arrays [T_i, 15, 3]; returns (reconstructions, targets, tokens) lists.
+
+    edit: optional ``f(features, reconstruction) -> reconstruction`` on each batch of normalised
+      features [B, L, 93] (edge-padded after the clip) before the joints are recovered, e.g. the
+      true values of some channels put back (experiments/tokenizer_drift_sources.py).
+    """
     bucket = _bucket(bucket, tok.frames_per_token)
     need = max(tok.frames_per_token, 2)
     for i, j in enumerate(clips):
@@ -54,6 +61,8 @@ def reconstruct_batch(tok: api.MotionTokenizer, clips: list[np.ndarray], *, buck
         )
         idx = api.encode_features(tok, jnp.asarray(x))
         out = api.decode_tokens(tok, idx)
+        if edit is not None:
+            out = edit(jnp.asarray(x), out)
         joints = np.asarray(F.recover_joints(out * tok.std + tok.mean, tok.fps))
         for row, i in enumerate(members):
             t = feats[i].shape[0]
@@ -128,10 +137,15 @@ def clip_metrics(
 
 
 def evaluate(
-    tok: api.MotionTokenizer, clips: Iterable[np.ndarray], *, bucket: int = 32, chunk: int = 64
+    tok: api.MotionTokenizer,
+    clips: Iterable[np.ndarray],
+    *,
+    bucket: int = 32,
+    chunk: int = 64,
+    edit=None,
 ) -> dict:
     """Mean errors over all frames of the clips, and codebook use (``chunk``: clips per
-    compiled metrics call).
+    compiled metrics call; ``edit``: as :func:`reconstruct_batch`'s).
 
     Keys: mpjpe_mm (global), mpjpe_root_mm (root-relative), pa_mpjpe_mm, vel_err_mm_s,
     accel_err_mm_s2, perplexity/<stream>, used_codes/<stream> (fraction of K), clips, frames.
@@ -139,7 +153,7 @@ def evaluate(
     clips = [np.asarray(c) for c in clips]
     if not clips:
         raise ValueError("evaluate: no clips")
-    recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket)
+    recon, targets, tokens = reconstruct_batch(tok, clips, bucket=bucket, edit=edit)
     lengths = np.array([t.shape[0] for t in targets])
     out = _frame_weighted(clip_metrics(recon, targets, tok.fps, chunk=chunk), lengths)
     frames = int(lengths.sum())
