@@ -62,6 +62,9 @@ def main(argv=None) -> int:
     ds = MotionDataset(args.data)
     clips = eval_clips(ds, "test", args.split_key, args.limit,
                        min_frames=max(tok.frames_per_token, 2))  # fmt: skip
+    if not clips:
+        ap.error(f"--data {args.data}: no {args.split_key}=test clips of at least one token "
+                 f"window (--limit {args.limit})")  # fmt: skip
     rows = sources(tok, clips)
     frames = sum(c.shape[0] for c in clips)
     print(f"{len(clips)} held-out clips, {frames} frames ({args.workdir})")

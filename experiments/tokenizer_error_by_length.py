@@ -53,6 +53,9 @@ def main(argv=None) -> int:
     ds = MotionDataset(args.data)
     clips = runner.eval_clips(ds, "test", args.split_key, args.limit,
                               min_frames=max(tok.frames_per_token, 2))  # fmt: skip
+    if not clips:
+        ap.error(f"--data {args.data}: no {args.split_key}=test clips of at least one token "
+                 f"window (--limit {args.limit})")  # fmt: skip
     print("| frames | clips | MPJPE global | root-relative | root error at the last frame |")
     print("| --- | ---: | ---: | ---: | ---: |")
     for b in by_length(tok, clips, args.bins):

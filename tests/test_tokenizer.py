@@ -673,12 +673,12 @@ def test_heading_loss_is_the_recovered_heading_error_and_has_finite_gradients():
     h_true = F.recover_root(x * std + mean, 20.0)[0]
     want = float(jnp.mean(jnp.abs(h_pred - h_true)))
     assert want > 0.01  # the bias grows with the frame index
-    assert float(T.heading_error(pred, x, std, 20.0)) == pytest.approx(want, rel=1e-4)
-    assert float(T.heading_error(x, x, std, 20.0)) < 1e-5
+    assert float(T.heading_error(pred, x, std, mean, 20.0)) == pytest.approx(want, rel=1e-4)
+    assert float(T.heading_error(x, x, std, mean, 20.0)) < 1e-5
     # a bias in another channel is not a heading error
     other = x.at[..., F.FEATURE_NAMES.index("root.vel_x")].add(0.1)
-    assert float(T.heading_error(other, x, std, 20.0)) < 1e-5
-    g = jax.grad(lambda p: T.heading_error(p, x, std, 20.0))(x)  # exact: 0/0 without the eps
+    assert float(T.heading_error(other, x, std, mean, 20.0)) < 1e-5
+    g = jax.grad(lambda p: T.heading_error(p, x, std, mean, 20.0))(x)  # exact: 0/0 without the eps
     assert np.isfinite(np.asarray(g)).all()
     # in the objective: the weight adds weight * heading error to the loss
     st = T.init_state(TINY, TINY_TRAIN, x, jax.random.PRNGKey(0))

@@ -162,37 +162,27 @@ def position_error(pred, target):
 
 
 _YAW_RATE = F.FEATURE_NAMES.index("root.yaw_rate")
-_ROOT_VEL = np.array([F.FEATURE_NAMES.index("root.vel_x"), F.FEATURE_NAMES.index("root.vel_y")])
 
 
-def _integrated(err, fps: float):
-    """Rates [..., T, C] -> their running sums as features.recover_root integrates them (frame t
-    sums frames 0..t-1, / fps), [..., T, C]."""
-    run = jnp.cumsum(err[..., :-1, :], axis=-2) / fps
-    return jnp.concatenate([jnp.zeros_like(err[..., :1, :]), run], axis=-2)
-
-
-def heading_error(pred, target, std, fps: float):
-    """Mean absolute heading error in radians of normalised features [..., T, 93]: the yaw-rate
-    error (rad/s) integrated as :func:`features.recover_root` integrates the heading.
+def heading_error(pred, target, std, mean, fps: float):
+    """Mean absolute heading error in radians of normalised features [..., T, 93]: the
+    difference of the headings :func:`features.recover_root` integrates from each.
     sqrt(h^2 + eps) as position_error: frame 0's is exactly 0."""
-    err = (pred[..., _YAW_RATE] - target[..., _YAW_RATE]) * std[_YAW_RATE]
-    heading = _integrated(err[..., None], fps)[..., 0]
+    heading = (
+        F.recover_root(pred * std + mean, fps)[0] - F.recover_root(target * std + mean, fps)[0]
+    )
     return jnp.mean(jnp.sqrt(jnp.square(heading) + 1e-12))
 
 
 def root_velocity_drift(pred, target, std, mean, fps: float):
-    """Mean distance in metres between the root trajectory ``features.recover_root`` integrates
-    from the reconstruction's planar velocity and the true one, both turned by the true heading:
-    the root's drift with the heading held true (the heading's own share is
+    """Mean distance in metres between the root trajectory :func:`features.recover_root`
+    integrates from the reconstruction's planar velocity and the true one, both turned by the
+    true heading: the root's drift with the heading held true (the heading's own share is
     :func:`heading_error`'s)."""
-    err = (pred[..., _ROOT_VEL] - target[..., _ROOT_VEL]) * std[_ROOT_VEL]  # heading frames
-    yaw = target[..., _YAW_RATE] * std[_YAW_RATE] + mean[_YAW_RATE]
-    heading = _integrated(yaw[..., None], fps)[..., 0]
-    c, s = jnp.cos(heading), jnp.sin(heading)
-    world = jnp.stack([c * err[..., 0] - s * err[..., 1], s * err[..., 0] + c * err[..., 1]], -1)
-    drift = _integrated(world, fps)
-    return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(drift), axis=-1) + 1e-12))
+    held = pred.at[..., _YAW_RATE].set(target[..., _YAW_RATE])
+    xy = F.recover_root(held * std + mean, fps)[1][..., :2]
+    true_xy = F.recover_root(target * std + mean, fps)[1][..., :2]
+    return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(xy - true_xy), axis=-1) + 1e-12))
 
 
 def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
@@ -204,7 +194,7 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     pred = joints_from_normalized(recon, mean, std, fps)
     target = joints_from_normalized(x, mean, std, fps)
     pos = position_error(pred, target)
-    head = heading_error(recon, x, std, fps)
+    head = heading_error(recon, x, std, mean, fps)
     drift = root_velocity_drift(recon, x, std, mean, fps)
     loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit + cfg.position_weight * pos
     loss = loss + cfg.heading_weight * head + cfg.drift_weight * drift
