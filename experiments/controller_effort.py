@@ -9,7 +9,7 @@ after 38-45 control steps (0.9 s): shorter than the zero action's 53 steps witho
 (experiments/controller_zero_action_terminations.py). The G1
 held by PD at a reference pose leans forward and falls within about a second (RESULTS.md):
 the policy must learn active balance first. Three changes from that run, all from
-BeyondMimic's G1 tracking recipe, and one for the learning curve:
+BeyondMimic's G1 tracking recipe, and one setting for the learning curve:
 
 * ``env.action_scale_mode="effort"``: a unit action asks every joint for a quarter of its
   torque limit (ankle pitch 12.5 N·m instead of 5 N·m of the 11 N·m that holding a typical
@@ -19,8 +19,11 @@ BeyondMimic's G1 tracking recipe, and one for the learning curve:
   episodes that do not yet last one second. Friction and mass randomisation stay.
 * ``ppo.discounting=0.99`` (BeyondMimic; Playground's joystick task uses 0.97, a horizon of
   0.66 s, shorter than a fall).
-* ``ppo.log_training_metrics=True``: the training rollouts' episode length and terminations
-  every ~8M env steps, since ``gpu_stages.sh`` turns the in-training evaluations off.
+* ``ppo.training_metrics_steps=8_000_000``: with ``--set ppo.log_training_metrics=true``, the
+  training rollouts' episode length and terminations every ~8M env steps (``gpu_stages.sh``
+  turns the in-training evaluations off). Off by default: on one H100 its host callback cut
+  the throughput from 1.72-1.73e5 to 1.13-1.28e5 env steps/s (BENCHMARKS.md, 2026-12-24/25).
+  The first 65.5M steps of the shipped run logged it; the rest did not.
 
 Everything else is ``controller_default.py``'s.
 """
@@ -35,7 +38,5 @@ def get_config():
     return dataclasses.replace(
         cfg,
         env=dataclasses.replace(cfg.env, action_scale_mode="effort", push=False),
-        ppo=dataclasses.replace(
-            cfg.ppo, discounting=0.99, log_training_metrics=True, training_metrics_steps=8_000_000
-        ),
+        ppo=dataclasses.replace(cfg.ppo, discounting=0.99, training_metrics_steps=8_000_000),
     )
