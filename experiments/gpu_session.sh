@@ -4,7 +4,8 @@
 #   1. tokenizer: train + held-out eval of both layouts (parts, whole_body) on 20k synthetic clips
 #   2. LM: the cuDNN-vs-XLA attention test, and training throughput (SmolLM2 shape, bf16)
 #   3. tokenizer speed benchmark (both layouts, both stream implementations)
-# LAYOUTS="parts" trains one layout only; LM_BENCH=0 / TOK_BENCH=0 skip steps 2 / 3; TRAIN_CAP
+# PROBE=1 first runs experiments/probe_xla_memory.py (the compiled programs' memory, largest
+# buffers). LAYOUTS="parts" trains one layout only; LM_BENCH=0 / TOK_BENCH=0 skip steps 2 / 3; TRAIN_CAP
 # (seconds) stops a layout's training, which resumes from its last checkpoint (every 1,000
 # steps) in the next call on a warm machine (/tmp survives there, $OUT does not). Training runs
 # no held-out eval of its own (--no-eval): on an H100 (2026-12-24) the one at its last step
@@ -28,6 +29,17 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
+if [ "${PROBE:-0}" != 0 ]; then
+  # what XLA allocates for the train step and the eval programs, and the largest buffers with
+  # the HLO that defines each (the H100 warned of 61 GiB for the parts train step on
+  # 2026-12-25 and ~101 GiB for the whole-body eval on 2026-12-24); PROBE_SETS="--set
+  # tokenizer.stream_impl=einsum" tests the grouped-convolution lead (RESULTS.md)
+  stamp "xla memory probe"
+  read -r -a probe_sets <<< "${PROBE_SETS:-}"
+  timeout "${PROBE_CAP:-400}" python3 experiments/probe_xla_memory.py --config experiments/tokenizer_default.py \
+    --config experiments/tokenizer_whole_body.py --programs train,eval --dump /tmp/xla_dump \
+    "${probe_sets[@]}" --out "$out/probe_xla_memory.json"
+fi
 for layout in ${LAYOUTS:-parts whole_body}; do
   stamp "train $layout"
   cfg=experiments/tokenizer_default.py
