@@ -29,6 +29,23 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
+# EXPORT=1: after each layout's training (finished or stopped by TRAIN_CAP), `hvla export` its
+# latest checkpoint (params, codebooks, feature statistics; no optimizer state: ~50 MB for
+# tokenizer_default.py against the checkpoint's ~150 MB) into $OUT as a tar in 15 MiB parts
+# (a call returns at most 8 files of at most 16 MiB each, log.txt one of them, so one layout
+# a call). Put it back together and score it on the CPU:
+#   cat tok_parts.tar.part* | tar -x -C runs/ && hvla tokenizer eval --workdir runs/export_parts ...
+export_parts() {
+  [ "${EXPORT:-0}" != 0 ] || return 0
+  local w=/tmp/tok_$1 e=/tmp/export_$1
+  [ -d "$w/checkpoints" ] || { stamp "export $1: no checkpoint"; return 0; }
+  rm -rf "$e" "$out/tok_$1.tar.part"*
+  python3 -m hvla_jax.cli export --workdir "$w" --out "$e" \
+    && tar -cf - -C /tmp "export_$1" | split -b 15M -d - "$out/tok_$1.tar.part" \
+    && stamp "export $1: $(ls "$out"/tok_"$1".tar.part* | wc -l) parts of $(du -sh "$e" | cut -f1)"
+  (( $(ls "$out" | wc -l) > 8 )) && stamp "WARNING: $out holds more than the 8 files a call returns"
+  true
+}
 if [ "${PROBE:-0}" != 0 ]; then
   # what XLA allocates for the train step and the eval programs, and the largest buffers with
   # the HLO that defines each (the H100 warned of 61 GiB for the parts train step on
@@ -48,7 +65,8 @@ for layout in ${LAYOUTS:-parts whole_body}; do
     python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
     --no-progress --no-eval --set tokenizer_train.steps="$steps" \
     --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40)) \
-    || { stamp "train $layout stopped ($?): it resumes next call"; continue; }
+    || { stamp "train $layout stopped ($?): it resumes next call"; export_parts "$layout"; continue; }
+  export_parts "$layout"
   # (a split_param evaluation needs a tokenizer trained with tokenizer_train.split_key=split_param:
   # this one trained on split_random's train clips, most of split_param's test clips among them)
   for split in split_random; do
