@@ -6,7 +6,8 @@
 The policy tracks each held-out clip from frame 0 in MJX (``evaluate.rollout_mjx``, as
 ``hvla controller eval`` does); ``evaluate.tracking_metrics`` scores the clips of each family
 (``meta["family"]`` of ``data_pipelines.synthetic``). Also per clip: its family, length, the
-frame of its first termination and whether it was a fall or lost track. ``--zero-action``
+frame of its first termination, whether it was a fall or lost track, and how fast the
+reference's planted ankles slide (``foot_skate``: an infeasible reference would show there). ``--zero-action``
 replaces the policy's actions by zeros (PD on the reference), the baseline.
 """
 
@@ -21,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hvla_jax import skeleton
 from hvla_jax.control import evaluate, ppo
 
 
@@ -36,6 +38,22 @@ def clip_families(motions: ppo.MotionConfig) -> dict[int, str]:
         int(c.meta["index"]): str(c.meta["family"])
         for c in generate_clips(motions.num_clips, motions.seed, motions.fps)
     }
+
+
+def foot_skate(keypoints: np.ndarray, length: int, fps: float, *, tol: float = 0.02) -> float:
+    """Mean horizontal ankle speed (m/s) of one reference clip while the ankle is within ``tol``
+    of its lowest height in the clip, over 0.1 s steps (finite differences at 50 Hz would
+    count jitter as sliding). keypoints [L, 15, 3]."""
+    step = max(1, int(round(fps * 0.1)))
+    j = np.asarray(keypoints)[:length:step]
+    moved, frames = 0.0, 0
+    for f in skeleton.FEET:
+        p = j[:, f]
+        low = p[:, 2] < p[:, 2].min() + tol
+        planted = low[1:] & low[:-1]
+        moved += float(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=-1)[planted].sum())
+        frames += int(planted.sum())
+    return moved * fps / step / max(frames, 1)
 
 
 def by_family(rollout: dict, references, ids: np.ndarray, families: dict[int, str], fps: float):
@@ -54,6 +72,9 @@ def by_family(rollout: dict, references, ids: np.ndarray, families: dict[int, st
             "frames": int(lengths[k]),
             "terminated_at": int(first[k]) if failed[k].any() else None,
             "why": ("fall" if fell[k] else "lost track") if failed[k].any() else None,
+            "reference_foot_skate_m_s": foot_skate(
+                np.asarray(references.keypoints)[c], int(lengths[k]), fps
+            ),
         }
         for k, c in enumerate(rollout["clips"])
     ]
@@ -70,6 +91,9 @@ def by_family(rollout: dict, references, ids: np.ndarray, families: dict[int, st
             "mpjpe_mm": m["mpjpe_mm"],
             "tracked_fraction": m["tracked_fraction"],
             "mean_frames": float(lengths[sel].mean()),
+            "reference_foot_skate_m_s": float(
+                np.mean([clips[i]["reference_foot_skate_m_s"] for i in sel])
+            ),
             "mean_seconds_to_termination": float(
                 np.mean([first[i] / fps for i in sel if failed[i].any()] or [np.nan])
             ),
@@ -101,14 +125,14 @@ def main() -> None:
     fps = 1.0 / env.dt
     rollout = evaluate.rollout_mjx(env, policy, seed=args.seed)
     rows, clips = by_family(rollout, env.references, ids, clip_families(cfg.motions), fps)
-    print(
-        "| family | clips | no fall | MPJPE | frames tracked | mean length | time to termination |"
-    )
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| family | clips | no fall | MPJPE | frames tracked | mean length | time to termination "
+          "| reference foot skate |")  # fmt: skip
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for fam, r in sorted(rows.items(), key=lambda kv: kv[1]["tracked_fraction"]):
         print(f"| {fam} | {r['clips']} | {r['no_fall']} | {r['mpjpe_mm']:.1f} mm | "
               f"{100 * r['tracked_fraction']:.0f}% | {r['mean_frames'] / fps:.1f} s | "
-              f"{r['mean_seconds_to_termination']:.1f} s |")  # fmt: skip
+              f"{r['mean_seconds_to_termination']:.1f} s | "
+              f"{100 * r['reference_foot_skate_m_s']:.1f} cm/s |")  # fmt: skip
     why = collections.Counter(c["why"] for c in clips)
     print(f"terminations: {dict(why)}")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

@@ -40,3 +40,19 @@ def test_by_family_counts_terminations_per_family():
     assert [(c["clip"], c["terminated_at"], c["why"]) for c in clips] == [
         (40, 4, "fall"), (41, None, None), (42, 7, "lost track"),
     ]  # fmt: skip
+
+
+def test_foot_skate_is_the_planted_ankles_horizontal_speed():
+    from experiments.controller_failures_by_family import foot_skate
+    from hvla_jax import skeleton
+
+    fps, L = 50.0, 50
+    kp = np.zeros((L, 15, 3), np.float32)
+    t = np.arange(L) / fps
+    left, right = skeleton.FEET
+    kp[:, left, 0] = 0.3 * t  # planted (at its lowest height) and sliding at 0.3 m/s
+    kp[:, right, 2] = 0.1 + 0.1 * ((np.arange(L) // 20) % 2)  # lifts and lands, never slides
+    # in 0.1 s steps: the left ankle's 9 planted steps at 0.3 m/s, the right's 3 + 1 at rest
+    assert np.isclose(foot_skate(kp, L, fps), 0.3 * 9 / (9 + 4), rtol=1e-4)
+    kp[:, left, 0] = 0.0
+    assert foot_skate(kp, L, fps) == 0.0
