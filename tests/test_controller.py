@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -446,7 +447,8 @@ def test_resuming_with_other_training_clips_or_seed_is_refused(runs, tmp_path):
     cfg = tiny_config()
     for field, value in (("ppo.seed", 1), ("motions.source", "/data/other"),
                          ("motions.max_train_clips", 4), ("motions.num_clips", 10),
-                         ("motions.retarget_clip_steps", 10)):  # fmt: skip
+                         ("motions.retarget_clip_steps", 10),
+                         ("motions.retarget_foot_slide", 0.1)):  # fmt: skip
         section, name = field.split(".")
         other = dataclasses.replace(
             cfg, **{section: dataclasses.replace(getattr(cfg, section), **{name: value})}
@@ -744,6 +746,33 @@ def test_reference_cache_is_made_once(tmp_path, monkeypatch):
     none = dataclasses.replace(m, num_clips=3)  # no test-split clip among the first 3
     with pytest.raises(ValueError, match="no eval clips"):
         ppo.load_references(none, workdir=str(tmp_path), print_fn=lambda s: None)
+
+
+def test_foot_slide_weight_reaches_the_retargeter_and_keys_the_cache(monkeypatch):
+    """motions.retarget_foot_slide is solved with and keys the reference cache; at its default
+    the key is the one caches made before the field existed have (the default's weight)."""
+    from hvla_jax.robot import retarget as rt
+
+    m = tiny_config().motions
+    assert m.retarget_foot_slide == rt.RetargetConfig().foot_slide
+    d = dataclasses.asdict(m)
+    for k in ("cache_dir", "retarget_batch", "retarget_foot_slide"):
+        d.pop(k)  # the key as it was computed before the field
+    old = hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+    assert ppo._motion_key(m) == old
+    firm = dataclasses.replace(m, retarget_foot_slide=0.1)
+    assert ppo._motion_key(firm) != old
+    seen = []
+
+    def spy(joints, lengths, fps, config):
+        seen.append(config.foot_slide)
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(rt, "retarget_batch", spy)
+    clip = np.zeros((firm.max_frames, 15, 3), np.float32)
+    with pytest.raises(RuntimeError, match="stop"):
+        ppo._retarget_split([(0, clip)], firm, print_fn=lambda s: None)
+    assert seen == [0.1]
 
 
 def test_a_bad_clip_in_the_reference_cache_is_named_with_the_file_and_clip_id(tmp_path):

@@ -64,6 +64,7 @@ from hvla_jax.control import references as refs
 from hvla_jax.control import tracking_env as te
 from hvla_jax.errors import CheckpointError, MotionDataError
 from hvla_jax.robot import g1
+from hvla_jax.robot.retarget import RetargetConfig as _RetargetDefaults
 
 LAYOUT_FILE = "observation_layout.json"
 LAYOUT_VERSION = 1
@@ -160,7 +161,10 @@ class MotionConfig:
     max_frames: clips are cropped to this many frames (at ``fps``) and padded to it, so the
       retargeter compiles one shape. min_frames: shorter clips are skipped.
     max_train_clips / max_eval_clips: the first that many clips of each split (0: all).
-    retarget_*: retargeting effort (hvla_jax.robot.retarget.RetargetConfig fields).
+    retarget_*: retargeting effort (hvla_jax.robot.retarget.RetargetConfig fields), and
+      ``retarget_foot_slide``, the weight of its planted-ankle slide term: 0.1 instead of the
+      default 1e-3 takes the held-out clips' slide from 2.6 to 0.4 cm/s for 4.5 mm more
+      keypoint error (experiments/retarget_foot_slide_sweep.py, RESULTS.md).
     cache_dir: where the retargeted clips are cached ("" = <workdir>/references).
     """
 
@@ -179,6 +183,7 @@ class MotionConfig:
     retarget_first_frame_steps: int = 300
     retarget_frame_steps: int = 60
     retarget_clip_steps: int = 300
+    retarget_foot_slide: float = _RetargetDefaults.foot_slide
     cache_dir: str = ""
 
 
@@ -215,6 +220,7 @@ MUST_MATCH = (
     "motions.retarget_first_frame_steps",
     "motions.retarget_frame_steps",
     "motions.retarget_clip_steps",
+    "motions.retarget_foot_slide",
 )
 
 
@@ -472,6 +478,9 @@ def _motion_key(m: MotionConfig) -> str:
     d = dataclasses.asdict(m)
     d.pop("cache_dir")
     d.pop("retarget_batch")
+    if d["retarget_foot_slide"] == _RetargetDefaults.foot_slide:
+        # the caches made before the field existed were solved with the default: same key
+        d.pop("retarget_foot_slide")
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -509,6 +518,7 @@ def _retarget_split(
         first_frame_steps=m.retarget_first_frame_steps,
         frame_steps=m.retarget_frame_steps,
         clip_steps=m.retarget_clip_steps,
+        foot_slide=m.retarget_foot_slide,
     )
     keep = [(i, j[: m.max_frames]) for i, j in clips if len(j) >= m.min_frames]
     if not keep:
