@@ -6,7 +6,7 @@
 The policy tracks each held-out clip from frame 0 in MJX (``evaluate.rollout_mjx``, as
 ``hvla controller eval`` does); ``evaluate.tracking_metrics`` scores the clips of each family
 (``meta["family"]`` of ``data_pipelines.synthetic``). Also per clip: its family, length, the
-frame of its first termination, whether it was a fall or lost track, and how fast the
+frame of its first termination, what raised it there (fall, lost track or NaN), and how fast the
 reference's planted ankles slide (``foot_skate``: an infeasible reference would show there). ``--zero-action``
 replaces the policy's actions by zeros (PD on the reference), the baseline.
 """
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hvla_jax import skeleton
+from hvla_jax import metrics as mx
 from hvla_jax.control import evaluate, ppo
 
 
@@ -41,19 +41,14 @@ def clip_families(motions: ppo.MotionConfig) -> dict[int, str]:
 
 
 def foot_skate(keypoints: np.ndarray, length: int, fps: float, *, tol: float = 0.02) -> float:
-    """Mean horizontal ankle speed (m/s) of one reference clip while the ankle is within ``tol``
-    of its lowest height in the clip, over 0.1 s steps (finite differences at 50 Hz would
-    count jitter as sliding). keypoints [L, 15, 3]."""
+    """Mean horizontal ankle speed (m/s) of one reference clip while an ankle is within ``tol``
+    of the clip's lowest ankle height (``metrics.foot_skating``'s mean speed, no moving
+    average), over 0.1 s steps: finite differences at 50 Hz would count jitter as sliding.
+    keypoints [L, 15, 3]."""
     step = max(1, int(round(fps * 0.1)))
     j = np.asarray(keypoints)[:length:step]
-    moved, frames = 0.0, 0
-    for f in skeleton.FEET:
-        p = j[:, f]
-        low = p[:, 2] < p[:, 2].min() + tol
-        planted = low[1:] & low[:-1]
-        moved += float(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=-1)[planted].sum())
-        frames += int(planted.sum())
-    return moved * fps / step / max(frames, 1)
+    res = mx.foot_skating(j, fps / step, height_thresh=tol, avg_window=1)
+    return float(res.mean_speed) / 1000.0
 
 
 def by_family(rollout: dict, references, ids: np.ndarray, families: dict[int, str], fps: float):
@@ -64,14 +59,22 @@ def by_family(rollout: dict, references, ids: np.ndarray, families: dict[int, st
     in_clip = t < lengths[:, None]
     failed = (rollout["fall"] | rollout["lost"] | rollout["nan"]) & in_clip
     first = np.where(failed.any(1), failed.argmax(1), lengths)
-    fell = (rollout["fall"] & in_clip).any(1)
+    at = np.minimum(first, failed.shape[1] - 1)  # the flags of the first termination
+
+    def why(k):
+        if not failed[k].any():
+            return None
+        if rollout["nan"][k, at[k]]:
+            return "nan"
+        return "fall" if rollout["fall"][k, at[k]] else "lost track"
+
     clips = [
         {
             "clip": int(np.asarray(ids)[c]),
             "family": str(names[k]),
             "frames": int(lengths[k]),
             "terminated_at": int(first[k]) if failed[k].any() else None,
-            "why": ("fall" if fell[k] else "lost track") if failed[k].any() else None,
+            "why": why(k),
             "reference_foot_skate_m_s": foot_skate(
                 np.asarray(references.keypoints)[c], int(lengths[k]), fps
             ),

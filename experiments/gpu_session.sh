@@ -19,6 +19,10 @@ exec > >(tee "$out/log.txt") 2>&1
 export PYTHONUNBUFFERED=1
 SECONDS=0
 stamp() { echo "[$SECONDS s] $*"; }
+if [ "${EXPORT:-0}" != 0 ] && [ "$(echo ${LAYOUTS:-parts whole_body} | wc -w)" != 1 ]; then
+  echo "EXPORT=1: set LAYOUTS to one layout (each export is ~4 files of the 8 a call returns)" >&2
+  exit 2
+fi
 if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
   export PYTHONPATH=/tmp/site
@@ -40,10 +44,16 @@ export_parts() {
   local w=/tmp/tok_$1 e=/tmp/export_$1
   [ -d "$w/checkpoints" ] || { stamp "export $1: no checkpoint"; return 0; }
   rm -rf "$e" "$out/tok_$1.tar.part"*
-  python3 -m hvla_jax.cli export --workdir "$w" --out "$e" \
-    && tar -cf - -C /tmp "export_$1" | split -b 15M -d - "$out/tok_$1.tar.part" \
-    && stamp "export $1: $(ls "$out"/tok_"$1".tar.part* | wc -l) parts of $(du -sh "$e" | cut -f1)"
-  (( $(ls "$out" | wc -l) > 8 )) && stamp "WARNING: $out holds more than the 8 files a call returns"
+  if python3 -m hvla_jax.cli export --workdir "$w" --out "$e" \
+    && tar -cf - -C /tmp "export_$1" | split -b 15M -d - "$out/tok_$1.tar.part"; then
+    stamp "export $1: $(ls "$out"/tok_"$1".tar.part* | wc -l) parts of $(du -sh "$e" | cut -f1)"
+  else
+    stamp "export $1 FAILED"
+  fi
+}
+# the returned files: at most 8 (log.txt one of them); with EXPORT=1 one layout, no benches
+files_check() {
+  (( $(ls "$out" | wc -l) > 8 )) && stamp "WARNING: $out holds $(ls "$out" | wc -l) files, more than the 8 a call returns"
   true
 }
 if [ "${PROBE:-0}" != 0 ]; then
@@ -87,4 +97,5 @@ if [ "${TOK_BENCH:-1}" != 0 ]; then
 stamp "tokenizer bench"
 python3 experiments/bench_tokenizer.py --data /tmp/synth --steps 10 --blocks 3 --out "$out/bench_tokenizer.json"
 fi
+files_check
 stamp done

@@ -45,11 +45,7 @@ def main() -> None:
     if m.max_eval_clips > 0:
         joints = joints[: m.max_eval_clips]
     padded, lengths = rt.pad_clips(joints, m.max_frames)
-    base = rt.RetargetConfig(
-        first_frame_steps=m.retarget_first_frame_steps,
-        frame_steps=m.retarget_frame_steps,
-        clip_steps=m.retarget_clip_steps,
-    )
+    base = ppo.retarget_config(m)
     rows = []
     for w in args.weights:
         t = time.time()

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
@@ -754,11 +753,8 @@ def test_foot_slide_weight_reaches_the_retargeter_and_keys_the_cache(monkeypatch
     from hvla_jax.robot import retarget as rt
 
     m = tiny_config().motions
-    assert m.retarget_foot_slide == rt.RetargetConfig().foot_slide
-    d = dataclasses.asdict(m)
-    for k in ("cache_dir", "retarget_batch", "retarget_foot_slide"):
-        d.pop(k)  # the key as it was computed before the field
-    old = hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+    assert m.retarget_foot_slide == ppo.LEGACY_FOOT_SLIDE == rt.RetargetConfig().foot_slide
+    old = "a37564dbd296"  # this config's cache key before the field existed (87282ab)
     assert ppo._motion_key(m) == old
     firm = dataclasses.replace(m, retarget_foot_slide=0.1)
     assert ppo._motion_key(firm) != old
@@ -773,6 +769,24 @@ def test_foot_slide_weight_reaches_the_retargeter_and_keys_the_cache(monkeypatch
     with pytest.raises(RuntimeError, match="stop"):
         ppo._retarget_split([(0, clip)], firm, print_fn=lambda s: None)
     assert seen == [0.1]
+
+
+def test_a_run_from_before_the_foot_slide_field_resumes_at_its_legacy_weight(runs, tmp_path):
+    work = str(tmp_path / "w")
+    shutil.copytree(runs["run1_dir"], work)
+    path = os.path.join(work, "config.json")
+    with open(path) as f:
+        saved = json.load(f)
+    saved["motions"].pop("retarget_foot_slide")  # as config.json was written before it
+    with open(path, "w") as f:
+        json.dump(saved, f)
+    ppo._checkpointer(tiny_config(), work).close()  # the legacy weight: resumes
+    firm = tiny_config()
+    firm = dataclasses.replace(
+        firm, motions=dataclasses.replace(firm.motions, retarget_foot_slide=0.03)
+    )
+    with pytest.raises(CheckpointError, match="motions.retarget_foot_slide: checkpoint"):
+        ppo._checkpointer(firm, work)
 
 
 def test_a_bad_clip_in_the_reference_cache_is_named_with_the_file_and_clip_id(tmp_path):
@@ -1126,3 +1140,73 @@ def test_references_command_retargets_once_into_the_cache_that_train_reads(
     assert f"already cached: {path}" in capsys.readouterr().out and solved == [8, 2]
     assert main(argv + ["--set", "motions.max_train_clips=4"]) == 0
     assert solved == [8, 2, 4, 2]
+
+
+# --------------------------------------------------------------------------------------------
+# Failure-weighted clip sampling (ppo.adaptive_clip_mix)
+
+
+def test_reset_draws_clips_by_their_weights(clips):
+    train = clips[0]  # 3 clips
+    env = ppo.make_env(tiny_config().env, train, clip_weights=np.array([1.0, 0.0, 3.0]))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 400))
+    drawn = np.asarray(states.info["clip"])
+    assert not (drawn == 1).any()  # weight 0: never
+    assert abs((drawn == 2).mean() - 0.75) < 0.07  # 3 of 4
+    for bad in (np.ones(2), np.zeros(3), np.array([1.0, -1.0, 1.0]), np.array([1.0, np.nan, 1.0])):
+        with pytest.raises(ValueError, match="clip_weights: expected 3"):
+            ppo.make_env(tiny_config().env, train, clip_weights=bad)
+
+
+def test_adaptive_clip_weights_mix_uniform_and_shortfall():
+    w = ppo.adaptive_clip_weights(np.array([0.0, 0.5, 1.0]), 0.5)
+    np.testing.assert_allclose(w, 0.5 / 3 + 0.5 * np.array([0.0, 1 / 3, 2 / 3]))
+    np.testing.assert_allclose(ppo.adaptive_clip_weights(np.zeros(4), 0.8), 0.25)
+    with pytest.raises(ValueError, match=r"ppo.adaptive_clip_mix: expected a share in \[0, 1\]"):
+        ppo._check_ppo(tiny_config(adaptive_clip_mix=1.5).ppo)
+
+
+def test_clip_shortfall_is_the_untracked_share_of_each_clip(runs, clips, evaluation):
+    """clip_shortfall rolls the policy out as `hvla controller eval` does: 1 - the frames it
+    tracks before the first termination over the clip's length, clip by clip."""
+    cfg, params, layout, _ = ppo.load_policy(runs["workdir"])
+    got = ppo.clip_shortfall(cfg.env, cfg.ppo, layout, params, clips[1], seed=0)
+    r = evaluation[3]["rollouts"]["mjx"]
+    lengths = np.asarray(r["lengths"])
+    in_clip = np.arange(r["fall"].shape[1])[None] < lengths[:, None]
+    failed = (r["fall"] | r["lost"] | r["nan"]) & in_clip
+    ever = np.cumsum(failed, 1) > 0
+    want = 1 - (in_clip & ~ever).sum(1) / lengths
+    np.testing.assert_allclose(got, want)
+    assert ((got >= 0) & (got <= 1)).all()
+
+
+def test_clip_weights_are_kept_between_calls_until_the_interval(tmp_path, clips, monkeypatch):
+    computed = []
+
+    def fake_shortfall(env_cfg, p, layout, params, references, *, seed=0):
+        computed.append(references.num_clips)
+        return np.array([0.0, 1.0, 0.0])
+
+    monkeypatch.setattr(ppo, "clip_shortfall", fake_shortfall)
+    cfg = tiny_config(adaptive_clip_mix=0.6, adaptive_clip_interval=1000)
+    train, w = clips[0], str(tmp_path)
+    say = []
+
+    def weights(done, c=cfg):
+        return ppo._clip_weights_for_run(c, w, {}, "params", done, train, say.append)
+
+    assert weights(0) is None  # a fresh run has no policy to weigh the clips with
+    first = weights(500)
+    np.testing.assert_allclose(first, [0.4 / 3, 0.4 / 3 + 0.6, 0.4 / 3])
+    np.testing.assert_allclose(weights(1400), first)  # 900 steps later: the saved weights
+    assert computed == [3]
+    assert "loses 1 of 3 training clips" in say[0] and "env step 500" in say[1]
+    weights(1500)  # 1,000 steps after they were computed: again
+    assert computed == [3, 3]
+    with open(os.path.join(w, ppo.CLIP_WEIGHTS_FILE)) as f:
+        assert json.load(f)["env_steps"] == 1500
+    weights(1600, dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, adaptive_clip_mix=0.3)))
+    assert computed == [3, 3, 3]  # another mix: recomputed
+    off = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, adaptive_clip_mix=0.0))
+    assert weights(1700, off) is None

@@ -17,6 +17,7 @@ def test_by_family_counts_terminations_per_family():
     fall, lost = flags.copy(), flags.copy()
     fall[0, 4] = True  # clip 0 falls at frame 4
     lost[2, 7] = True  # clip 2 loses track at frame 7
+    fall[2, 8] = True  # and falls after it: the termination was lost track
     rollout = {
         "keypoints": kp,
         "clips": np.arange(N),
@@ -51,8 +52,10 @@ def test_foot_skate_is_the_planted_ankles_horizontal_speed():
     t = np.arange(L) / fps
     left, right = skeleton.FEET
     kp[:, left, 0] = 0.3 * t  # planted (at its lowest height) and sliding at 0.3 m/s
-    kp[:, right, 2] = 0.1 + 0.1 * ((np.arange(L) // 20) % 2)  # lifts and lands, never slides
-    # in 0.1 s steps: the left ankle's 9 planted steps at 0.3 m/s, the right's 3 + 1 at rest
-    assert np.isclose(foot_skate(kp, L, fps), 0.3 * 9 / (9 + 4), rtol=1e-4)
+    kp[:, right, 2] = 0.1 + 0.1 * ((np.arange(L) // 20) % 2)  # above the contact height
+    # in 0.1 s steps: only the left ankle is planted, for 9 steps at 0.3 m/s
+    assert np.isclose(foot_skate(kp, L, fps), 0.3, rtol=1e-4)
+    kp[:, right, 2] = 0.01 * ((np.arange(L) // 20) % 2)  # planted too, at rest: 9 more steps
+    assert np.isclose(foot_skate(kp, L, fps), 0.3 * 9 / 18, rtol=1e-4)
     kp[:, left, 0] = 0.0
     assert foot_skate(kp, L, fps) == 0.0

@@ -64,7 +64,6 @@ from hvla_jax.control import references as refs
 from hvla_jax.control import tracking_env as te
 from hvla_jax.errors import CheckpointError, MotionDataError
 from hvla_jax.robot import g1
-from hvla_jax.robot.retarget import RetargetConfig as _RetargetDefaults
 
 LAYOUT_FILE = "observation_layout.json"
 LAYOUT_VERSION = 1
@@ -136,6 +135,15 @@ class PPOConfig:
     # resumed call on a warm machine compiles the epoch again (~2 minutes on an H200).
     log_training_metrics: bool = False
     training_metrics_steps: int = 0
+    # Failure-weighted clip sampling (BeyondMimic's adaptive sampling, per clip): a share
+    # adaptive_clip_mix of the training resets draws clips in proportion to how much of each
+    # the current policy loses (1 - the fraction of its frames tracked from frame 0, in the
+    # evaluation env), the rest uniformly; 0 samples uniformly. The weights come from the
+    # checkpoint a call resumes from and are kept in <workdir>/clip_weights.json until the run
+    # has trained adaptive_clip_interval more env steps, so calls in between compile the same
+    # epoch program (the weights are a constant in it) and a warm machine's cache serves it.
+    adaptive_clip_mix: float = 0.0
+    adaptive_clip_interval: int = 50_000_000
     policy_hidden_layer_sizes: tuple = (512, 256, 128)
     value_hidden_layer_sizes: tuple = (512, 256, 128)
     policy_obs_key: str = "state"
@@ -152,6 +160,12 @@ class PPOConfig:
     max_devices_per_host: int = 0
 
 
+# RetargetConfig.foot_slide when motions.retarget_foot_slide was added: what every reference
+# cache and run made before it was solved with (a test checks they still agree). Fixed here,
+# not read from RetargetConfig, so a new retargeting default cannot relabel old caches.
+LEGACY_FOOT_SLIDE = 1e-3
+
+
 @dataclasses.dataclass(frozen=True)
 class MotionConfig:
     """Where the reference motions come from and how they are retargeted.
@@ -162,9 +176,10 @@ class MotionConfig:
       retargeter compiles one shape. min_frames: shorter clips are skipped.
     max_train_clips / max_eval_clips: the first that many clips of each split (0: all).
     retarget_*: retargeting effort (hvla_jax.robot.retarget.RetargetConfig fields), and
-      ``retarget_foot_slide``, the weight of its planted-ankle slide term: 0.1 instead of the
-      default 1e-3 takes the held-out clips' slide from 2.6 to 0.4 cm/s for 4.5 mm more
-      keypoint error (experiments/retarget_foot_slide_sweep.py, RESULTS.md).
+      ``retarget_foot_slide``, the weight of its planted-ankle slide term: 0.03 instead of the
+      default 1e-3 takes the held-out clips' slide from 2.6 to 0.8 cm/s for 3.3 mm more mean
+      keypoint error, 11 mm on the squat clips (experiments/retarget_foot_slide_sweep.py,
+      RESULTS.md).
     cache_dir: where the retargeted clips are cached ("" = <workdir>/references).
     """
 
@@ -183,7 +198,7 @@ class MotionConfig:
     retarget_first_frame_steps: int = 300
     retarget_frame_steps: int = 60
     retarget_clip_steps: int = 300
-    retarget_foot_slide: float = _RetargetDefaults.foot_slide
+    retarget_foot_slide: float = LEGACY_FOOT_SLIDE
     cache_dir: str = ""
 
 
@@ -199,7 +214,9 @@ class ControllerConfig:
 # setting that decides the training clips. The eval split (max_eval_clips, eval_split) may
 # change (Brax's evaluator only), as may where the clips are cached and the retargeting batch
 # (the same clips, in other chunks). Every field here was in config.json from the first
-# version on, so runs made before these were added resume as before.
+# version on (but motions.retarget_foot_slide, which a run made before it was added was solved
+# with at LEGACY_FOOT_SLIDE, _checkpointer's default), so runs made before these were added
+# resume as before.
 MUST_MATCH = (
     "env",
     "ppo.policy_hidden_layer_sizes",
@@ -365,9 +382,77 @@ class _EpisodeStatsThroughReset(pg_wrapper.Wrapper):
         return state
 
 
-def make_env(cfg: EnvConfig, references: refs.ReferenceSet, *, evaluation: bool = False):
+def make_env(
+    cfg: EnvConfig,
+    references: refs.ReferenceSet,
+    *,
+    evaluation: bool = False,
+    clip_weights: np.ndarray | None = None,
+):
     config = eval_env_config(cfg) if evaluation else env_config(cfg)
-    return envs.get(ENV_NAME, config=config, references=references)
+    return envs.get(ENV_NAME, config=config, references=references, clip_weights=clip_weights)
+
+
+CLIP_WEIGHTS_FILE = "clip_weights.json"
+
+
+def clip_shortfall(env_cfg: EnvConfig, p: PPOConfig, layout, params, references, *, seed=0):
+    """[num_clips] 1 - the fraction of each clip's frames the policy ``params`` tracks from
+    frame 0 before its first termination, in the evaluation env (MJX): 0 for a clip it
+    finishes, 1 for one it loses at once."""
+    from hvla_jax.control import evaluate
+
+    env = make_env(env_cfg, references, evaluation=True)
+    r = evaluate.rollout_mjx(env, make_policy_fn(p, layout, params), seed=seed)
+    lengths = np.asarray(r["lengths"])
+    in_clip = np.arange(r["fall"].shape[1])[None] < lengths[:, None]
+    failed = (r["fall"] | r["lost"] | r["nan"]) & in_clip
+    tracked = np.where(failed.any(1), failed.argmax(1), lengths)
+    return 1.0 - tracked / lengths
+
+
+def adaptive_clip_weights(shortfall: np.ndarray, mix: float) -> np.ndarray:
+    """Reset probabilities: ``mix`` in proportion to ``shortfall``, the rest uniform (all
+    uniform when the policy loses nothing)."""
+    shortfall = np.asarray(shortfall, np.float64)
+    n = len(shortfall)
+    if shortfall.sum() <= 0:
+        return np.full(n, 1.0 / n)
+    return (1.0 - mix) / n + mix * shortfall / shortfall.sum()
+
+
+def _clip_weights_for_run(cfg, workdir, layout, params, done, references, print_fn):
+    """The clip weights a call trains with (None: uniform), from ``workdir/clip_weights.json``
+    while it is recent enough for ``ppo.adaptive_clip_interval``, else recomputed from the
+    resumed policy and written there."""
+    p = cfg.ppo
+    if p.adaptive_clip_mix <= 0 or params is None or done <= 0:
+        return None
+    path = os.path.join(workdir, CLIP_WEIGHTS_FILE)
+    n = references.num_clips
+    if os.path.exists(path):
+        with open(path) as f:
+            saved = json.load(f)
+        fresh = done - int(saved["env_steps"]) < max(p.adaptive_clip_interval, 1)
+        if fresh and saved.get("mix") == p.adaptive_clip_mix and len(saved["weights"]) == n:
+            print_fn(f"adaptive clip sampling: the weights of env step {saved['env_steps']} "
+                     f"({path})")  # fmt: skip
+            return np.asarray(saved["weights"])
+    t = time.time()
+    shortfall = clip_shortfall(cfg.env, p, layout, params, references, seed=p.seed)
+    w = adaptive_clip_weights(shortfall, p.adaptive_clip_mix)
+    lost = int((shortfall > 0).sum())
+    hard = np.asarray(shortfall) > 0
+    print_fn(f"adaptive clip sampling: the policy of env step {done} loses {lost} of {n} training "
+             f"clips ({100 * float(shortfall.mean()):.0f}% of their frames); they get "
+             f"{100 * float(w[hard].sum()):.0f}% of the resets ({time.time() - t:.0f} s)")  # fmt: skip
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump({"env_steps": int(done), "mix": p.adaptive_clip_mix,
+                   "shortfall": [float(x) for x in shortfall],
+                   "weights": [float(x) for x in w]}, f)  # fmt: skip
+    os.replace(tmp, path)
+    return w
 
 
 # --------------------------------------------------------------------------------------------
@@ -478,7 +563,7 @@ def _motion_key(m: MotionConfig) -> str:
     d = dataclasses.asdict(m)
     d.pop("cache_dir")
     d.pop("retarget_batch")
-    if d["retarget_foot_slide"] == _RetargetDefaults.foot_slide:
+    if d["retarget_foot_slide"] == LEGACY_FOOT_SLIDE:
         # the caches made before the field existed were solved with the default: same key
         d.pop("retarget_foot_slide")
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
@@ -509,17 +594,24 @@ def _source_clips(m: MotionConfig) -> dict[str, list[tuple[int, np.ndarray]]]:
     return out
 
 
-def _retarget_split(
-    clips: list[tuple[int, np.ndarray]], m: MotionConfig, print_fn
-) -> dict[str, np.ndarray]:
+def retarget_config(m: MotionConfig):
+    """The RetargetConfig a motion config's clips are solved with (its ``retarget_*``)."""
     from hvla_jax.robot import retarget as rt
 
-    config = rt.RetargetConfig(
+    return rt.RetargetConfig(
         first_frame_steps=m.retarget_first_frame_steps,
         frame_steps=m.retarget_frame_steps,
         clip_steps=m.retarget_clip_steps,
         foot_slide=m.retarget_foot_slide,
     )
+
+
+def _retarget_split(
+    clips: list[tuple[int, np.ndarray]], m: MotionConfig, print_fn
+) -> dict[str, np.ndarray]:
+    from hvla_jax.robot import retarget as rt
+
+    config = retarget_config(m)
     keep = [(i, j[: m.max_frames]) for i, j in clips if len(j) >= m.min_frames]
     if not keep:
         return {
@@ -757,6 +849,7 @@ def _checkpointer(cfg: ControllerConfig, workdir: str, *, read_only: bool = Fals
     # a checkpoint that predates a field was made with its legacy value, not today's default
     defaults = to_dict(ControllerConfig())
     defaults["env"].update(LEGACY_ENV)
+    defaults["motions"]["retarget_foot_slide"] = LEGACY_FOOT_SLIDE
     return Checkpointer(workdir, to_dict(cfg), must_match=MUST_MATCH, defaults=defaults,
                         read_only=read_only)  # fmt: skip
 
@@ -976,6 +1069,14 @@ def _check_ppo(p: PPOConfig) -> None:
         )
     if p.num_timesteps <= 0 or p.num_envs <= 0:
         raise ValueError("ppo: num_timesteps and num_envs must be positive")
+    if not 0.0 <= p.adaptive_clip_mix <= 1.0:
+        raise ValueError(
+            f"ppo.adaptive_clip_mix: expected a share in [0, 1], got {p.adaptive_clip_mix}"
+        )
+    if p.adaptive_clip_interval < 0:
+        raise ValueError(
+            f"ppo.adaptive_clip_interval: expected env steps >= 0, got {p.adaptive_clip_interval}"
+        )
     devices = jax.local_device_count()
     if p.max_devices_per_host:
         devices = min(devices, p.max_devices_per_host)
@@ -1145,7 +1246,8 @@ def train_controller(
         )
         references = references if references is not None else loaded["train"]
         eval_references = eval_references if eval_references is not None else loaded["eval"]
-    env = make_env(cfg.env, references)
+    weights = _clip_weights_for_run(cfg, workdir, layout, restored, done, references, print_fn)
+    env = make_env(cfg.env, references, clip_weights=weights)
     eval_env = make_env(cfg.env, eval_references, evaluation=True)
     randomizer = (
         functools.partial(_fixed_randomization, seed=p.seed)

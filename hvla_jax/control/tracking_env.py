@@ -213,12 +213,15 @@ class TrackingEnv(mjx_env.MjxEnv):
         config: config_dict.ConfigDict | None = None,
         config_overrides: dict[str, Any] | None = None,
         references: refs.ReferenceSet | None = None,
+        clip_weights: np.ndarray | None = None,
     ):
         """config: :func:`default_config` by default. references: the clips to track, at one
         frame per control step (``references.dt == ctrl_dt``); default
         :func:`references.standing_reference` (stand still), so a registry can build the
-        environment without data. Raises ValueError for clips shorter than the lookahead + 2
-        frames or at another rate."""
+        environment without data. clip_weights: [num_clips] non-negative, not all zero: how
+        often :meth:`reset` draws each clip (default: uniformly; ``ppo.adaptive_clip_mix``
+        weights the clips a policy fails on). Raises ValueError for clips shorter than the
+        lookahead + 2 frames or at another rate, and for bad weights."""
         config = default_config() if config is None else config
         super().__init__(config, config_overrides)
         cfg = self._config
@@ -260,6 +263,16 @@ class TrackingEnv(mjx_env.MjxEnv):
                 f"(the largest lookahead {int(self._lookahead.max())} + 2)"
             )
         self._ref = references
+        self._clip_logits = None
+        if clip_weights is not None:
+            w = np.asarray(clip_weights, np.float64)
+            if w.shape != lengths.shape or not np.isfinite(w).all() or (w < 0).any() or not w.sum():
+                raise ValueError(
+                    f"clip_weights: expected {len(lengths)} finite weights >= 0, not all 0 "
+                    f"(one per reference clip), got shape {list(w.shape)}"
+                )
+            with np.errstate(divide="ignore"):
+                self._clip_logits = jnp.asarray(np.log(w / w.sum()), jnp.float32)
         self._default_pose = jnp.asarray(g1.default_pose())
         lo, hi = g1.joint_limits(self._mj_model)
         self._lower, self._upper = jnp.asarray(lo), jnp.asarray(hi)
@@ -292,7 +305,10 @@ class TrackingEnv(mjx_env.MjxEnv):
 
     def reset(self, rng: jax.Array) -> mjx_env.State:
         rng, k_clip, k_start = jax.random.split(rng, 3)
-        clip = jax.random.randint(k_clip, (), 0, self._ref.num_clips)
+        if self._clip_logits is None:
+            clip = jax.random.randint(k_clip, (), 0, self._ref.num_clips)
+        else:
+            clip = jax.random.categorical(k_clip, self._clip_logits).astype(jnp.int32)
         length = self._ref.lengths[clip]
         # Any frame that still has a next frame to track.
         start = jax.random.randint(k_start, (), 0, jnp.maximum(length - 1, 1))
