@@ -552,8 +552,17 @@ def test_tracking_metrics_count_frames_until_the_first_termination():
     m = evaluate.tracking_metrics(rollout, SimpleNamespace(keypoints=target), fps=50.0)
     assert m["tracked_fraction"] == pytest.approx(13 / 18)
     assert m["success_rate"] == 0.5 and m["fall_rate"] == 0.5 and m["lost_rate"] == 0.0
+    assert m["ended_fall_rate"] == 0.5 and m["ended_lost_rate"] == 0.0
     assert m["mpjpe_mm"] == pytest.approx(10.0 * 8 / 13, rel=1e-4)
     assert m["frames"] == 18 and m["num_clips"] == 2
+    # lost track at frame 3, a fall after it: the episode ended on lost track
+    lost = z.copy()
+    lost[0, 3] = True
+    m2 = evaluate.tracking_metrics(
+        {**rollout, "lost": lost}, SimpleNamespace(keypoints=target), 50.0
+    )
+    assert m2["fall_rate"] == 0.5 and m2["lost_rate"] == 0.5  # each at some frame
+    assert m2["ended_fall_rate"] == 0.0 and m2["ended_lost_rate"] == 0.5
     # PHC's convention: the clips that succeed only (clip 1, 10 mm throughout)
     assert m["success"]["mpjpe_mm"] == pytest.approx(10.0, rel=1e-4)
     assert m["vel_error_mm_frame"] == pytest.approx(m["vel_error_mm_s"] / 50.0)

@@ -14,7 +14,9 @@ PHC's convention, None when none does; the pooled figures include the easier fra
 failed clip's termination); and ``success_rate`` (no termination before the clip ends),
 ``fall_rate`` / ``lost_rate`` (clips in which a fall / lost track happens at any frame, lost
 track counted on frames without a fall: the rollout runs on past the first termination, so
-one clip can count in both), ``tracked_fraction`` (frames tracked / frames).
+one clip can count in both), ``ended_fall_rate`` / ``ended_lost_rate`` (clips whose first
+termination is a fall / lost track without a fall at that frame: what ended the episode),
+``tracked_fraction`` (frames tracked / frames).
 
 * :func:`rollout_mjx`: every clip in parallel, ``vmap`` over clips, ``lax.scan`` over steps of
   the env's own ``reset_at``/``step``.
@@ -59,6 +61,8 @@ METRIC_KEYS = (
     "success_rate",
     "fall_rate",
     "lost_rate",
+    "ended_fall_rate",
+    "ended_lost_rate",
     "tracked_fraction",
 )
 
@@ -294,6 +298,9 @@ def tracking_metrics(rollout: Mapping[str, np.ndarray], references, fps: float) 
     success = ~failed.any(1)
     fall = (rollout["fall"] & in_clip).any(1)
     lost = (rollout["lost"] & in_clip & ~rollout["fall"]).any(1)
+    first = failed & (np.cumsum(failed, axis=1) == 1)  # each clip's first termination
+    ended_fall = (first & rollout["fall"]).any(1)
+    ended_lost = (first & rollout["lost"] & ~rollout["fall"]).any(1)
 
     def errors(rows):
         k, tg, m = kp[rows], target[rows], valid[rows]
@@ -314,6 +321,8 @@ def tracking_metrics(rollout: Mapping[str, np.ndarray], references, fps: float) 
         "success_rate": float(success.mean()),
         "fall_rate": float(fall.mean()),
         "lost_rate": float(lost.mean()),
+        "ended_fall_rate": float(ended_fall.mean()),
+        "ended_lost_rate": float(ended_lost.mean()),
         "tracked_fraction": float(valid.sum() / in_clip.sum()),
         "num_clips": int(N),
         "frames": int(in_clip.sum()),
