@@ -55,10 +55,8 @@ def by_family(rollout: dict, references, ids: np.ndarray, families: dict[int, st
     """(rows per family, rows per clip) of one rollout."""
     names = np.array([families[int(i)] for i in np.asarray(ids)[rollout["clips"]]])
     lengths = np.asarray(rollout["lengths"])
-    t = np.arange(rollout["fall"].shape[1])[None]
-    in_clip = t < lengths[:, None]
-    failed = (rollout["fall"] | rollout["lost"] | rollout["nan"]) & in_clip
-    first = np.where(failed.any(1), failed.argmax(1), lengths)
+    _, failed = evaluate.terminations(rollout)
+    first = evaluate.tracked_frames(rollout)
     at = np.minimum(first, failed.shape[1] - 1)  # the flags of the first termination
 
     def why(k):

@@ -278,6 +278,22 @@ def _frames_keypoints(tree, data: mujoco.MjData) -> np.ndarray:
     )
 
 
+def terminations(rollout: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(in_clip, failed), both [N, L]: the frames inside each clip of a rollout, and those
+    inside it at which a termination flag (fall, lost track, NaN) is raised."""
+    lengths = np.asarray(rollout["lengths"])
+    in_clip = np.arange(np.shape(rollout["fall"])[1])[None] < lengths[:, None]
+    failed = (rollout["fall"] | rollout["lost"] | rollout["nan"]) & in_clip
+    return in_clip, failed
+
+
+def tracked_frames(rollout: Mapping[str, np.ndarray]) -> np.ndarray:
+    """[N] the frames each clip of a rollout tracks before its first termination (its length
+    when it has none)."""
+    _, failed = terminations(rollout)
+    return np.where(failed.any(1), failed.argmax(1), np.asarray(rollout["lengths"]))
+
+
 def tracking_metrics(rollout: Mapping[str, np.ndarray], references, fps: float) -> dict:
     """The metric set (module docstring) of a rollout against ``references`` (a ReferenceSet).
 
@@ -288,10 +304,7 @@ def tracking_metrics(rollout: Mapping[str, np.ndarray], references, fps: float) 
     clips = np.asarray(rollout["clips"])
     N, L = kp.shape[:2]
     target = np.asarray(references.keypoints)[clips, :L]
-    lengths = np.asarray(rollout["lengths"])
-    t = np.arange(L)[None]
-    in_clip = t < lengths[:, None]
-    failed = (rollout["fall"] | rollout["lost"] | rollout["nan"]) & in_clip
+    in_clip, failed = terminations(rollout)
     ever = np.cumsum(failed, axis=1) > 0
     valid = in_clip & ~ever
     kp = np.where(np.isfinite(kp), kp, 0.0)  # a NaN state is masked out, keep the mean finite

@@ -404,11 +404,7 @@ def clip_shortfall(env_cfg: EnvConfig, p: PPOConfig, layout, params, references,
 
     env = make_env(env_cfg, references, evaluation=True)
     r = evaluate.rollout_mjx(env, make_policy_fn(p, layout, params), seed=seed)
-    lengths = np.asarray(r["lengths"])
-    in_clip = np.arange(r["fall"].shape[1])[None] < lengths[:, None]
-    failed = (r["fall"] | r["lost"] | r["nan"]) & in_clip
-    tracked = np.where(failed.any(1), failed.argmax(1), lengths)
-    return 1.0 - tracked / lengths
+    return 1.0 - evaluate.tracked_frames(r) / np.asarray(r["lengths"])
 
 
 def adaptive_clip_weights(shortfall: np.ndarray, mix: float) -> np.ndarray:
