@@ -4,6 +4,7 @@
 #   1. tokenizer: train + held-out eval of both layouts (parts, whole_body) on 20k synthetic clips
 #   2. LM: the cuDNN-vs-XLA attention test, and training throughput (SmolLM2 shape, bf16)
 #   3. tokenizer speed benchmark (both layouts, both stream implementations)
+# STREAM_IMPL (vmap, einsum or auto, see below) and TRAIN_SETS ("--set k=v ...") go to training.
 # PROBE=1 first runs experiments/probe_xla_memory.py (the compiled programs' memory, largest
 # buffers). LAYOUTS="parts" trains one layout only; LM_BENCH=0 / TOK_BENCH=0 skip steps 2 / 3; TRAIN_CAP
 # (seconds) stops a layout's training, which resumes from its last checkpoint (every 1,000
@@ -67,6 +68,20 @@ if [ "${PROBE:-0}" != 0 ]; then
     --config experiments/tokenizer_whole_body.py --programs train,eval --dump /tmp/xla_dump \
     "${probe_sets[@]}" --out "$out/probe_xla_memory.json"
 fi
+# STREAM_IMPL=auto: time both stream implementations of the first layout first (a short
+# bench_tokenizer.py, ~1 min) and train with the faster; vmap or einsum picks one (a resumed
+# run must keep the one it started with: its config check refuses another)
+impl=${STREAM_IMPL:-vmap}
+if [ "$impl" = auto ]; then
+  first=$(echo ${LAYOUTS:-parts whole_body} | cut -d' ' -f1)
+  stamp "stream impl bench ($first)"
+  timeout 240 python3 experiments/bench_tokenizer.py --data /tmp/synth --layouts "$first" \
+    --steps 10 --blocks 3 --encode-batches 2 --out "$out/bench_tokenizer_$first.json"
+  impl=$(python3 -c "import json,sys; r=json.load(open(sys.argv[1]))['rows']; print(min(r, key=lambda x: x['step_ms'])['stream_impl'])" \
+    "$out/bench_tokenizer_$first.json" 2>/dev/null || echo vmap)
+fi
+stamp "stream_impl $impl"
+read -r -a train_sets <<< "${TRAIN_SETS:-}"
 for layout in ${LAYOUTS:-parts whole_body}; do
   stamp "train $layout"
   cfg=experiments/tokenizer_default.py
@@ -75,6 +90,7 @@ for layout in ${LAYOUTS:-parts whole_body}; do
     python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
     --no-progress --no-eval --set tokenizer_train.steps="$steps" \
     --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40)) \
+    --set tokenizer.stream_impl="$impl" "${train_sets[@]}" \
     || { stamp "train $layout stopped ($?): it resumes next call"; export_parts "$layout"; continue; }
   export_parts "$layout"
   # (a split_param evaluation needs a tokenizer trained with tokenizer_train.split_key=split_param:
