@@ -15,7 +15,10 @@ def get_config():
     cfg = _default()
     return dataclasses.replace(
         cfg,
-        tokenizer=dataclasses.replace(cfg.tokenizer, width=48, depth=2, code_dim=32),
+        # vmap: 79 ms a step against einsum's 86 on the 2-core CPU (2026-12-25, BENCHMARKS.md)
+        tokenizer=dataclasses.replace(
+            cfg.tokenizer, width=48, depth=2, code_dim=32, stream_impl="vmap"
+        ),
         tokenizer_train=dataclasses.replace(
             cfg.tokenizer_train, steps=4000, batch_size=32, warmup_steps=100, learning_rate=5e-4,
             log_every=100, eval_every=2000, checkpoint_every=500,

@@ -20,6 +20,9 @@ def get_config() -> Config:
             # cut the held-out global MPJPE from 95-100 mm to 55-56 mm. The GPU rows of RESULTS
             # made before it trained without (--set tokenizer.heading_weight=0 repeats them).
             heading_weight=1.0,
+            # the same network as "vmap", 2.6x faster a train step on an H200 (BENCHMARKS.md,
+            # 2026-12-25); a run started with vmap resumes with it
+            stream_impl="einsum",
         ),
         tokenizer_train=TokenizerTrainConfig(
             steps=20000, batch_size=256, window=64, learning_rate=2e-4, warmup_steps=500,

@@ -17,5 +17,10 @@ def get_config():
     # as a part stream costs what the five part streams cost together.
     width = int(round(cfg.tokenizer.width * 5**0.5 / 16)) * 16
     return dataclasses.replace(
-        cfg, tokenizer=dataclasses.replace(cfg.tokenizer, layout="whole_body", width=width)
+        cfg,
+        # one stream: vmap lowers to plain convolutions, the implementation its GPU rows ran
+        # (einsum, the compositional default, is untimed for this layout)
+        tokenizer=dataclasses.replace(
+            cfg.tokenizer, layout="whole_body", width=width, stream_impl="vmap"
+        ),
     )

@@ -263,6 +263,29 @@ def test_resuming_on_other_data_is_refused(dataset, tmp_path):
     assert int(state.step) == 6  # the same data resumes
 
 
+def test_a_run_resumes_with_the_other_stream_implementation(dataset, tmp_path):
+    # vmap and einsum are one network on one parameter tree: a run started with one resumes
+    # with the other (experiments/tokenizer_default.py switched to einsum on 2026-12-25)
+    def cfg(impl):
+        return C.Config(
+            tokenizer=dataclasses.replace(TINY, stream_impl=impl),
+            tokenizer_train=dataclasses.replace(
+                TINY_TRAIN, steps=6, checkpoint_every=3, eval_every=1000, log_every=1000
+            ),
+        )
+
+    workdir = str(tmp_path / "run")
+    runner.train(cfg("vmap"), dataset, workdir, progress=False, stop_at=4, tensorboard=False)
+    state, _ = runner.train(cfg("einsum"), dataset, workdir, progress=False, tensorboard=False)
+    assert int(state.step) == 6
+    tok = runner.load_tokenizer(workdir, expect=cfg("vmap"))
+    assert tok.cfg.stream_impl == "einsum"  # the config it last ran with
+    # what the tokens mean is still compared
+    other = dataclasses.replace(cfg("vmap"), tokenizer=dataclasses.replace(TINY, num_codes=64))
+    with pytest.raises(CheckpointError, match=r"tokenizer\.num_codes"):
+        runner.load_tokenizer(workdir, expect=other)
+
+
 def test_loading_a_tokenizer_writes_nothing_in_its_folder(trained):
     import os
 

@@ -10,6 +10,7 @@ was trained with, so it encodes without the dataset), ``checkpoints/`` (orbax),
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -39,9 +40,15 @@ from hvla_jax.tokenizer.evaluate import evaluate
 from hvla_jax.tokenizer.training import init_state, make_train_step
 
 # Changing these would make a checkpoint mean something else; the rest may change on resume.
+# tokenizer.stream_impl may change: both implementations compute the same function on the
+# same parameter tree (tokenizer/model.py), so a run started with one resumes with the other.
 MUST_MATCH = (
     "data",
-    "tokenizer",
+    *(
+        f"tokenizer.{f.name}"
+        for f in dataclasses.fields(cfg_lib.TokenizerConfig)
+        if f.name != "stream_impl"
+    ),
     "tokenizer_train.seed",
     # the cosine schedule decays over ``steps``: another count would bend a resumed run's
     # learning rate onto a schedule neither run follows
@@ -242,7 +249,8 @@ def load_tokenizer(
 ) -> api.MotionTokenizer:
     """The tokenizer of a work directory (latest checkpoint unless ``step``).
 
-    expect: if given, its data and tokenizer sections must equal the checkpoint's.
+    expect: if given, its data and tokenizer sections must equal the checkpoint's (but
+      ``tokenizer.stream_impl``, which changes how the same network runs, not what it is).
     """
     saved = load_config_json(workdir)
     try:
@@ -252,10 +260,12 @@ def load_tokenizer(
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
     if expect is not None:
-        diffs = config_diff(
-            {k: saved[k] for k in ("data", "tokenizer")},
-            {k: cfg_lib.to_dict(expect)[k] for k in ("data", "tokenizer")},
-        )
+
+        def meaning(c: dict) -> dict:  # what decides the tokens (not stream_impl, see MUST_MATCH)
+            tok = {k: v for k, v in c["tokenizer"].items() if k != "stream_impl"}
+            return {"data": c["data"], "tokenizer": tok}
+
+        diffs = config_diff(meaning(saved), meaning(cfg_lib.to_dict(expect)))
         if diffs:
             raise CheckpointError(
                 "was made with another config; differs in " + "; ".join(diffs), path=workdir
