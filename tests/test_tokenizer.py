@@ -420,6 +420,55 @@ def test_editing_one_part_changes_it_and_leaves_the_others(trained, edit):
     assert np.abs(a[:, arm_joints] - b[:, arm_joints]).max() > 0.01  # > 1 cm somewhere
 
 
+def test_edit_leakage_is_zero_without_cross_part_and_not_with_it(trained):
+    # experiments/tokenizer_edit_leakage.py: what a part swap moves in the other parts
+    from experiments.tokenizer_edit_leakage import leakage
+    from hvla_jax import features as F
+
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    pairs = [(_waving_walk(0), _waving_walk(3)), (_waving_walk(1), _waving_walk(7))]
+    moved = leakage(tok, pairs, ["left_arm"])
+    assert moved["left_arm"] > 1.0  # mm
+    for part in ("left_leg", "right_leg", "torso", "right_arm"):
+        assert moved[part] < 1e-3, part
+    # every decoder reads every part's latents: the swap moves the other parts too
+    cross = dataclasses.replace(tok.cfg, cross_part=True)
+    x0 = jax.random.normal(jax.random.PRNGKey(1), (8, TINY_TRAIN.window, F.FEATURE_DIM))
+    state = T.init_state(cross, TINY_TRAIN, x0, jax.random.PRNGKey(0))
+    tok_cross = tok.replace(params=state.params, codebook=state.vq.codebook, cfg=cross)
+    moved = leakage(tok_cross, pairs, ["left_arm"])
+    assert min(moved[p] for p in ("left_leg", "right_leg", "torso", "right_arm")) > 1e-2
+
+
+def test_error_by_part_agrees_with_the_eval_and_finds_a_lifted_pelvis(trained, dataset):
+    # experiments/tokenizer_error_by_part.py
+    from data_pipelines.dataset import MotionDataset
+    from experiments.tokenizer_error_by_part import error_by_part
+    from hvla_jax.tokenizer.evaluate import evaluate, reconstruct_batch
+
+    workdir, _, _ = trained
+    tok = runner.load_tokenizer(workdir)
+    clips = runner.eval_clips(MotionDataset(dataset), "test", "split_random", 5, min_frames=8)
+    recon, targets, _ = reconstruct_batch(tok, clips)
+    std = np.asarray(tok.std, np.float64)
+    out = error_by_part(recon, targets, tok.fps, std)
+    assert out["mpjpe_root_mm"] == pytest.approx(evaluate(tok, clips)["mpjpe_root_mm"], rel=1e-3)
+    assert out["mpjpe_root_mm"] > 1.0
+    exact = error_by_part(targets, targets, tok.fps, std)
+    assert exact["mpjpe_root_mm"] == 0 and exact["pelvis_height_error_mm"] == 0
+    assert max(exact["feature_mse_per_stream"].values()) < 1e-9
+    # the pelvis 1 cm too high, the rest exact: 10 mm of height error, every other joint
+    # 10 mm off root-relative (14 of 15 joints), none once the true height is put back
+    lifted = [t.copy() for t in targets]
+    for t in lifted:
+        t[:, S.ROOT, 2] += 0.01
+    out = error_by_part(lifted, targets, tok.fps, std)
+    assert out["pelvis_height_error_mm"] == pytest.approx(10.0, rel=1e-3)
+    assert out["mpjpe_root_mm"] == pytest.approx(10.0 * 14 / 15, rel=1e-3)
+    assert out["mpjpe_root_true_pelvis_height_mm"] == pytest.approx(0.0, abs=1e-6)
+
+
 def test_batched_metrics_equal_per_clip_frame_weighted_means(trained):
     from hvla_jax import metrics
     from hvla_jax.tokenizer.evaluate import evaluate, reconstruct_batch
