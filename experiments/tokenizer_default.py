@@ -20,6 +20,10 @@ def get_config() -> Config:
             # cut the held-out global MPJPE from 95-100 mm to 55-56 mm. The GPU rows of RESULTS
             # made before it trained without (--set tokenizer.heading_weight=0 repeats them).
             heading_weight=1.0,
+            # the root-relative joint error: at CPU scale (RESULTS.md, 2026-12-25, two seeds)
+            # -17% root-relative MPJPE and -11% PA-MPJPE, the parts' edits still exact. The GPU
+            # rows made before it trained without (--set tokenizer.root_relative_weight=0)
+            root_relative_weight=1.0,
             # the same network as "vmap", 2.6x faster a train step on an H200 (BENCHMARKS.md,
             # 2026-12-25); a run started with vmap resumes with it
             stream_impl="einsum",

@@ -102,6 +102,13 @@ class TokenizerConfig:
     # reconstructed and the true planar velocity, both turned by the true heading: the other
     # root channel that drifts
     drift_weight: float = 0.0
+    # weight of the mean root-relative joint-position error (metres: each frame's joints minus
+    # its pelvis, reconstruction against truth), the body's shape without the root's place
+    root_relative_weight: float = 0.0
+    # the reconstruction term's weight of each stream's feature channels ("parts" only, one
+    # per part in skeleton.PART_NAMES order; empty: all 1). The torso stream, which carries the
+    # root trajectory too, reconstructs worst (experiments/tokenizer_error_by_part.py)
+    part_weights: tuple[float, ...] = ()
 
     @property
     def frames_per_token(self) -> int:
@@ -143,10 +150,21 @@ class TokenizerConfig:
         if not 0.0 < self.ema_decay < 1.0:  # 1 never moves a code, 0 keeps no average
             raise ValueError(f"tokenizer.ema_decay: expected in (0, 1), got {self.ema_decay}")
         for name in ("dead_threshold", "commitment", "velocity_weight", "position_weight",
-                     "heading_weight", "drift_weight"):  # fmt: skip
+                     "heading_weight", "drift_weight", "root_relative_weight"):  # fmt: skip
             v = getattr(self, name)
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"tokenizer.{name}: expected a finite value >= 0, got {v}")
+        if self.part_weights:
+            if self.layout != "parts" or len(self.part_weights) != 5:
+                raise ValueError(
+                    f"tokenizer.part_weights: expected 5 weights (one per body part, layout "
+                    f"'parts') or none, got {self.part_weights!r} with layout {self.layout!r}"
+                )
+            if not all(math.isfinite(w) and w > 0 for w in self.part_weights):
+                raise ValueError(
+                    f"tokenizer.part_weights: expected finite weights > 0, got "
+                    f"{self.part_weights!r}"
+                )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -783,6 +783,63 @@ def test_root_drift_loss_is_recover_roots_drift_with_the_true_heading():
     assert np.isfinite(np.asarray(g)).all()
 
 
+def test_root_relative_loss_ignores_where_the_root_is_and_sees_the_pose():
+    rng = np.random.default_rng(3)
+    target = jnp.asarray(rng.normal(size=(2, 16, 15, 3)), jnp.float32)
+    moved = target + jnp.asarray(rng.normal(size=(2, 16, 1, 3)), jnp.float32)  # root moved
+    assert float(T.root_relative_error(moved, target)) < 1e-5
+    assert float(T.position_error(moved, target)) > 0.5  # the global term sees it
+    bent = target.at[..., S.JOINT_INDEX["left_wrist"], 2].add(0.15)  # one joint 15 cm off
+    assert float(T.root_relative_error(bent, target)) == pytest.approx(0.01, rel=1e-3)
+    lifted = target.at[..., S.ROOT, 2].add(0.15)  # a lifted pelvis moves the other 14
+    assert float(T.root_relative_error(lifted, target)) == pytest.approx(0.14, rel=1e-3)
+
+
+def test_part_weights_weigh_the_reconstruction_term_part_by_part():
+    from hvla_jax import features as F
+
+    w = T.part_channel_weights(dataclasses.replace(TINY, part_weights=(1.0, 1.0, 3.0, 1.0, 0.5)))
+    assert (w[F.PART_SLICES[2]] == 3.0).all() and (w[F.PART_SLICES[4]] == 0.5).all()
+    assert (w[F.PART_SLICES[0]] == 1.0).all() and w.shape == (F.FEATURE_DIM,)
+    rng = np.random.default_rng(4)
+    x = jnp.asarray(rng.normal(size=(2, 16, 93)), jnp.float32)
+    mean = jnp.zeros(93, jnp.float32)
+    std = jnp.ones(93, jnp.float32)
+    st = T.init_state(TINY, TINY_TRAIN, x, jax.random.PRNGKey(0))
+
+    def losses(cfg):
+        return T.loss_fn(st.params, st.vq, x, cfg, mean, std, 20.0)[1]["losses"]
+
+    plain = losses(TINY)
+    ones = losses(dataclasses.replace(TINY, part_weights=(1.0,) * 5))
+    assert float(ones["reconstruction"]) == float(plain["reconstruction"])  # bit for bit
+    # doubling every part doubles the term; weighing the torso alone moves it by the torso's
+    twice = losses(dataclasses.replace(TINY, part_weights=(2.0,) * 5))
+    assert float(twice["reconstruction"]) == pytest.approx(2 * float(plain["reconstruction"]))
+    torso = losses(dataclasses.replace(TINY, part_weights=(1.0, 1.0, 3.0, 1.0, 1.0)))
+    assert float(torso["reconstruction"]) > float(plain["reconstruction"])
+    heavy = dataclasses.replace(TINY, root_relative_weight=2.0)
+    loss = T.loss_fn(st.params, st.vq, x, heavy, mean, std, 20.0)[0]
+    base = T.loss_fn(st.params, st.vq, x, TINY, mean, std, 20.0)[0]
+    rel = float(plain["root_relative"])
+    assert rel > 0 and float(loss) == pytest.approx(float(base) + 2.0 * rel, rel=1e-5)
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("part_weights", (1.0, 2.0), "5 weights"),
+        ("part_weights", (1.0, 1.0, 0.0, 1.0, 1.0), "finite weights > 0"),
+        ("root_relative_weight", -1.0, "root_relative_weight"),
+    ],
+)
+def test_bad_loss_weights_are_refused(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(TINY, **{field: value}).validate()
+    with pytest.raises(ValueError, match="part_weights"):
+        dataclasses.replace(TINY, layout="whole_body", part_weights=(1.0,) * 5).validate()
+
+
 def test_evaluate_edit_puts_true_channels_back(trained):
     # experiments/tokenizer_drift_sources.py: putting every true channel back leaves no error,
     # putting none back is the eval itself, and the root channels alone leave the local error

@@ -3,7 +3,7 @@
 Objective (per batch of normalised feature windows x [B, T, 93]):
 
     L = L_rec + w_vel * L_vel + beta * L_commit + w_pos * L_pos + w_head * L_head
-        + w_drift * L_drift
+        + w_drift * L_drift + w_rel * L_rel
 
 * L_rec: smooth-L1 between reconstructed and input features (the padding of narrower parts is
   dropped before the loss).
@@ -18,6 +18,9 @@ Objective (per batch of normalised feature windows x [B, T, 93]):
 * L_drift (weight ``drift_weight``, 0 by default): the mean distance in metres between the
   root trajectories integrated from the reconstructed and the true planar velocity, both
   turned by the true heading (the drift the heading term leaves).
+* L_rel (weight ``root_relative_weight``, 0 by default): the mean root-relative joint
+  distance in metres (each frame's joints minus its pelvis), the body's shape alone.
+* ``part_weights`` (5 floats, default none: all 1) weigh L_rec's channels part by part.
 * The embedding term ||sg(z) - e||^2 is minimised in closed form by the EMA codebook update
   (outside the gradient path); its value is logged as ``embedding``.
 
@@ -38,6 +41,7 @@ import numpy as np
 import optax
 
 from hvla_jax import features as F
+from hvla_jax import skeleton as S
 from hvla_jax.config import TokenizerConfig, TokenizerTrainConfig
 from hvla_jax.tokenizer import quantizer as vq
 from hvla_jax.tokenizer.model import VQAutoencoder
@@ -161,6 +165,22 @@ def position_error(pred, target):
     return jnp.mean(jnp.sqrt(jnp.sum(jnp.square(pred - target), axis=-1) + 1e-12))
 
 
+def root_relative_error(pred, target):
+    """Mean root-relative joint distance in metres (each frame's joints minus its pelvis)."""
+    r = slice(S.ROOT, S.ROOT + 1)
+    return position_error(pred - pred[..., r, :], target - target[..., r, :])
+
+
+def part_channel_weights(cfg: TokenizerConfig) -> np.ndarray:
+    """[93] the reconstruction term's weight of each feature channel: ``cfg.part_weights[p]``
+    on the channels of part p (all 1 when none are given)."""
+    w = np.ones(F.FEATURE_DIM, np.float32)
+    for sl, v in zip(F.PART_SLICES, cfg.part_weights or (1.0,) * len(F.PART_SLICES),
+                     strict=True):  # fmt: skip
+        w[sl] = v
+    return w
+
+
 _YAW_RATE = F.FEATURE_NAMES.index("root.yaw_rate")
 
 
@@ -187,7 +207,8 @@ def root_velocity_drift(pred, target, std, mean, fps: float):
 
 def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     recon, z, idx, zq = forward(cfg, params, vq_state, x)
-    rec = jnp.mean(_smooth_l1(recon - x))  # from_streams drops the padding of narrow parts
+    rec = _smooth_l1(recon - x)  # from_streams drops the padding of narrow parts
+    rec = jnp.mean(rec * part_channel_weights(cfg)) if cfg.part_weights else jnp.mean(rec)
     vmask = velocity_mask()
     vel = jnp.sum(_smooth_l1(recon - x) * vmask) / (jnp.sum(vmask) * x.shape[0] * x.shape[1])
     commit = jnp.mean(jnp.square(z - jax.lax.stop_gradient(zq)))
@@ -196,8 +217,10 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     pos = position_error(pred, target)
     head = heading_error(recon, x, std, mean, fps)
     drift = root_velocity_drift(recon, x, std, mean, fps)
+    rel = root_relative_error(pred, target)
     loss = rec + cfg.velocity_weight * vel + cfg.commitment * commit + cfg.position_weight * pos
     loss = loss + cfg.heading_weight * head + cfg.drift_weight * drift
+    loss = loss + cfg.root_relative_weight * rel
     aux = {
         "recon": recon,
         "mpjpe_mm": pos * 1000.0,
@@ -211,6 +234,7 @@ def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
             "position": pos,
             "heading": head,
             "root_drift": drift,
+            "root_relative": rel,
             "embedding": commit,  # same value; minimised by the EMA update, not by gradients
         },
     }
