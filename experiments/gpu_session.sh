@@ -69,8 +69,8 @@ if [ "${PROBE:-0}" != 0 ]; then
     "${probe_sets[@]}" --out "$out/probe_xla_memory.json"
 fi
 # STREAM_IMPL=auto: time both stream implementations of the first layout first (a short
-# bench_tokenizer.py, ~1 min) and train with the faster; vmap or einsum picks one (a resumed
-# run must keep the one it started with: its config check refuses another)
+# bench_tokenizer.py, ~1 min) and train with the faster; vmap or einsum picks one (the same
+# network: a resumed run may switch, the config check leaves stream_impl out)
 impl=${STREAM_IMPL:-vmap}
 if [ "$impl" = auto ]; then
   first=$(echo ${LAYOUTS:-parts whole_body} | cut -d' ' -f1)

@@ -265,7 +265,9 @@ def load_tokenizer(
             tok = {k: v for k, v in c["tokenizer"].items() if k != "stream_impl"}
             return {"data": c["data"], "tokenizer": tok}
 
-        diffs = config_diff(meaning(saved), meaning(cfg_lib.to_dict(expect)))
+        # compared as JSON sees them (a tuple field is a list once saved)
+        expected = json.loads(json.dumps(cfg_lib.to_dict(expect)))
+        diffs = config_diff(meaning(saved), meaning(expected))
         if diffs:
             raise CheckpointError(
                 "was made with another config; differs in " + "; ".join(diffs), path=workdir
