@@ -4,7 +4,8 @@
 #   1. tokenizer: train + held-out eval of both layouts (parts, whole_body) on 20k synthetic clips
 #   2. LM: the cuDNN-vs-XLA attention test, and training throughput (SmolLM2 shape, bf16)
 #   3. tokenizer speed benchmark (both layouts, both stream implementations)
-# STREAM_IMPL (vmap, einsum or auto, see below) and TRAIN_SETS ("--set k=v ...") go to training.
+# STREAM_IMPL (vmap, einsum or auto; unset: the config's, see below) and TRAIN_SETS ("--set k=v
+# ...") go to training.
 # PROBE=1 first runs experiments/probe_xla_memory.py (the compiled programs' memory, largest
 # buffers). LAYOUTS="parts" trains one layout only; LM_BENCH=0 / TOK_BENCH=0 skip steps 2 / 3; TRAIN_CAP
 # (seconds) stops a layout's training, which resumes from its last checkpoint (every 1,000
@@ -68,29 +69,35 @@ if [ "${PROBE:-0}" != 0 ]; then
     --config experiments/tokenizer_whole_body.py --programs train,eval --dump /tmp/xla_dump \
     "${probe_sets[@]}" --out "$out/probe_xla_memory.json"
 fi
-# STREAM_IMPL=auto: time both stream implementations of the first layout first (a short
-# bench_tokenizer.py, ~1 min) and train with the faster; vmap or einsum picks one (the same
-# network: a resumed run may switch, the config check leaves stream_impl out)
-impl=${STREAM_IMPL:-vmap}
+# STREAM_IMPL: unset, each config's own tokenizer.stream_impl (tokenizer_default.py: einsum,
+# tokenizer_whole_body.py: vmap); vmap or einsum, that one for every layout; auto, both timed
+# on the first layout (a short bench_tokenizer.py, ~1 min), the faster for that layout only
+# (the same network either way: a resumed run may switch, the config check leaves it out)
+first=$(echo ${LAYOUTS:-parts whole_body} | cut -d' ' -f1)
+impl=${STREAM_IMPL:-}
 if [ "$impl" = auto ]; then
-  first=$(echo ${LAYOUTS:-parts whole_body} | cut -d' ' -f1)
   stamp "stream impl bench ($first)"
   timeout 240 python3 experiments/bench_tokenizer.py --data /tmp/synth --layouts "$first" \
     --steps 10 --blocks 3 --encode-batches 2 --out "$out/bench_tokenizer_$first.json"
   impl=$(python3 -c "import json,sys; r=json.load(open(sys.argv[1]))['rows']; print(min(r, key=lambda x: x['step_ms'])['stream_impl'])" \
-    "$out/bench_tokenizer_$first.json" 2>/dev/null || echo vmap)
+    "$out/bench_tokenizer_$first.json" 2>/dev/null || echo "")
+  stamp "stream_impl for $first: ${impl:-as configured}"
 fi
-stamp "stream_impl $impl"
+# TRAIN_SETS: "--set k=v --set k=v" (split on spaces: write lists without them, [1.0,3.0])
 read -r -a train_sets <<< "${TRAIN_SETS:-}"
 for layout in ${LAYOUTS:-parts whole_body}; do
   stamp "train $layout"
   cfg=experiments/tokenizer_default.py
   [ "$layout" = whole_body ] && cfg=experiments/tokenizer_whole_body.py
+  impl_sets=()
+  if [ -n "$impl" ] && { [ "${STREAM_IMPL:-}" != auto ] || [ "$layout" = "$first" ]; }; then
+    impl_sets=(--set tokenizer.stream_impl="$impl")
+  fi
   timeout --signal=INT --kill-after=20 "${TRAIN_CAP:-100000}" \
     python3 -m hvla_jax.cli tokenizer train --config "$cfg" --data /tmp/synth --workdir "/tmp/tok_$layout" \
     --no-progress --no-eval --set tokenizer_train.steps="$steps" \
     --set tokenizer_train.log_every=1000 --set tokenizer_train.warmup_steps=$((steps / 40)) \
-    --set tokenizer.stream_impl="$impl" "${train_sets[@]}" \
+    "${impl_sets[@]}" "${train_sets[@]}" \
     || { stamp "train $layout stopped ($?): it resumes next call"; export_parts "$layout"; continue; }
   export_parts "$layout"
   # (a split_param evaluation needs a tokenizer trained with tokenizer_train.split_key=split_param:

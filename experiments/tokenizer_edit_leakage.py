@@ -43,7 +43,7 @@ def leakage(tok: api.MotionTokenizer, pairs, parts: list[str]) -> dict[str, floa
         for p in parts:
             edited = api.replace_part(tok, edited, tb, p)
         x = np.asarray(api.decode_tokens(tok, jnp.asarray(np.stack([ta, edited]))))
-        x = x * np.asarray(tok.std) + np.asarray(tok.mean)
+        x = x[:, : np.shape(a)[0]] * np.asarray(tok.std) + np.asarray(tok.mean)  # the clip's frames
         for i, p in enumerate(S.PART_NAMES):
             c = _position_columns(i)
             d = (x[0][:, c] - x[1][:, c]).reshape(x.shape[1], -1, 3)

@@ -12,7 +12,9 @@ moves every joint of the root-relative pose by as much. This script reports, on 
 * the root-relative MPJPE with the reconstructed pelvis height replaced by the true one (the
   share of the root-relative error that is the pelvis height);
 * per token stream: the mean squared error of the recovered joints' features in units of the
-  training statistics' standard deviation (the reconstruction loss's units).
+  training statistics' standard deviation. These are the features extracted again from the
+  recovered joints (velocities as their finite differences, contacts thresholded), not the
+  decoder's raw output, so they are close to, not equal to, the reconstruction loss's terms.
 
     python experiments/tokenizer_error_by_part.py --workdir runs/tok --data data/synth \
         --limit 500 --out experiments/results/tokenizer_error_by_part.json
@@ -60,7 +62,10 @@ def error_by_part(recon, targets, fps: float, std: np.ndarray) -> dict:
             cols = [names.index(f"{joint}.pos_{a}") for a in "xyz"]
             local[j] += (np.linalg.norm(fr[:, cols] - ft[:, cols], axis=-1) * 1000).sum()
         sq += (((fr - ft) / std) ** 2).sum(0)
-        heading += np.abs(np.cumsum(fr[:, yaw] - ft[:, yaw]) / fps).sum()
+        # the heading error at frame t: the yaw-rate errors of frames 0..t-1 integrated, as
+        # features.recover_root integrates them (the last frame's rate repeats the one before)
+        dyaw = np.concatenate([[0.0], np.cumsum(fr[:-1, yaw] - ft[:-1, yaw])]) / fps
+        heading += np.abs(dyaw).sum()
         frames += r.shape[0]
     per_stream = {
         part: float((sq[sl] / frames).mean())
@@ -73,7 +78,10 @@ def error_by_part(recon, targets, fps: float, std: np.ndarray) -> dict:
         "pelvis_height_error_mm": float(height / frames),
         "heading_error_deg": float(np.degrees(heading / frames)),
         "root_relative_mm": dict(zip(S.JOINT_NAMES, (rel / frames).tolist(), strict=True)),
-        "local_position_mm": dict(zip(S.JOINT_NAMES, (local / frames).tolist(), strict=True)),
+        # the pelvis has no local position (it is the root): its height error is above
+        "local_position_mm": {
+            j: float(v) for j, v in zip(S.JOINT_NAMES, local / frames, strict=True) if j != "pelvis"
+        },
         "feature_mse_per_stream": per_stream,
     }
 
@@ -104,9 +112,9 @@ def main(argv=None) -> int:
     print("| joint | root-relative | local position |")
     print("| --- | ---: | ---: |")
     for j in S.JOINT_NAMES:
-        print(
-            f"| {j} | {out['root_relative_mm'][j]:.1f} mm | {out['local_position_mm'][j]:.1f} mm |"
-        )
+        local = out["local_position_mm"].get(j)
+        print(f"| {j} | {out['root_relative_mm'][j]:.1f} mm | "
+              f"{'—' if local is None else f'{local:.1f} mm'} |")  # fmt: skip
     print("| stream | feature MSE (std units) |")
     print("| --- | ---: |")
     for p, v in out["feature_mse_per_stream"].items():

@@ -48,6 +48,21 @@ def config_diff(
     return out
 
 
+def without_paths(d: dict[str, Any], paths: tuple[str, ...]) -> dict[str, Any]:
+    """A copy of ``d`` (keys: dotted section paths, e.g. ``"tokenizer"`` or ``"lm_train.seed"``)
+    without the fields ``paths`` name inside its sections (``"tokenizer.stream_impl"``)."""
+    out = json.loads(json.dumps(d))
+    for path in paths:
+        for key, value in out.items():
+            if path.startswith(key + ".") and isinstance(value, dict):
+                *parents, leaf = path[len(key) + 1 :].split(".")
+                for p in parents:
+                    value = value.get(p, {}) if isinstance(value, dict) else {}
+                if isinstance(value, dict):
+                    value.pop(leaf, None)
+    return out
+
+
 def _same_path(a: Any, b: Any) -> bool:
     """Two strings that name one path as written (``./data/x/`` and ``data/x``, ``~/d`` and
     the home folder's ``d``). Relative paths stay relative: the folder a run starts from is
@@ -78,6 +93,8 @@ class Checkpointer:
 
     must_match: dotted config paths (sections or fields) that must be equal to resume;
       the rest (e.g. the number of steps, the logging period) may change between runs.
+    may_differ: dotted paths inside a ``must_match`` section that may change all the same
+      (e.g. ``tokenizer.stream_impl``: how the same network runs, not what it is).
     read_only: only restore (loading a trained model): nothing under ``workdir`` is written,
       so a model in a read-only folder (an installed package, a shared disk) loads.
     """
@@ -91,11 +108,13 @@ class Checkpointer:
         max_to_keep: int = 3,
         defaults: dict[str, Any] | None = None,
         read_only: bool = False,
+        may_differ: tuple[str, ...] = (),
     ):
         self.workdir = os.path.abspath(workdir)
         # compared as JSON sees them (tuples are lists once saved)
         self.config = json.loads(json.dumps(config))
         self.must_match = must_match
+        self.may_differ = may_differ
         self.defaults = json.loads(json.dumps(defaults)) if defaults is not None else None
         self.read_only = read_only
         if not read_only:
@@ -139,13 +158,15 @@ class Checkpointer:
             self._write_config()
             return
         saved = load_config_json(self.workdir)
+
+        def compared(config):  # a field the checkpoint predates is absent, so defaults apply
+            out = {k: get_path(config, k) for k in self.must_match if has_path(config, k)}
+            return without_paths(out, self.may_differ)
+
         diffs = config_diff(
-            # a field the checkpoint predates is absent here, so that ``defaults`` applies
-            {k: get_path(saved, k) for k in self.must_match if has_path(saved, k)},
-            {k: get_path(self.config, k) for k in self.must_match if has_path(self.config, k)},
-            defaults=(
-                {k: get_path(self.defaults, k) for k in self.must_match} if self.defaults else None
-            ),
+            compared(saved),
+            compared(self.config),
+            defaults=compared(self.defaults) if self.defaults else None,
         )
         if diffs:
             raise CheckpointError(

@@ -160,7 +160,8 @@ class TokenizerConfig:
                     f"tokenizer.part_weights: expected 5 weights (one per body part, layout "
                     f"'parts') or none, got {self.part_weights!r} with layout {self.layout!r}"
                 )
-            if not all(math.isfinite(w) and w > 0 for w in self.part_weights):
+            if not all(isinstance(w, int | float) and not isinstance(w, bool)
+                       and math.isfinite(w) and w > 0 for w in self.part_weights):  # fmt: skip
                 raise ValueError(
                     f"tokenizer.part_weights: expected finite weights > 0, got "
                     f"{self.part_weights!r}"

@@ -284,6 +284,29 @@ def test_a_run_resumes_with_the_other_stream_implementation(dataset, tmp_path):
     other = dataclasses.replace(cfg("vmap"), tokenizer=dataclasses.replace(TINY, num_codes=64))
     with pytest.raises(CheckpointError, match=r"tokenizer\.num_codes"):
         runner.load_tokenizer(workdir, expect=other)
+    with pytest.raises(CheckpointError, match=r"tokenizer\.num_codes"):
+        runner.train(other, dataset, workdir, progress=False, tensorboard=False)
+
+
+def test_expect_accepts_a_tokenizer_saved_before_the_newer_loss_fields():
+    # the shipped tokenizer's config.json predates heading_weight, root_relative_weight, ...:
+    # expecting the config it describes (those fields at their defaults) is no difference
+    import json
+    import os
+
+    from hvla_jax import shipped
+
+    path = shipped.path("tokenizer")
+    with open(os.path.join(path, "config.json")) as f:
+        saved = json.load(f)
+    assert "root_relative_weight" not in saved["tokenizer"]
+    expect = C.from_dict(C.Config, saved)
+    assert runner.load_tokenizer(path, expect=expect).cfg.num_codes == expect.tokenizer.num_codes
+    moved = dataclasses.replace(
+        expect, tokenizer=dataclasses.replace(expect.tokenizer, root_relative_weight=1.0)
+    )
+    with pytest.raises(CheckpointError, match="root_relative_weight"):
+        runner.load_tokenizer(path, expect=moved)
 
 
 def test_loading_a_tokenizer_writes_nothing_in_its_folder(trained):
@@ -467,6 +490,22 @@ def test_error_by_part_agrees_with_the_eval_and_finds_a_lifted_pelvis(trained, d
     assert out["pelvis_height_error_mm"] == pytest.approx(10.0, rel=1e-3)
     assert out["mpjpe_root_mm"] == pytest.approx(10.0 * 14 / 15, rel=1e-3)
     assert out["mpjpe_root_true_pelvis_height_mm"] == pytest.approx(0.0, abs=1e-6)
+    # the body turned about its pelvis by a * t at frame t: the heading error's mean is the
+    # mean of a * t, the local (heading-frame) positions stay exact
+    a = 0.002  # rad a frame
+    turned = []
+    for t in targets:
+        th = a * np.arange(t.shape[0])
+        c, s_ = np.cos(th)[:, None], np.sin(th)[:, None]
+        rel = t - t[:, S.ROOT : S.ROOT + 1]
+        x, y = rel[..., 0], rel[..., 1]
+        turned.append(t + np.stack([c * x - s_ * y - x, s_ * x + c * y - y, 0 * x], -1))
+    out = error_by_part(turned, targets, tok.fps, std)
+    frames = sum(t.shape[0] for t in targets)
+    want = np.degrees(sum(a * np.arange(t.shape[0]).sum() for t in targets) / frames)
+    assert out["heading_error_deg"] == pytest.approx(want, rel=1e-2)
+    assert max(out["local_position_mm"].values()) < 0.5
+    assert out["mpjpe_root_mm"] > 1.0
 
 
 def test_batched_metrics_equal_per_clip_frame_weighted_means(trained):

@@ -10,7 +10,6 @@ was trained with, so it encodes without the dataset), ``checkpoints/`` (orbax),
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
@@ -31,6 +30,7 @@ from hvla_jax.checkpoint import (
     load_config_json,
     read_export,
     restore_export,
+    without_paths,
     write_export,
 )
 from hvla_jax.errors import CheckpointError, MotionDataError
@@ -40,15 +40,9 @@ from hvla_jax.tokenizer.evaluate import evaluate
 from hvla_jax.tokenizer.training import init_state, make_train_step
 
 # Changing these would make a checkpoint mean something else; the rest may change on resume.
-# tokenizer.stream_impl may change: both implementations compute the same function on the
-# same parameter tree (tokenizer/model.py), so a run started with one resumes with the other.
 MUST_MATCH = (
     "data",
-    *(
-        f"tokenizer.{f.name}"
-        for f in dataclasses.fields(cfg_lib.TokenizerConfig)
-        if f.name != "stream_impl"
-    ),
+    "tokenizer",
     "tokenizer_train.seed",
     # the cosine schedule decays over ``steps``: another count would bend a resumed run's
     # learning rate onto a schedule neither run follows
@@ -61,6 +55,9 @@ MUST_MATCH = (
     "tokenizer_train.grad_clip",
     "tokenizer_train.split_key",
 )
+# ... but for these: both stream implementations compute the same function on the same
+# parameter tree (tokenizer/model.py), so a run started with one resumes with the other.
+MAY_DIFFER = ("tokenizer.stream_impl",)
 # The batch that seeds the codebooks: drawn apart from every training step's batch.
 INIT_BATCH = 2**62
 CONSOLE_KEYS = (
@@ -142,6 +139,7 @@ def train(
         workdir,
         cfg_lib.to_dict(cfg),
         must_match=MUST_MATCH,
+        may_differ=MAY_DIFFER,
         max_to_keep=tcfg.keep_checkpoints,
         defaults=cfg_lib.to_dict(cfg_lib.Config()),
     )
@@ -261,13 +259,16 @@ def load_tokenizer(
         ) from None
     if expect is not None:
 
-        def meaning(c: dict) -> dict:  # what decides the tokens (not stream_impl, see MUST_MATCH)
-            tok = {k: v for k, v in c["tokenizer"].items() if k != "stream_impl"}
-            return {"data": c["data"], "tokenizer": tok}
+        def meaning(c: dict) -> dict:  # what decides the tokens (not MAY_DIFFER's fields)
+            return without_paths({k: c[k] for k in ("data", "tokenizer")}, MAY_DIFFER)
 
-        # compared as JSON sees them (a tuple field is a list once saved)
-        expected = json.loads(json.dumps(cfg_lib.to_dict(expect)))
-        diffs = config_diff(meaning(saved), meaning(expected))
+        # compared as JSON sees them (a tuple field is a list once saved); a field the
+        # checkpoint predates counts as its default
+        diffs = config_diff(
+            meaning(saved),
+            meaning(cfg_lib.to_dict(expect)),
+            defaults=meaning(cfg_lib.to_dict(cfg_lib.Config())),
+        )
         if diffs:
             raise CheckpointError(
                 "was made with another config; differs in " + "; ".join(diffs), path=workdir
