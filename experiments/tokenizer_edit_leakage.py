@@ -21,7 +21,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
-from data_pipelines.dataset import MotionDataset
+from experiments.tokenizer_error_by_length import held_out_clips
 from hvla_jax import features as F
 from hvla_jax import skeleton as S
 from hvla_jax.tokenizer import api, runner
@@ -66,11 +66,7 @@ def main(argv=None) -> int:
         if p not in S.PART_NAMES:
             ap.error(f"--part {p!r}: expected one of {', '.join(S.PART_NAMES)}")
     tok = runner.load_tokenizer(args.workdir)
-    ds = MotionDataset(args.data)
-    clips = runner.eval_clips(ds, "test", args.split_key, 2 * args.pairs,
-                              min_frames=max(tok.frames_per_token, 2))  # fmt: skip
-    if len(clips) < 2:
-        ap.error(f"--data {args.data}: fewer than two {args.split_key}=test clips")
+    clips = held_out_clips(ap, args.data, args.split_key, 2 * args.pairs, tok, minimum=2)
     pairs = list(zip(clips[0::2], clips[1::2], strict=False))
     out = leakage(tok, pairs, parts)
     print(

@@ -37,6 +37,18 @@ def by_length(tok, clips, bins) -> list[dict]:
     return out
 
 
+def held_out_clips(ap: argparse.ArgumentParser, data: str, split_key: str, limit: int, tok,
+                    *, minimum: int = 1) -> list[np.ndarray]:  # fmt: skip
+    """The first ``limit`` ``split_key=test`` clips of ``data`` that hold one token window (the
+    tokenizer scripts' held-out set); at least ``minimum`` of them, else ``ap.error``."""
+    clips = runner.eval_clips(MotionDataset(data), "test", split_key, limit,
+                              min_frames=max(tok.frames_per_token, 2))  # fmt: skip
+    if len(clips) < minimum:
+        ap.error(f"--data {data}: {len(clips)} {split_key}=test clips of at least one token "
+                 f"window (--limit {limit}), expected at least {minimum}")  # fmt: skip
+    return clips
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workdir", required=True, help="a tokenizer work directory")
@@ -50,12 +62,7 @@ def main(argv=None) -> int:
     ):
         ap.error(f"--bins: expected at least two increasing frame counts, got {args.bins}")
     tok = runner.load_tokenizer(args.workdir)
-    ds = MotionDataset(args.data)
-    clips = runner.eval_clips(ds, "test", args.split_key, args.limit,
-                              min_frames=max(tok.frames_per_token, 2))  # fmt: skip
-    if not clips:
-        ap.error(f"--data {args.data}: no {args.split_key}=test clips of at least one token "
-                 f"window (--limit {args.limit})")  # fmt: skip
+    clips = held_out_clips(ap, args.data, args.split_key, args.limit, tok)
     print("| frames | clips | MPJPE global | root-relative | root error at the last frame |")
     print("| --- | ---: | ---: | ---: | ---: |")
     for b in by_length(tok, clips, args.bins):

@@ -28,7 +28,7 @@ import os
 
 import numpy as np
 
-from data_pipelines.dataset import MotionDataset
+from experiments.tokenizer_error_by_length import held_out_clips
 from hvla_jax import features as F
 from hvla_jax import skeleton as S
 from hvla_jax.tokenizer import runner
@@ -95,12 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="JSON file for the figures")
     args = ap.parse_args(argv)
     tok = runner.load_tokenizer(args.workdir)
-    ds = MotionDataset(args.data)
-    clips = runner.eval_clips(ds, "test", args.split_key, args.limit,
-                              min_frames=max(tok.frames_per_token, 2))  # fmt: skip
-    if not clips:
-        ap.error(f"--data {args.data}: no {args.split_key}=test clips of at least one token "
-                 f"window (--limit {args.limit})")  # fmt: skip
+    clips = held_out_clips(ap, args.data, args.split_key, args.limit, tok)
     recon, targets, _ = reconstruct_batch(tok, clips)
     out = error_by_part(recon, targets, tok.fps, np.asarray(tok.std, np.float64))
     out.update(workdir=args.workdir, data=args.data, split_key=args.split_key, clips=len(clips))
