@@ -1,10 +1,10 @@
 """A language-motion model for one GPU and one 10-minute device call: 6 layers of width 384
 (12.3M parameters with the shipped tokenizer's 7,420 ids, so that its params-only export, 49 MB,
 can come back from a call and be scored on a CPU), batch 64 x 384 tokens (8 times the CPU
-models' batch), 1,000 stage-1 steps then 7,000 caption-heavy stage-2 steps (caption-to-motion
+models' batch), 1,000 stage-1 steps then 5,000 caption-heavy stage-2 steps (caption-to-motion
 weighing half the mixture, as ``lm_cpu_caption_ft.py``), captions from the clip's start; bf16
-with cuDNN attention. About 7 times the tokens the shipped ``lm/`` was trained on in all
-(172M against 25M).
+with cuDNN attention. About 6 times the tokens the shipped ``lm/`` was trained on in all
+(147M against 25M).
 
     hvla lm train --config experiments/lm_gpu_medium.py --tokens data/tokens10k --workdir runs/lm_gpu
 
@@ -32,7 +32,7 @@ def get_config():
                     tie_embeddings=True, attention_impl="cudnn", dtype="bfloat16",
                     param_dtype="float32"),
         lm_train=LMTrainConfig(
-            low_quality_steps=1000, high_quality_steps=7000, high_quality=("synthetic",),
+            low_quality_steps=1000, high_quality_steps=5000, high_quality=("synthetic",),
             mixture=mixture, caption_crop="start", caption_blank=0.1,
             batch_size=64, seq_len=384, learning_rate=1e-3, warmup_ratio=0.01,
             log_every=100, eval_every=2000, eval_batches=4, checkpoint_every=1000,
