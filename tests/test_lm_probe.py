@@ -133,3 +133,28 @@ def test_gains_split_by_part_and_by_token_step():
     assert r["loss_by_part"] == [0.0, 0.0]
     assert r["step_bins"] == [0, 1, 2, 4, 8, 16]
     assert r["gain_by_step"] == [1.5, 3.5, 6.5, None, None, None]  # steps 0, 1, 2-3
+
+
+def test_a_model_trained_with_cudnn_attention_loads_on_a_cpu(shipped_lm_and_clips, tmp_path):
+    """A GPU run's model (lm.attention_impl="cudnn") is scored and sampled on CPUs too."""
+    import shutil
+
+    if jax.default_backend() == "gpu":
+        pytest.skip("the fallback is for machines without a GPU")
+    lm, clips, _ = shipped_lm_and_clips
+    gpu_dir = tmp_path / "lm_cudnn"
+    shutil.copytree(shipped.path("lm"), gpu_dir)
+    with open(gpu_dir / "config.json") as f:
+        saved = json.load(f)
+    saved["lm"]["attention_impl"] = "cudnn"
+    with open(gpu_dir / "config.json", "w") as f:
+        json.dump(saved, f)
+    loaded = runner.load_lm(str(gpu_dir))
+    assert loaded.cfg.attention_impl == "xla"
+    assert dataclasses.replace(loaded.cfg, attention_impl=lm.cfg.attention_impl) == lm.cfg
+    sub = tasks.get_subtask("caption_to_motion/plain")
+    clip = next(c for c in clips if c.captions and c.steps <= 40)
+    pair = tasks.tokenize_example(sub.make(clip, np.random.default_rng(0)), lm.vocab, lm.text)
+    want = probe.answer_nll(lm.params, lm.cfg, [pair], seq_len=384, batch_size=4)
+    got = probe.answer_nll(loaded.params, loaded.cfg, [pair], seq_len=384, batch_size=4)
+    np.testing.assert_array_equal(got, want)

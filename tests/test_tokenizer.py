@@ -771,6 +771,24 @@ def test_joints_at_another_rate_are_resampled_to_the_tokenizer_s(trained):
         api.encode(tok, at40, fps=0.0)
 
 
+def test_encode_many_in_fixed_batches_gives_each_clip_its_own_tokens(trained):
+    """Buckets go through in padded batches of fixed shapes: the tokens do not depend on the
+    batch size or on the other clips, and a second call of another row count compiles nothing
+    new (the cause of a 134 s `hvla lm data` of 10,000 clips)."""
+    tok = runner.load_tokenizer(trained[0])
+    clips = [_waving_walk(k)[: 40 + 9 * k] for k in range(7)]  # 40-94 frames: 3 buckets
+    one = api.encode_many(tok, clips, batch=1)
+    for batch in (2, 3, 64):
+        for got, want in zip(api.encode_many(tok, clips, batch=batch), one, strict=True):
+            np.testing.assert_array_equal(got, want)
+    api.encode_many(tok, clips[:6])  # buckets of 3 and 3 rows, each padded to 4
+    before = api.encode_features._cache_size()
+    api.encode_many(tok, clips)  # 3 and 4 rows: the same two programs
+    assert api.encode_features._cache_size() == before
+    with pytest.raises(ValueError, match="batch: expected a row count >= 1"):
+        api.encode_many(tok, clips, batch=0)
+
+
 def test_heading_loss_is_the_recovered_heading_error_and_has_finite_gradients():
     from hvla_jax import features as F
 

@@ -240,14 +240,22 @@ def mask_part(tok: MotionTokenizer, tokens, part: str | int) -> np.ndarray:
     return tokens
 
 
-def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.ndarray]:
+def encode_many(
+    tok: MotionTokenizer, clips, *, bucket: int = 32, batch: int = 64
+) -> list[np.ndarray]:
     """Encode many clips (joints [T_i, 15, 3] at ``tok.fps``, or :class:`~hvla_jax.clip.Clip`
-    objects at any rate, resampled to it; canonical frame) in length buckets, one jitted call
-    per bucket: -> tokens [ceil(T_i' / fpt), P] each (T_i' frames at ``tok.fps``).
+    objects at any rate, resampled to it; canonical frame) in length buckets: -> tokens
+    [ceil(T_i' / fpt), P] each (T_i' frames at ``tok.fps``).
 
     The same tokens as :func:`encode` clip by clip, up to the edge padding (inside a bucket a
     clip is edge-padded past its end; the convolutions' receptive field makes the last token
     see the padding either way).
+
+    A bucket's clips go through in batches of ``batch`` rows, the last one (or a smaller
+    bucket) padded with empty rows to a power of two, so that the jitted encoder compiles once
+    per (bucket length, batch shape) whatever the number of clips, and calls made chunk by
+    chunk (``hvla lm data``) reuse its programs: a new row count per bucket and call compiled
+    anew each time, which made tokenising 10,000 clips take 134 s on an H200 host.
     """
     fpt = tok.frames_per_token
     bucket = max(fpt, -(-bucket // fpt) * fpt)
@@ -265,11 +273,16 @@ def encode_many(tok: MotionTokenizer, clips, *, bucket: int = 32) -> list[np.nda
     for i, f in enumerate(feats):
         groups.setdefault(-(-f.shape[0] // bucket) * bucket, []).append(i)
     out: list[np.ndarray | None] = [None] * len(feats)
+    if batch < 1:
+        raise ValueError(f"batch: expected a row count >= 1, got {batch}")
     for length, members in groups.items():
-        x = np.stack(
-            [np.pad(feats[i], [(0, length - len(feats[i])), (0, 0)], mode="edge") for i in members]
-        )
-        idx = np.asarray(encode_features(tok, jnp.asarray(x)))
-        for row, i in enumerate(members):
-            out[i] = idx[row, : -(-len(feats[i]) // fpt)].copy()
+        for s in range(0, len(members), batch):
+            rows = members[s : s + batch]
+            shape = min(batch, 1 << (len(rows) - 1).bit_length())
+            x = np.zeros((max(shape, len(rows)), length, F.FEATURE_DIM), np.float32)
+            for r, i in enumerate(rows):
+                x[r] = np.pad(feats[i], [(0, length - len(feats[i])), (0, 0)], mode="edge")
+            idx = np.asarray(encode_features(tok, jnp.asarray(x)))
+            for r, i in enumerate(rows):
+                out[i] = idx[r, : -(-len(feats[i]) // fpt)].copy()
     return out
