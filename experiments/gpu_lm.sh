@@ -12,6 +12,8 @@
 # TRAIN_CAP (seconds, default 420) stops the LM's training, which resumes from its last
 # checkpoint (every 1,000 steps) in the next call on a warm machine (/tmp survives there);
 # the export is then of the last checkpoint. LM_SETS="--set k=v ..." goes to training.
+# CLIPS (default 10,000, as data/synth10k, whose held-out clips the CPU scoring reads): the
+# synthetic clips made here (seed 0). With more, score on a dataset made the same way.
 # A dry run on a CPU: CPU=1 (the LM in float32 with XLA attention, 20 + 20 steps, 200 clips).
 set -uo pipefail
 arm=${1:?usage: gpu_lm.sh parts|whole_body}
@@ -31,7 +33,7 @@ export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 hvla() { python3 -m hvla_jax.cli "$@"; }
-clips=10000 tok_steps=4000 lm_sets=() workers=16
+clips=${CLIPS:-10000} tok_steps=4000 lm_sets=() workers=16
 if [ "${CPU:-0}" != 0 ]; then
   clips=200 tok_steps=20 workers=2
   lm_sets=(--set lm.attention_impl=xla --set lm.dtype=float32 --set lm_train.low_quality_steps=20
