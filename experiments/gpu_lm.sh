@@ -20,18 +20,7 @@ arm=${1:?usage: gpu_lm.sh parts|whole_body}
 [[ $arm == parts || $arm == whole_body ]] || { echo "gpu_lm.sh: ARM must be parts or whole_body, got '$arm'" >&2; exit 2; }
 out=${OUT:-experiments/results/gpu_lm}
 tmp=${TMPDIR_LM:-/tmp}
-mkdir -p "$out"
-exec > >(tee "$out/log.txt") 2>&1
-export PYTHONUNBUFFERED=1
-SECONDS=0
-stamp() { echo "[$SECONDS s] $*"; }
-if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
-  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
-  export PYTHONPATH=/tmp/site
-fi
-export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
-python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+source experiments/gpu_preamble.sh
 hvla() { python3 -m hvla_jax.cli "$@"; }
 clips=${CLIPS:-10000} tok_steps=4000 lm_sets=() workers=16
 if [ "${CPU:-0}" != 0 ]; then

@@ -16,22 +16,11 @@
 set -uo pipefail
 steps=${1:-6000}
 out=${OUT:-experiments/results/gpu}
-mkdir -p "$out"
-exec > >(tee "$out/log.txt") 2>&1
-export PYTHONUNBUFFERED=1
-SECONDS=0
-stamp() { echo "[$SECONDS s] $*"; }
 if [ "${EXPORT:-0}" != 0 ] && [ "$(echo ${LAYOUTS:-parts whole_body} | wc -w)" != 1 ]; then
   echo "EXPORT=1: set LAYOUTS to one layout (each export is ~4 files of the 8 a call returns)" >&2
   exit 2
 fi
-if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
-  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
-  export PYTHONPATH=/tmp/site
-fi
-export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
-python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+source experiments/gpu_preamble.sh
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"

@@ -6,18 +6,8 @@ set -euo pipefail
 steps=${1:-2000}
 layouts=${2:-parts}
 out=${OUT:-experiments/results/gpu}
-mkdir -p "$out"
-exec > >(tee "$out/log.txt") 2>&1  # the log comes back even if the call runs out of time
-export PYTHONUNBUFFERED=1
-SECONDS=0
-stamp() { echo "[$SECONDS s] $*"; }
-if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then
-  python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
-  export PYTHONPATH=/tmp/site
-fi
-export PYTHONPATH=${PYTHONPATH:+$PYTHONPATH:}$PWD
-python3 -c "import jax, flax, optax, orbax.checkpoint as o; print('jax', jax.__version__, 'flax', flax.__version__, 'optax', optax.__version__, jax.devices())"
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+source experiments/gpu_preamble.sh
+python3 -c "import flax, optax; print('flax', flax.__version__, 'optax', optax.__version__)"
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
