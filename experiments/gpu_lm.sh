@@ -13,7 +13,8 @@
 # checkpoint (every 1,000 steps) in the next call on a warm machine (/tmp survives there);
 # the export is then of the last checkpoint. LM_SETS="--set k=v ..." goes to training.
 # CLIPS (default 10,000, as data/synth10k, whose held-out clips the CPU scoring reads): the
-# synthetic clips made here (seed 0). With more, score on a dataset made the same way.
+# synthetic clips made here (seed 0). A larger set begins with data/synth10k's clips, under the
+# same splits (checked on 20,000 on 2026-12-25), so its models are scored on data/synth10k too.
 # A dry run on a CPU: CPU=1 (the LM in float32 with XLA attention, 20 + 20 steps, 200 clips).
 set -uo pipefail
 arm=${1:?usage: gpu_lm.sh parts|whole_body}
