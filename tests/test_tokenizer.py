@@ -776,7 +776,7 @@ def test_encode_many_in_fixed_batches_gives_each_clip_its_own_tokens(trained):
     batch size or on the other clips, and a second call of another row count compiles nothing
     new (the cause of a 134 s `hvla lm data` of 10,000 clips)."""
     tok = runner.load_tokenizer(trained[0])
-    clips = [_waving_walk(k)[: 40 + 9 * k] for k in range(7)]  # 40-94 frames: 3 buckets
+    clips = [_waving_walk(k)[: 40 + 9 * k] for k in range(7)]  # 40-94 frames: 2 buckets
     one = api.encode_many(tok, clips, batch=1)
     for batch in (2, 3, 64):
         for got, want in zip(api.encode_many(tok, clips, batch=batch), one, strict=True):

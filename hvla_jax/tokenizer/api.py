@@ -254,9 +254,11 @@ def encode_many(
     A bucket's clips go through in batches of ``batch`` rows, the last one (or a smaller
     bucket) padded with empty rows to a power of two, so that the jitted encoder compiles once
     per (bucket length, batch shape) whatever the number of clips, and calls made chunk by
-    chunk (``hvla lm data``) reuse its programs: a new row count per bucket and call compiled
-    anew each time, which made tokenising 10,000 clips take 134 s on an H200 host.
+    chunk (``hvla lm data``) reuse its programs. (Each bucket at its own row count compiled
+    anew in nearly every call: 5.8-6.4 s a 256-clip chunk on a 2-core CPU, against 1 s now.)
     """
+    if batch < 1:
+        raise ValueError(f"batch: expected a row count >= 1, got {batch}")
     fpt = tok.frames_per_token
     bucket = max(fpt, -(-bucket // fpt) * fpt)
     feats = []
@@ -273,13 +275,11 @@ def encode_many(
     for i, f in enumerate(feats):
         groups.setdefault(-(-f.shape[0] // bucket) * bucket, []).append(i)
     out: list[np.ndarray | None] = [None] * len(feats)
-    if batch < 1:
-        raise ValueError(f"batch: expected a row count >= 1, got {batch}")
     for length, members in groups.items():
         for s in range(0, len(members), batch):
             rows = members[s : s + batch]
             shape = min(batch, 1 << (len(rows) - 1).bit_length())
-            x = np.zeros((max(shape, len(rows)), length, F.FEATURE_DIM), np.float32)
+            x = np.zeros((shape, length, F.FEATURE_DIM), np.float32)
             for r, i in enumerate(rows):
                 x[r] = np.pad(feats[i], [(0, length - len(feats[i])), (0, 0)], mode="edge")
             idx = np.asarray(encode_features(tok, jnp.asarray(x)))
