@@ -6,7 +6,9 @@
 #   bash experiments/gpu_lm.sh ARM        (ARM: parts | whole_body)
 #   parts: the shipped tokenizer (hvla_jax/assets/models/tokenizer)
 #   whole_body: tokenizer_cpu_small_whole_body.py trained here for 4,000 steps (as the CPU
-#     baseline's), exported beside the model
+#     baseline's), exported beside the model; its training comes on top of the data's
+#     (134 s for 10,000 clips on an H200 before the fixed-batch encoding), so give it a lower
+#     TRAIN_CAP, or a second call on the warm machine, for the whole 6,000 steps
 # Put it back together on the CPU:
 #   cat lm_ARM.tar.part* | tar -x -C runs/   (runs/export_lm_ARM, runs/export_tok_whole_body)
 # TRAIN_CAP (seconds, default 420) stops the LM's training, which resumes from its last
@@ -37,20 +39,22 @@ stamp "synth $clips clips"
   2>&1 | grep -v "writing clips:"
 tok=hvla_jax/assets/models/tokenizer
 if [ "$arm" = whole_body ]; then
-  tok=$tmp/tok_cpu_small_whole_body
+  tok=$tmp/tok_cpu_small_whole_body_$clips
   stamp "tokenizer whole_body ($tok_steps steps)"
   hvla tokenizer train --config experiments/tokenizer_cpu_small_whole_body.py --data "$D" \
     --workdir "$tok" --set tokenizer_train.steps="$tok_steps" --no-progress --no-eval || exit 1
 fi
-T=$tmp/tokens_$arm
+T=$tmp/tokens_${arm}_$clips
 stamp "tokens ($tok)"
 [ -f "$T/info.json" ] || hvla lm data --data "$D" --tokenizer "$tok" --out "$T" --no-progress || exit 1
-W=$tmp/lm_gpu_$arm
+W=$tmp/lm_gpu_${arm}_$clips
 stamp "lm train ($W)"
 timeout --signal=INT --kill-after=20 "${TRAIN_CAP:-420}" \
   python3 -m hvla_jax.cli lm train --config experiments/lm_gpu_medium.py --tokens "$T" --workdir "$W" \
-  --no-progress "${lm_sets[@]}" "${extra_sets[@]}" \
-  || stamp "lm train stopped ($?): it resumes from its last checkpoint next call"
+  --no-progress "${lm_sets[@]}" "${extra_sets[@]}"
+rc=$?
+if [ $rc = 124 ]; then stamp "lm train stopped by TRAIN_CAP: it resumes from its last checkpoint next call"
+elif [ $rc != 0 ]; then stamp "lm train FAILED (exit $rc)"; fi
 [ -f "$W/eval.json" ] && cp "$W/eval.json" "$out/eval_lm_$arm.json"
 stamp "export"
 E=$tmp/x_$arm

@@ -1,5 +1,5 @@
 """A language-motion model for one GPU and one 10-minute device call: 6 layers of width 384
-(12.3M parameters with the shipped tokenizer's 7,420 ids, so that its params-only export, 49 MB,
+(12.3M parameters with the shipped tokenizer's 7,420 ids, so that its params-only export, 45.5 MB,
 can come back from a call and be scored on a CPU), batch 64 x 384 tokens (8 times the CPU
 models' batch), 1,000 stage-1 steps then 5,000 caption-heavy stage-2 steps (caption-to-motion
 weighing half the mixture, as ``lm_cpu_caption_ft.py``), captions from the clip's start; bf16

@@ -81,3 +81,29 @@ def test_generate_commands_refuse_negative_sampling_flags_before_loading(tmp_pat
         assert "--guidance-steps -2: expected >= 0" in capsys.readouterr().err
         assert main(cmd + out + ["--temperature", "-0.5"]) == 2
         assert "--temperature -0.5: expected >= 0 (0 = greedy)" in capsys.readouterr().err
+
+
+def test_a_vision_adapter_trained_with_cudnn_attention_loads_on_a_cpu(tmp_path):
+    """An adapter (and its language model) trained on a GPU with cuDNN attention loads on a
+    machine without one, with XLA's attention (the same function)."""
+    import shutil
+
+    import jax
+    import numpy as np
+
+    from hvla_jax.vision.runner import load_vision_lm
+
+    if jax.default_backend() == "gpu":
+        pytest.skip("the fallback is for machines without a GPU")
+    for name in ("lm", "vision"):  # the adapter's export.json points at ../lm
+        shutil.copytree(shipped.path(name), tmp_path / name)
+        with open(tmp_path / name / "config.json") as f:
+            saved = json.load(f)
+        saved["lm"]["attention_impl"] = "cudnn"
+        with open(tmp_path / name / "config.json", "w") as f:
+            json.dump(saved, f)
+    want = load_vision_lm(shipped.path("vision"))
+    got = load_vision_lm(str(tmp_path / "vision"))
+    assert got.cfg.attention_impl == "xla"
+    for a, b in zip(jax.tree.leaves(got.params), jax.tree.leaves(want.params), strict=True):
+        np.testing.assert_array_equal(a, b)

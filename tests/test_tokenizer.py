@@ -773,18 +773,20 @@ def test_joints_at_another_rate_are_resampled_to_the_tokenizer_s(trained):
 
 def test_encode_many_in_fixed_batches_gives_each_clip_its_own_tokens(trained):
     """Buckets go through in padded batches of fixed shapes: the tokens do not depend on the
-    batch size or on the other clips, and a second call of another row count compiles nothing
-    new (the cause of a 134 s `hvla lm data` of 10,000 clips)."""
+    batch size or on the other clips, and a call with another row count compiles nothing new
+    (each bucket at its own row count recompiled nearly every chunk of `hvla lm data`)."""
     tok = runner.load_tokenizer(trained[0])
-    clips = [_waving_walk(k)[: 40 + 9 * k] for k in range(7)]  # 40-94 frames: 2 buckets
+    clips = [_waving_walk(k)[: 40 + 9 * k] for k in range(7)]  # 40-76 frames: 2 buckets
     one = api.encode_many(tok, clips, batch=1)
     for batch in (2, 3, 64):
         for got, want in zip(api.encode_many(tok, clips, batch=batch), one, strict=True):
             np.testing.assert_array_equal(got, want)
-    api.encode_many(tok, clips[:6])  # buckets of 3 and 3 rows, each padded to 4
+    same_bucket = [_waving_walk(k)[: 40 + 4 * k] for k in range(4)]  # 40-52 frames: one bucket
+    api.encode_features.clear_cache()
+    api.encode_many(tok, same_bucket[:3])  # 3 rows, padded to 4
     before = api.encode_features._cache_size()
-    api.encode_many(tok, clips)  # 3 and 4 rows: the same two programs
-    assert api.encode_features._cache_size() == before
+    api.encode_many(tok, same_bucket)  # 4 rows: the same program
+    assert api.encode_features._cache_size() == before == 1
     with pytest.raises(ValueError, match="batch: expected a row count >= 1"):
         api.encode_many(tok, clips, batch=0)
 

@@ -502,13 +502,21 @@ def evaluate(params, lm_cfg, batches) -> dict[str, float]:
     return {k: v / max(n, 1.0) for k, v in tot.items()}
 
 
+def on_this_backend(cfg: cfg_lib.Config) -> cfg_lib.Config:
+    """A saved run's config for loading here: cuDNN attention (``lm.attention_impl="cudnn"``,
+    GPUs only) becomes XLA's where JAX has no GPU, so that a model trained on a GPU loads on a
+    CPU; both compute the same function of the same parameters."""
+    if cfg.lm.attention_impl == "cudnn" and jax.default_backend() != "gpu":
+        return dataclasses.replace(cfg, lm=dataclasses.replace(cfg.lm, attention_impl="xla"))
+    return cfg
+
+
 def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
     """The trained model of a work directory (latest checkpoint unless ``step``) or of an
     exported model directory (:func:`export_lm`).
 
-    A model trained with cuDNN attention (``lm.attention_impl="cudnn"``, GPUs only) loads with
-    XLA's attention where JAX has no GPU, so that a model trained on a GPU can be used on a CPU:
-    both compute the same function of the same parameters."""
+    A model trained with cuDNN attention loads with XLA's where there is no GPU
+    (:func:`on_this_backend`)."""
     saved = load_config_json(workdir)
     try:
         cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
@@ -516,8 +524,7 @@ def load_lm(workdir: str, *, step: int | None = None) -> LanguageMotionModel:
         raise CheckpointError(
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
-    if cfg.lm.attention_impl == "cudnn" and jax.default_backend() != "gpu":
-        cfg = dataclasses.replace(cfg, lm=dataclasses.replace(cfg.lm, attention_impl="xla"))
+    cfg = on_this_backend(cfg)
     base = read_vocab_and_text(workdir)
     rng = jax.random.PRNGKey(0)
     abstract_params = jax.eval_shape(lambda: lm_model.init_params(cfg.lm, rng))

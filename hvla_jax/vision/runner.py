@@ -45,7 +45,7 @@ from hvla_jax.checkpoint import (
 from hvla_jax.errors import CheckpointError
 from hvla_jax.lm import flops as lm_flops
 from hvla_jax.lm import generation
-from hvla_jax.lm.runner import PEAK_FLOPS, LanguageMotionModel, load_lm
+from hvla_jax.lm.runner import PEAK_FLOPS, LanguageMotionModel, load_lm, on_this_backend
 from hvla_jax.progress import make_progress_fn
 from hvla_jax.vision import model as vision_model
 from hvla_jax.vision import training as vt
@@ -510,7 +510,8 @@ def train(
 def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
     """The fine-tuned adapted model of a vision work directory (latest checkpoint unless
     ``step``) or of an exported one (:func:`export_vision`: the adapter alone, beside the
-    exported language model it was trained on)."""
+    exported language model it was trained on). An adapter trained with cuDNN attention loads
+    with XLA's where there is no GPU (:func:`hvla_jax.lm.runner.on_this_backend`)."""
     saved = load_config_json(workdir)
     try:
         cfg = cfg_lib.from_dict(cfg_lib.Config, saved)
@@ -518,6 +519,7 @@ def load_vision_lm(workdir: str, *, step: int | None = None) -> VisionLM:
         raise CheckpointError(
             f"config.json does not describe a Config: {e}", path=workdir
         ) from None
+    cfg = on_this_backend(cfg)
     meta = read_export(workdir)
     if meta is not None and meta["kind"] != "vision":
         what = {"lm": "language model"}.get(meta["kind"], meta["kind"])
