@@ -16,11 +16,11 @@
 set -uo pipefail
 steps=${1:-6000}
 out=${OUT:-experiments/results/gpu}
+source experiments/gpu_preamble.sh
 if [ "${EXPORT:-0}" != 0 ] && [ "$(echo ${LAYOUTS:-parts whole_body} | wc -w)" != 1 ]; then
   echo "EXPORT=1: set LAYOUTS to one layout (each export is ~4 files of the 8 a call returns)" >&2
   exit 2
 fi
-source experiments/gpu_preamble.sh
 stamp synth
 [ -f /tmp/synth/info.json ] || python3 -m hvla_jax.cli data synth --num-clips 20000 --seed 0 \
   --out /tmp/synth --workers 16 2>&1 | grep -v "writing clips:"
