@@ -207,10 +207,10 @@ def root_velocity_drift(pred, target, std, mean, fps: float):
 
 def loss_fn(params, vq_state, x, cfg: TokenizerConfig, mean, std, fps: float):
     recon, z, idx, zq = forward(cfg, params, vq_state, x)
-    rec = _smooth_l1(recon - x)  # from_streams drops the padding of narrow parts
-    rec = jnp.mean(rec * part_channel_weights(cfg)) if cfg.part_weights else jnp.mean(rec)
+    err = _smooth_l1(recon - x)  # from_streams drops the padding of narrow parts
+    rec = jnp.mean(err * part_channel_weights(cfg)) if cfg.part_weights else jnp.mean(err)
     vmask = velocity_mask()
-    vel = jnp.sum(_smooth_l1(recon - x) * vmask) / (jnp.sum(vmask) * x.shape[0] * x.shape[1])
+    vel = jnp.sum(err * vmask) / (jnp.sum(vmask) * x.shape[0] * x.shape[1])
     commit = jnp.mean(jnp.square(z - jax.lax.stop_gradient(zq)))
     pred = joints_from_normalized(recon, mean, std, fps)
     target = joints_from_normalized(x, mean, std, fps)
