@@ -6,9 +6,14 @@ uninterrupted run would have seen.
 
 from __future__ import annotations
 
+import collections
+import itertools
+import multiprocessing
+import os
 import queue
 import threading
 from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -81,9 +86,24 @@ def prefetch_batches(
     return prefetch(lambda step: windows.batch(seed, step, batch_size), steps, depth=depth)
 
 
-def prefetch(make, steps: range, *, depth: int = 2) -> Iterator:
+def prefetch(make, steps: range, *, depth: int = 2, workers: int = 0) -> Iterator:
     """``make(step)`` for each step in order, built ``depth`` ahead on a background thread.
-    Errors in ``make`` surface in the consumer; the thread stops when the consumer does."""
+    Errors in ``make`` surface in the consumer; the thread stops when the consumer does.
+
+    workers > 0: built instead by that many worker processes (``spawn``ed, so nothing of the
+    parent's JAX runtime is forked), at most ``max(depth, 2 * workers)`` steps ahead, still
+    yielded in step order. For a ``make`` that is pure Python and slower than the device step
+    (one thread holds the GIL for all of it); ``make`` must pickle, and is sent to each worker
+    once; its result for a step must not depend on which process made it or on the steps
+    made before (a function of the step alone, as the seeded batch makers here are)."""
+    if workers < 0:
+        raise ValueError(f"prefetch workers {workers}: expected a count >= 0")
+    if workers:
+        return _prefetch_processes(make, steps, depth=max(depth, 2 * workers), workers=workers)
+    return _prefetch_thread(make, steps, depth=depth)
+
+
+def _prefetch_thread(make, steps: range, *, depth: int) -> Iterator:
     q: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
 
@@ -113,3 +133,34 @@ def prefetch(make, steps: range, *, depth: int = 2) -> Iterator:
     finally:
         stop.set()
         thread.join(timeout=5)
+
+
+_WORKER_MAKE = None
+
+
+def _install(make) -> None:
+    global _WORKER_MAKE
+    # a worker builds host arrays only: keep any JAX it imports off the accelerator
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    _WORKER_MAKE = make
+
+
+def _make_installed(step):
+    return _WORKER_MAKE(step)
+
+
+def _prefetch_processes(make, steps: range, *, depth: int, workers: int) -> Iterator:
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_install, initargs=(make,))
+    pending: collections.deque = collections.deque()
+    todo = iter(steps)
+    try:
+        for step in itertools.islice(todo, depth):
+            pending.append(pool.submit(_make_installed, step))
+        while pending:
+            item = pending.popleft().result()
+            for step in itertools.islice(todo, 1):
+                pending.append(pool.submit(_make_installed, step))
+            yield item
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)

@@ -1,6 +1,6 @@
 """Language-motion model training throughput: tokens/s and model-FLOPs utilisation.
 
-    python experiments/bench_lm.py [--shape smollm2|tiny] [--batch-size 32] [--seq-len 512]
+    python experiments/bench_lm.py [--shape smollm2|smollm2_360m|gpu_medium|tiny] [--batch-size 32] [--seq-len 512]
         [--dtype bfloat16] [--impls xla,cudnn] [--out experiments/results/bench_lm.json]
     python experiments/bench_lm.py --devices 1,2,4,8 [--fsdp N]   # scaling over the GPUs
 
@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.lm_gpu_medium import get_config as _gpu_medium
 from hvla_jax.config import LMConfig, LMTrainConfig
 from hvla_jax.lm import flops as lm_flops
 from hvla_jax.lm import model as lm_model
@@ -45,6 +46,11 @@ SHAPES = {
         n_heads=15,
         n_kv_heads=5,
         d_ff=2560,
+    ),
+    # experiments/lm_gpu_medium.py's model with the shipped tokenizer's 7,420 ids: its step
+    # alone, to set beside the training loop's rate (train/input_wait)
+    "gpu_medium": dataclasses.replace(
+        _gpu_medium().lm, vocab_size=7420, attention_impl="xla", dtype="float32"
     ),
     "tiny": LMConfig(vocab_size=2048, d_model=64, n_layers=2, n_heads=4, n_kv_heads=2, d_ff=128),
 }

@@ -30,7 +30,8 @@ if [ "${CPU:-0}" != 0 ]; then
   clips=200 tok_steps=20 workers=2
   lm_sets=(--set lm.attention_impl=xla --set lm.dtype=float32 --set lm_train.low_quality_steps=20
            --set lm_train.high_quality_steps=20 --set lm_train.eval_every=20 --set lm_train.log_every=10
-           --set lm_train.checkpoint_every=20 --set lm_train.batch_size=4 --set lm_train.caption_gain_clips=4)
+           --set lm_train.checkpoint_every=20 --set lm_train.batch_size=4 --set lm_train.caption_gain_clips=4
+           --set lm_train.data_workers=1)
 fi
 read -r -a extra_sets <<< "${LM_SETS:-}"
 D=$tmp/synth$clips

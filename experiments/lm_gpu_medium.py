@@ -4,7 +4,9 @@ can come back from a call and be scored on a CPU), batch 64 x 384 tokens (8 time
 models' batch), 1,000 stage-1 steps then 5,000 caption-heavy stage-2 steps (caption-to-motion
 weighing half the mixture, as ``lm_cpu_caption_ft.py``), captions from the clip's start; bf16
 with cuDNN attention. About 6 times the tokens the shipped ``lm/`` was trained on in all
-(147M against 25M).
+(147M against 25M). Its batches are packed by 8 worker processes (``data_workers``; the GPU
+hosts have 16 cores): one thread packs a 64 x 384 batch in about 30 ms on a 2-core CPU machine
+(BENCHMARKS.md), slower than the step this model should take on an H100.
 
     hvla lm train --config experiments/lm_gpu_medium.py --tokens data/tokens10k --workdir runs/lm_gpu
 
@@ -36,6 +38,6 @@ def get_config():
             mixture=mixture, caption_crop="start", caption_blank=0.1,
             batch_size=64, seq_len=384, learning_rate=1e-3, warmup_ratio=0.01,
             log_every=100, eval_every=2000, eval_batches=4, checkpoint_every=1000,
-            caption_gain_clips=128,
+            caption_gain_clips=128, data_workers=8,
         ),
     )  # fmt: skip

@@ -288,6 +288,11 @@ class LMTrainConfig:
       the row before; "drop" discards it, as runs made before 2026-12-21 did, which
       under-samples long examples (:class:`data_pipelines.instructions.PackedBatches`).
       Held-out batches follow the same rule.
+    data_workers: 0 (the default) packs the training batches on one background thread;
+      N > 0 in N worker processes instead (the same batches: each is a function of the step),
+      for a device whose step is faster than one thread packs (``train/input_wait``, the share
+      of each logging interval spent waiting for a batch, tells). Not part of the run's
+      identity: a run may resume with another count.
     start_weight, start_steps: the training loss weighs the first ``start_steps`` token steps of
       every motion answer ``start_weight`` times as much as the rest (1 = a plain mean over
       answer tokens). The model reads its prompt mostly in those steps
@@ -326,6 +331,7 @@ class LMTrainConfig:
     start_steps: int = 2
     caption_crop: str = "start"
     packing: str = "carry"
+    data_workers: int = 0
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
 

@@ -89,6 +89,29 @@ def test_report_json_lists_bad_files(tmp_path):
     assert rep["bad"][0]["path"] == "x.bvh" and rep["clips_written"] == 2
 
 
+class _Squares:
+    """A picklable step -> batch function (prefetch workers get it by pickle)."""
+
+    def __init__(self, fail_at=None):
+        self.fail_at = fail_at
+
+    def __call__(self, step):
+        if step == self.fail_at:
+            raise ValueError(f"no batch for step {step}")
+        return np.full((2, 3), step * step, np.int64)
+
+
+def test_prefetch_workers_yield_the_steps_in_order_and_surface_errors():
+    from data_pipelines.windows import prefetch
+
+    got = list(prefetch(_Squares(), range(3, 20), workers=2))
+    assert [int(b[0, 0]) for b in got] == [s * s for s in range(3, 20)]
+    with pytest.raises(ValueError, match="no batch for step 7"):
+        list(prefetch(_Squares(fail_at=7), range(10), workers=2))
+    with pytest.raises(ValueError, match="prefetch workers -1"):
+        next(prefetch(_Squares(), range(3), workers=-1))
+
+
 def test_prefetched_batches_equal_direct_sampling_and_stop_early(tmp_path):
     from data_pipelines.windows import FeatureWindows, prefetch_batches
 

@@ -79,7 +79,11 @@ def test_killed_run_resumes_to_the_same_state(trained, token_data, tmp_path, cap
     other = str(tmp_path / "resumed")
     runner.train(get_config(), token_data, other, progress=False, tensorboard=False, stop_at=17)
     capsys.readouterr()
-    resumed, _ = runner.train(get_config(), token_data, other, progress=False, tensorboard=False)
+    # resumed with its batches packed by two worker processes (lm_train.data_workers): the
+    # same batches, so the same end state
+    cfg = get_config()
+    cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, data_workers=2))
+    resumed, _ = runner.train(cfg, token_data, other, progress=False, tensorboard=False)
     # it resumed (training is deterministic: a run from step 0 would end in the same state)
     assert "resumed from step" in capsys.readouterr().out
     assert int(resumed.step) == int(state.step)

@@ -78,6 +78,7 @@ CONSOLE_KEYS = (
     "eval/caption_gain",
     "train/tokens_per_s",
     "train/mfu",
+    "train/input_wait",
 )
 # eval/caption_gain: the caption-to-motion answers' prompt-swap gain (hvla_jax.lm.probe) on
 # lm_train.caption_gain_clips held-out captioned clips, nats per answer token (0: the text
@@ -194,6 +195,35 @@ def _vocab(text, data: TokenDataset) -> Vocabulary:
     return for_text_tokenizer(text, num_codes=data.num_codes, num_parts=int(data.info["num_parts"]))
 
 
+@dataclasses.dataclass
+class StageBatches:
+    """``(stage, batch)`` of a training step: stage 0's packed batches for the first
+    ``boundary`` steps, stage 1's after. ``stages`` holds per stage ``None`` (no clips) or
+    ``(clip indices, PackedBatches keywords)``. It pickles without its open dataset, which a
+    copy reopens from ``token_data`` on first use, so that prefetch workers
+    (``lm_train.data_workers``) build the same batches as the training process."""
+
+    token_data: str
+    stages: tuple
+    boundary: int
+    _pools: list | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    def open(self, data: TokenDataset | None = None) -> list:
+        if self._pools is None:
+            data = data if data is not None else TokenDataset(self.token_data)
+            self._pools = [
+                None if st is None else PackedBatches(data, st[0], **st[1]) for st in self.stages
+            ]
+        return self._pools
+
+    def __getstate__(self):
+        return {**self.__dict__, "_pools": None}
+
+    def __call__(self, step: int):
+        stage = 0 if step < self.boundary else 1
+        return stage, self.open()[stage].batch(step - (0 if stage == 0 else self.boundary))
+
+
 def train(
     cfg: cfg_lib.Config,
     token_data: str,
@@ -287,7 +317,7 @@ def train(
         caption_crop=tcfg.caption_crop,
         packing=tcfg.packing,
     )
-    pools = []
+    stages = []
     for stage, (steps, quality, captioned) in enumerate(
         [
             (tcfg.low_quality_steps, tcfg.low_quality, False),
@@ -305,20 +335,25 @@ def train(
                 f"{' with captions' if captioned else ''} in {token_data} (it has {have})"
             )
         drop = tcfg.caption_drop if stage == 0 else 0.0
-        pools.append(
-            PackedBatches(
-                data,
-                idx or [0],
-                seed=tcfg.seed * 2 + stage,
-                caption_drop=drop,
-                caption_blank=tcfg.caption_blank,
-                start_weight=tcfg.start_weight,
-                start_steps=tcfg.start_steps,
-                **common,
+        stages.append(
+            (
+                idx,
+                dict(
+                    seed=tcfg.seed * 2 + stage,
+                    caption_drop=drop,
+                    caption_blank=tcfg.caption_blank,
+                    start_weight=tcfg.start_weight,
+                    start_steps=tcfg.start_steps,
+                    **common,
+                ),
             )
             if idx
             else None
         )
+    if tcfg.data_workers < 0:
+        raise ValueError(f"lm_train.data_workers: expected a count >= 0, got {tcfg.data_workers}")
+    make_batch = StageBatches(token_data, tuple(stages), tcfg.low_quality_steps)
+    make_batch.open(data)  # here, so that bad settings fail before any worker starts
     held_out = data.indices("test", split_key=tcfg.split_key, captioned_only=False)
     evals = None
     if held_out:
@@ -377,21 +412,18 @@ def train(
     flops_per_token = lm_flops.train_flops_per_token(lm_cfg, tcfg.seq_len, causal=True)
     peak = peak_flops()
     start = int(state.step)
-    boundary = tcfg.low_quality_steps
-
-    def make_batch(step):
-        stage = 0 if step < boundary else 1
-        return stage, pools[stage].batch(step - (0 if stage == 0 else boundary))
 
     last_eval = None
-    batches = prefetch(make_batch, range(start, tcfg.steps))
+    batches = prefetch(make_batch, range(start, tcfg.steps), workers=tcfg.data_workers)
     bar = tqdm(
         total=tcfg.steps, initial=start, desc="lm", unit="step", disable=not (progress and primary)
     )
-    t_last, s_last, tok_acc = time.perf_counter(), start, 0.0
+    t_last, s_last, tok_acc, wait_acc = time.perf_counter(), start, 0.0, 0.0
     try:
         for step in range(start, tcfg.steps):
+            t_wait = time.perf_counter()
             stage, host = next(batches)
+            wait_acc += time.perf_counter() - t_wait
             state, m = step_fn(state, put_batch(host))
             tok_acc += float((host["segment_ids"] > 0).sum())
             done = step + 1
@@ -405,12 +437,15 @@ def train(
                     "train/steps_per_s": (done - s_last) / (now - t_last),
                     "train/tokens_per_s": tps,
                     "train/tflops_per_s": tps * flops_per_token / 1e12,
+                    # the share of the interval spent waiting for the host's next batch (near
+                    # 1: input-bound, raise lm_train.data_workers)
+                    "train/input_wait": wait_acc / (now - t_last),
                 })  # fmt: skip
                 if peak:
                     logged["train/mfu"] = tps * flops_per_token / peak / jax.device_count()
-                t_last, s_last, tok_acc = now, done, 0.0
+                t_last, s_last, tok_acc, wait_acc = now, done, 0.0, 0.0
                 progress_fn(done, logged)
-            if done % tcfg.checkpoint_every == 0 or done == boundary:
+            if done % tcfg.checkpoint_every == 0 or done == tcfg.low_quality_steps:
                 ckpt.save(done, state, {"step": done})
             if evals and (done % tcfg.eval_every == 0 or done == tcfg.steps):
                 last_eval = (under_mesh(evaluate, mesh) if mesh is not None else evaluate)(
