@@ -140,8 +140,22 @@ _WORKER_MAKE = None
 
 def _install(make) -> None:
     global _WORKER_MAKE
-    # a worker builds host arrays only: keep any JAX it imports off the accelerator
-    os.environ["JAX_PLATFORMS"] = "cpu"
+    # A worker builds host arrays only. Unpickling ``make`` has imported JAX already, but no
+    # backend has started, so this still keeps any JAX a later ``make`` runs off the GPU.
+    os.environ["CUDA_VISIBLE_DEVICES"] = ""
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+    # and leave when the training process does, even when it is killed without cleaning up
+    # (SIGKILL, the OOM killer): otherwise a worker waits on its queue for ever
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+
+        def exit_with_parent():
+            parent.join()
+            os._exit(1)
+
+        threading.Thread(target=exit_with_parent, daemon=True, name="exit-with-parent").start()
     _WORKER_MAKE = make
 
 

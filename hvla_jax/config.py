@@ -292,7 +292,9 @@ class LMTrainConfig:
       N > 0 in N worker processes instead (the same batches: each is a function of the step),
       for a device whose step is faster than one thread packs (``train/input_wait``, the share
       of each logging interval spent waiting for a batch, tells). Not part of the run's
-      identity: a run may resume with another count.
+      identity: a run may resume with another count. The workers are ``spawn``ed, so a
+      script that calls ``hvla_jax.lm.runner.train`` itself must do so under
+      ``if __name__ == "__main__":`` (the ``hvla`` CLI and notebooks need nothing).
     start_weight, start_steps: the training loss weighs the first ``start_steps`` token steps of
       every motion answer ``start_weight`` times as much as the rest (1 = a plain mean over
       answer tokens). The model reads its prompt mostly in those steps

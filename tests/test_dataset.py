@@ -1,4 +1,5 @@
 import json
+import os
 
 import numpy as np
 import pytest
@@ -110,6 +111,60 @@ def test_prefetch_workers_yield_the_steps_in_order_and_surface_errors():
         list(prefetch(_Squares(fail_at=7), range(10), workers=2))
     with pytest.raises(ValueError, match="prefetch workers -1"):
         next(prefetch(_Squares(), range(3), workers=-1))
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return any(line.startswith("State:") and "Z" in line for line in f)  # a zombie
+    except FileNotFoundError:
+        return True
+
+
+def _wait_gone(pids, seconds=20.0) -> list[int]:
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not all(_gone(p) for p in pids):
+        time.sleep(0.2)
+    return [p for p in pids if not _gone(p)]
+
+
+_KILLED_PARENT = """
+import multiprocessing, os, signal, sys
+sys.path.insert(0, sys.argv[1])
+from data_pipelines.windows import prefetch
+from tests.test_dataset import _Squares
+
+if __name__ == "__main__":
+    gen = prefetch(_Squares(), range(1000), workers=2)
+    next(gen)
+    print(" ".join(str(p.pid) for p in multiprocessing.active_children()), flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)  # no finally, no atexit
+"""
+
+
+def test_prefetch_workers_leave_with_their_consumer_even_when_it_is_killed(tmp_path):
+    import multiprocessing
+    import subprocess
+    import sys
+
+    from data_pipelines.windows import prefetch
+
+    gen = prefetch(_Squares(), range(1000), workers=2)
+    next(gen)
+    kids = [p.pid for p in multiprocessing.active_children()]
+    assert len(kids) >= 2
+    gen.close()
+    assert _wait_gone(kids) == []
+    script = tmp_path / "killed.py"
+    script.write_text(_KILLED_PARENT)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    res = subprocess.run([sys.executable, str(script), root], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    pids = [int(p) for p in res.stdout.split()]
+    assert len(pids) == 2, res.stderr
+    assert _wait_gone(pids) == [], "prefetch workers outlived their killed parent"
 
 
 def test_prefetched_batches_equal_direct_sampling_and_stop_early(tmp_path):

@@ -74,15 +74,16 @@ def _eval_batches(token_data, lm):
     return [{k: jnp.asarray(v) for k, v in pb.batch(i).items()} for i in range(2)]
 
 
-def test_killed_run_resumes_to_the_same_state(trained, token_data, tmp_path, capsys):
+@pytest.mark.parametrize("workers", [0, 2])
+def test_killed_run_resumes_to_the_same_state(trained, token_data, tmp_path, capsys, workers):
     workdir, state, _ = trained
     other = str(tmp_path / "resumed")
     runner.train(get_config(), token_data, other, progress=False, tensorboard=False, stop_at=17)
     capsys.readouterr()
-    # resumed with its batches packed by two worker processes (lm_train.data_workers): the
-    # same batches, so the same end state
+    # resumed on the prefetch thread, or with its batches packed by two worker processes
+    # (lm_train.data_workers): the same batches either way, so the same end state
     cfg = get_config()
-    cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, data_workers=2))
+    cfg = dataclasses.replace(cfg, lm_train=dataclasses.replace(cfg.lm_train, data_workers=workers))
     resumed, _ = runner.train(cfg, token_data, other, progress=False, tensorboard=False)
     # it resumed (training is deterministic: a run from step 0 would end in the same state)
     assert "resumed from step" in capsys.readouterr().out

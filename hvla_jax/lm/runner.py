@@ -206,7 +206,7 @@ class StageBatches:
     token_data: str
     stages: tuple
     boundary: int
-    _pools: list | None = dataclasses.field(default=None, repr=False, compare=False)
+    _pools: list | None = dataclasses.field(default=None, init=False, repr=False, compare=False)
 
     def open(self, data: TokenDataset | None = None) -> list:
         if self._pools is None:
