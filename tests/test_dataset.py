@@ -151,10 +151,11 @@ def test_prefetch_workers_leave_with_their_consumer_even_when_it_is_killed(tmp_p
 
     from data_pipelines.windows import prefetch
 
+    before = {p.pid for p in multiprocessing.active_children()}
     gen = prefetch(_Squares(), range(1000), workers=2)
     next(gen)
-    kids = [p.pid for p in multiprocessing.active_children()]
-    assert len(kids) >= 2
+    kids = [p.pid for p in multiprocessing.active_children() if p.pid not in before]
+    assert len(kids) == 2
     gen.close()
     assert _wait_gone(kids) == []
     script = tmp_path / "killed.py"
