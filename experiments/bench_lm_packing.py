@@ -4,8 +4,8 @@
         [--config experiments/lm_gpu_medium.py] [--workers 0,1,2] [--batches 200]
         [--out experiments/results/bench_lm_packing.json]
 
-Builds the training run's stage-2 batches (``hvla_jax.lm.runner.StageBatches``, the config's
-batch size, context, mixture, crops and packing) and times ``--batches`` of them through
+Builds the training run's stage-2 batches (``hvla_jax.lm.runner.training_batches``, as
+``hvla lm train`` does: the config's batch size, context, mixture, crops and packing) and times ``--batches`` of them through
 ``data_pipelines.windows.prefetch`` after ``--warmup`` untimed ones (which also start the worker
 processes), for each worker count (0: the one background thread). Compare the ms a batch with
 the device's step (``experiments/bench_lm.py``): when packing is slower, training waits for it
@@ -35,7 +35,6 @@ def main():
     from data_pipelines.instructions import TokenDataset
     from data_pipelines.windows import prefetch
     from hvla_jax import config as cfg_lib
-    from hvla_jax import tasks
     from hvla_jax.lm import runner
 
     if not os.path.isfile(os.path.join(args.tokens, "info.json")):
@@ -45,19 +44,12 @@ def main():
     t = cfg_lib.load_config_file(args.config).lm_train
     data = TokenDataset(args.tokens)
     vocab = runner._vocab(data.text, data)
-    idx = data.indices("train", split_key=t.split_key, quality=t.high_quality)
-    if not idx:
-        raise SystemExit(f"--tokens {args.tokens}: no training clips of quality {t.high_quality}")
-    kwargs = dict(
-        vocab=vocab, text=data.text, seq_len=t.seq_len, batch_size=t.batch_size,
-        mixture=t.mixture or tasks.DEFAULT_MIXTURE, caption_crop=t.caption_crop,
-        packing=t.packing, caption_blank=t.caption_blank, seed=t.seed * 2 + 1,
-    )  # fmt: skip
-    make = runner.StageBatches(args.tokens, (None, (idx, kwargs)), 0)
-    make.open(data)
+    # the training run's own batches (stage 2's: the steps after stage 1's)
+    make = runner.training_batches(t, data, args.tokens, vocab, data.text)
+    first = t.low_quality_steps
     rows = []
     for w in [int(x) for x in args.workers.split(",")]:
-        it = prefetch(make, range(args.warmup + args.batches), workers=w)
+        it = prefetch(make, range(first, first + args.warmup + args.batches), workers=w)
         for _ in range(args.warmup):
             next(it)
         t0 = time.perf_counter()

@@ -5,7 +5,7 @@ models' batch), 1,000 stage-1 steps then 5,000 caption-heavy stage-2 steps (capt
 weighing half the mixture, as ``lm_cpu_caption_ft.py``), captions from the clip's start; bf16
 with cuDNN attention. About 6 times the tokens the shipped ``lm/`` was trained on in all
 (147M against 25M). Its batches are packed by 8 worker processes (``data_workers``; the GPU
-hosts have 16 cores): one thread packs a 64 x 384 batch in 40-44 ms on a 2-core CPU machine
+hosts have 16 cores): one thread packs a 64 x 384 batch in 31-36 ms on a 2-core CPU machine
 (BENCHMARKS.md), which I predict is slower than this model's step on an H100 (not yet
 measured; the whole training loop ran at about 70-80 ms a step).
 

@@ -224,6 +224,66 @@ class StageBatches:
         return stage, self.open()[stage].batch(step - (0 if stage == 0 else self.boundary))
 
 
+def _pack_options(tcfg: cfg_lib.LMTrainConfig, vocab, text) -> dict:
+    """The PackedBatches keywords that training and held-out batches share."""
+    return dict(
+        vocab=vocab,
+        text=text,
+        seq_len=tcfg.seq_len,
+        batch_size=tcfg.batch_size,
+        mixture=tcfg.mixture or tasks.DEFAULT_MIXTURE,
+        caption_crop=tcfg.caption_crop,
+        packing=tcfg.packing,
+    )
+
+
+def training_batches(
+    tcfg: cfg_lib.LMTrainConfig, data: TokenDataset, token_data: str, vocab, text
+) -> StageBatches:
+    """The training run's batch maker, opened on ``data`` (the token data at ``token_data``):
+    each stage's training clips of its qualities, packed with its own seed and caption
+    settings. A stage with steps but no clips is an error naming its config field."""
+    common = _pack_options(tcfg, vocab, text)
+    stages = []
+    for stage, (steps, quality, captioned) in enumerate(
+        [
+            (tcfg.low_quality_steps, tcfg.low_quality, False),
+            (tcfg.high_quality_steps, tcfg.high_quality, tcfg.high_quality_captioned_only),
+        ]
+    ):
+        idx = data.indices(
+            "train", split_key=tcfg.split_key, quality=quality, captioned_only=captioned
+        )
+        if steps > 0 and not idx:
+            name = ("lm_train.low_quality", "lm_train.high_quality")[stage]
+            have = sorted({r["quality"] for r in data.index})
+            raise ValueError(
+                f"{name} = {list(quality)}: no training clips of that quality"
+                f"{' with captions' if captioned else ''} in {token_data} (it has {have})"
+            )
+        drop = tcfg.caption_drop if stage == 0 else 0.0
+        stages.append(
+            (
+                idx,
+                dict(
+                    seed=tcfg.seed * 2 + stage,
+                    caption_drop=drop,
+                    caption_blank=tcfg.caption_blank,
+                    start_weight=tcfg.start_weight,
+                    start_steps=tcfg.start_steps,
+                    **common,
+                ),
+            )
+            if idx
+            else None
+        )
+    if tcfg.data_workers < 0:
+        raise ValueError(f"lm_train.data_workers: expected a count >= 0, got {tcfg.data_workers}")
+    make_batch = StageBatches(token_data, tuple(stages), tcfg.low_quality_steps)
+    make_batch.open(data)  # here, so that bad settings fail before any worker starts
+    return make_batch
+
+
 def train(
     cfg: cfg_lib.Config,
     token_data: str,
@@ -307,53 +367,8 @@ def train(
         defaults=_predating_values(),
     )
 
-    mixture = tcfg.mixture or tasks.DEFAULT_MIXTURE
-    common = dict(
-        vocab=vocab,
-        text=text,
-        seq_len=tcfg.seq_len,
-        batch_size=tcfg.batch_size,
-        mixture=mixture,
-        caption_crop=tcfg.caption_crop,
-        packing=tcfg.packing,
-    )
-    stages = []
-    for stage, (steps, quality, captioned) in enumerate(
-        [
-            (tcfg.low_quality_steps, tcfg.low_quality, False),
-            (tcfg.high_quality_steps, tcfg.high_quality, tcfg.high_quality_captioned_only),
-        ]
-    ):
-        idx = data.indices(
-            "train", split_key=tcfg.split_key, quality=quality, captioned_only=captioned
-        )
-        if steps > 0 and not idx:
-            name = ("lm_train.low_quality", "lm_train.high_quality")[stage]
-            have = sorted({r["quality"] for r in data.index})
-            raise ValueError(
-                f"{name} = {list(quality)}: no training clips of that quality"
-                f"{' with captions' if captioned else ''} in {token_data} (it has {have})"
-            )
-        drop = tcfg.caption_drop if stage == 0 else 0.0
-        stages.append(
-            (
-                idx,
-                dict(
-                    seed=tcfg.seed * 2 + stage,
-                    caption_drop=drop,
-                    caption_blank=tcfg.caption_blank,
-                    start_weight=tcfg.start_weight,
-                    start_steps=tcfg.start_steps,
-                    **common,
-                ),
-            )
-            if idx
-            else None
-        )
-    if tcfg.data_workers < 0:
-        raise ValueError(f"lm_train.data_workers: expected a count >= 0, got {tcfg.data_workers}")
-    make_batch = StageBatches(token_data, tuple(stages), tcfg.low_quality_steps)
-    make_batch.open(data)  # here, so that bad settings fail before any worker starts
+    common = _pack_options(tcfg, vocab, text)
+    make_batch = training_batches(tcfg, data, token_data, vocab, text)
     held_out = data.indices("test", split_key=tcfg.split_key, captioned_only=False)
     evals = None
     if held_out:
