@@ -34,8 +34,13 @@ fi
 tok=hvla_jax/assets/models/tokenizer
 D=$tmp/synth$clips V=$tmp/vision_$scenes T=$tmp/tokens_vision_$scenes
 L=$tmp/lm_gpu_vision_$scenes A=$tmp/adapter_gpu_vision_$scenes
+if [ -n "${LM:-}" ]; then
+  L=$LM A=$tmp/adapter_gpu_vision_${scenes}_$(basename "$LM")
+  [ -d "$L/checkpoints" ] || [ -f "$L/config.json" ] || { stamp "LM=$L: no language model work directory there"; exit 1; }
+fi
+ldconfig -p 2>/dev/null | grep -q libEGL || stamp "warning: ldconfig lists no libEGL (see the GL loaders above)"
 stamp "synth $clips clips"
-[ -f "$D/info.json" ] || hvla data synth --num-clips "$clips" --seed 0 --out "$D" --workers "$workers" \
+[ -n "${LM:-}" ] || [ -f "$D/info.json" ] || hvla data synth --num-clips "$clips" --seed 0 --out "$D" --workers "$workers" \
   2>&1 | grep -v "writing clips:"
 stamp "vision data ($scenes training scenes a task, $test_scenes held out)"
 if [ ! -f "$V/test/instructions.jsonl" ]; then
@@ -43,10 +48,10 @@ if [ ! -f "$V/test/instructions.jsonl" ]; then
     --workers "$workers" --no-progress || { stamp "vision data FAILED (MUJOCO_GL=$MUJOCO_GL)"; exit 1; }
 fi
 stamp "tokens (synthetic clips + the training scenes' motions)"
-[ -f "$T/info.json" ] || hvla lm data --data "$D" --data "$V/train/motions" --tokenizer $tok \
+[ -n "${LM:-}" ] || [ -f "$T/info.json" ] || hvla lm data --data "$D" --data "$V/train/motions" --tokenizer $tok \
   --out "$T" --no-progress || exit 1
 stamp "lm train ($L)"
-if [ ! -f "$L/eval.json" ]; then
+if [ -z "${LM:-}" ] && [ ! -f "$L/eval.json" ]; then
   timeout --signal=INT --kill-after=20 "${LM_CAP:-330}" python3 -m hvla_jax.cli lm train \
     --config experiments/lm_gpu_medium.py --tokens "$T" --workdir "$L" --no-progress "${lm_sets[@]}"
   rc=$?
