@@ -50,7 +50,7 @@ stamp "tokens ($tok)"
 [ -f "$T/info.json" ] || hvla lm data --data "$D" --tokenizer "$tok" --out "$T" --no-progress || exit 1
 W=$tmp/lm_gpu_${arm}_$clips
 stamp "lm train ($W)"
-timeout --signal=INT --kill-after=20 "${TRAIN_CAP:-420}" \
+run_capped "${TRAIN_CAP:-420}" \
   python3 -m hvla_jax.cli lm train --config experiments/lm_gpu_medium.py --tokens "$T" --workdir "$W" \
   --no-progress "${lm_sets[@]}" "${extra_sets[@]}"
 rc=$?

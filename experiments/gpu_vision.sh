@@ -56,7 +56,7 @@ stamp "tokens (synthetic clips + the training scenes' motions)"
   --out "$T" --no-progress || exit 1
 stamp "lm train ($L)"
 if [ -z "${LM:-}" ] && [ ! -f "$L/eval.json" ]; then
-  timeout --signal=INT --kill-after=20 "${LM_CAP:-330}" python3 -m hvla_jax.cli lm train \
+  run_capped "${LM_CAP:-330}" python3 -m hvla_jax.cli lm train \
     --config experiments/lm_gpu_medium.py --tokens "$T" --workdir "$L" --no-progress "${lm_sets[@]}"
   rc=$?
   [ $rc = 124 ] && { stamp "lm train stopped by LM_CAP: it resumes next call"; exit 0; }
@@ -64,7 +64,7 @@ if [ -z "${LM:-}" ] && [ ! -f "$L/eval.json" ]; then
 fi
 stamp "adapter train ($A)"
 if [ ! -f "$A/eval.json" ]; then
-  timeout --signal=INT --kill-after=20 "${ADAPTER_CAP:-240}" python3 -m hvla_jax.cli vision train \
+  run_capped "${ADAPTER_CAP:-240}" python3 -m hvla_jax.cli vision train \
     --config experiments/vision_gpu_medium.py --data "$V" --tokenizer $tok --workdir "$A" \
     --set vision_train.lm="$L" --no-progress "${ad_sets[@]}"
   rc=$?
