@@ -7,17 +7,19 @@ exec > >(tee "$out/log.txt") 2>&1
 export PYTHONUNBUFFERED=1
 SECONDS=0
 stamp() { echo "[$SECONDS s] $*"; }
-# run_capped CAP CMD...: CMD under a wall-clock cap of CAP seconds (SIGINT, SIGKILL 20 s later).
-# Returns 124 whenever the cap ended it: when CMD left on the INT (a training run saves and
-# stops) and when it had to be killed (an INT that arrives during an XLA compilation is seen
-# only after it: 137 from timeout; the run resumes from its last periodic checkpoint, as the
-# vision adapter did on an H200 on 2026-12-25). Otherwise CMD's own exit status.
+# run_capped CAP CMD...: CMD under a wall-clock cap of CAP whole seconds (SIGINT, then SIGKILL
+# 20 s later). Returns 124 whenever the cap ended it: when CMD left on the INT (a training run
+# stops with `hvla: interrupted`) and when it had to be killed at the cap's SIGKILL (an INT
+# that arrives during an XLA compilation is seen only after it; timeout then exits 137, as
+# the vision adapter did on an H200 on 2026-12-25). Either way the run resumes from its last
+# periodic checkpoint in the next call. A kill before the cap's own (an OOM kill) stays 137.
+# Otherwise CMD's own exit status.
 run_capped() {
   local cap=$1 t0=$SECONDS rc
   shift
   timeout --signal=INT --kill-after=20 "$cap" "$@"
   rc=$?
-  if [ $rc = 137 ] && (( SECONDS - t0 >= cap )); then rc=124; fi
+  if [ $rc = 137 ] && (( SECONDS - t0 >= cap + 19 )); then rc=124; fi
   return $rc
 }
 if ! python3 -c "import tqdm, tensorboardX" 2>/dev/null; then

@@ -9,8 +9,9 @@
 # Each stage is skipped when its output exists in $TMPDIR_VISION (default /tmp), which a warm
 # machine keeps between calls: LM_CAP and ADAPTER_CAP (seconds; default 330 and 240) stop the
 # language model's and the adapter's training, which resume from their last checkpoints in the
-# next call. LM_SETS and AD_SETS add config overrides to each (e.g.
-# LM_SETS="lm_train.high_quality_steps=1200"). SCENES (default 1000) is the training scenes per task (8 tasks); the held-out
+# next call. LM_SETS and AD_SETS add arguments to each, as in gpu_lm.sh (e.g.
+# LM_SETS="--set lm_train.seq_len=640"). SCENES (default 1000) is the training scenes per task
+# (8 tasks); the held-out
 # scenes are `hvla vision data`'s 25 per task of the seed-0 scene seeds, as data/vision's.
 # The head camera renders with EGL (MUJOCO_GL=egl): if the GPU host cannot, the call stops at
 # that stage with the renderer's error. A dry run on a CPU: CPU=1 (200 clips, 4 scenes a task,
@@ -32,9 +33,11 @@ if [ "${CPU:-0}" != 0 ]; then
            --set vision_train.position_pretrain_steps=10 --set vision_train.batch_size=4
            --set vision_train.eval_every=20 --set vision_train.log_every=10 --set vision_train.checkpoint_every=10)
 fi
-# LM_SETS / AD_SETS: extra config overrides for the two trainings, space-separated key=value
-for s in ${LM_SETS:-}; do lm_sets+=(--set "$s"); done
-for s in ${AD_SETS:-}; do ad_sets+=(--set "$s"); done
+# LM_SETS / AD_SETS: extra arguments for the two trainings, "--set k=v ..." as in gpu_lm.sh
+read -r -a extra <<< "${LM_SETS:-}"
+lm_sets+=("${extra[@]}")
+read -r -a extra <<< "${AD_SETS:-}"
+ad_sets+=("${extra[@]}")
 tok=hvla_jax/assets/models/tokenizer
 D=$tmp/synth$clips V=$tmp/vision_$scenes T=$tmp/tokens_vision_$scenes
 L=$tmp/lm_gpu_vision_$scenes A=$tmp/adapter_gpu_vision_$scenes
