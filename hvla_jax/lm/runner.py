@@ -77,6 +77,7 @@ CONSOLE_KEYS = (
     "eval/answer_accuracy",
     "eval/caption_gain",
     "train/tokens_per_s",
+    "train/steps_per_s",
     "train/mfu",
     "train/input_wait",
 )
