@@ -31,6 +31,12 @@ def main():
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--out", default="experiments/results/bench_lm_packing.json")
     args = p.parse_args()
+    if args.batches < 1 or args.warmup < 0:
+        p.error(f"--batches {args.batches} / --warmup {args.warmup}: expected >= 1 / >= 0")
+    try:
+        workers = [int(x) for x in args.workers.split(",")]
+    except ValueError:
+        p.error(f"--workers {args.workers!r}: expected a comma list of counts, e.g. 0,1,2")
 
     from data_pipelines.instructions import TokenDataset
     from data_pipelines.windows import prefetch
@@ -48,7 +54,7 @@ def main():
     make = runner.training_batches(t, data, args.tokens, vocab, data.text)
     first = t.low_quality_steps
     rows = []
-    for w in [int(x) for x in args.workers.split(",")]:
+    for w in workers:
         it = prefetch(make, range(first, first + args.warmup + args.batches), workers=w)
         for _ in range(args.warmup):
             next(it)

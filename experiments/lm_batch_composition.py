@@ -29,8 +29,15 @@ def main():
     p.add_argument("--config", default="experiments/lm_gpu_medium.py")
     p.add_argument("--stage", type=int, choices=(1, 2), default=2)
     p.add_argument("--batches", type=int, default=100)
-    p.add_argument("--out", default="experiments/results/lm_batch_composition.json")
+    p.add_argument("--out", default=None,
+                   help="JSON path (default experiments/results/lm_batch_composition.json, "
+                        "_stage1 before .json for --stage 1)")  # fmt: skip
     args = p.parse_args()
+    if args.batches < 1:
+        p.error(f"--batches {args.batches}: expected at least 1")
+    if args.out is None:
+        suffix = "_stage1" if args.stage == 1 else ""
+        args.out = f"experiments/results/lm_batch_composition{suffix}.json"
 
     from data_pipelines.instructions import TokenDataset
     from hvla_jax import config as cfg_lib
@@ -49,6 +56,9 @@ def main():
         data = TokenDataset(path)
         vocab = runner._vocab(data.text, data)
         make = runner.training_batches(t, data, path, vocab, data.text)
+        if make.stages[args.stage - 1] is None:
+            raise SystemExit(f"--stage {args.stage}: {args.config} trains no clips of {path} "
+                             "in that stage")  # fmt: skip
         stage_clips = len(make.stages[args.stage - 1][0])
         ex, tok, ans = [], [], []
         for s in range(first, first + args.batches):
